@@ -1,0 +1,16 @@
+"""Object-centric gymnasium environments and the spec they share.
+
+Importing this package registers the env grid with gymnasium::
+
+    gymnasium.make("daft/PushSwitch-2P-v0")             # 2 boxes, training latents
+    gymnasium.make("daft/PushSwitch-3S-L-v0")           # 3 switches, unseen latents (3-S (L+O))
+    gymnasium.make("daft/PushSwitch-Single-v0")         # one box or switch, for D_single
+    gymnasium.make("daft/PushSwitch-v0", n_boxes=4, n_switches=1, obs_mode="pixels")
+"""
+
+from envs.registry import ENV_IDS, make, register_all
+from envs.spec import Attribute, EnvSpec, ObjectBatch, ObjectClass
+
+register_all()
+
+__all__ = ["ENV_IDS", "Attribute", "EnvSpec", "ObjectBatch", "ObjectClass", "make", "register_all"]

@@ -1,0 +1,66 @@
+"""A Lightning DataModule over HDF5 trajectory files: windows of T steps as object batches."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import lightning as L
+import numpy as np
+from torch.utils.data import ConcatDataset, DataLoader
+
+from envs.datasets import TrajectoryWindows, collate, open_dataset
+from envs.errors import DatasetError
+from envs.spec import EnvSpec
+
+
+class TrajectoryDataModule(L.LightningDataModule):
+    """Windows of ``window`` steps from one or more files of one spec, split into train/val by episode.
+
+    Splitting by episode (not by window) keeps overlapping windows of one episode out of both sets.
+    Files of different object counts mix: :func:`~envs.datasets.collate` pads objects, ``present``
+    marks the real ones.
+    """
+
+    def __init__(self, paths: Sequence[str | os.PathLike] | str | os.PathLike, window: int, batch_size: int,
+                 val_fraction: float = 0.1, seed: int = 0, num_workers: int = 0, spec: EnvSpec | None = None):
+        super().__init__()
+        self.paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
+        if not self.paths:
+            raise DatasetError("no dataset files given")
+        if not 0.0 <= val_fraction < 1.0:
+            raise DatasetError(f"val_fraction must be in [0, 1), got {val_fraction}")
+        self.window, self.batch_size = window, batch_size
+        self.val_fraction, self.seed, self.num_workers = val_fraction, seed, num_workers
+        self.spec = spec
+        self.train_set: ConcatDataset | None = None
+        self.val_set: ConcatDataset | None = None
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.train_set is not None:
+            return
+        rng = np.random.default_rng(self.seed)
+        train, val = [], []
+        for path in self.paths:
+            with open_dataset(path, self.spec) as f:
+                spec = EnvSpec.from_json(f.attrs["spec"])
+                E = int(f.attrs["n_episodes"])
+            if self.spec is None:
+                self.spec = spec
+            order = rng.permutation(E)
+            n_val = int(round(E * self.val_fraction)) if E > 1 else 0
+            train.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[n_val:].tolist())))
+            if n_val:
+                val.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[:n_val].tolist())))
+        self.train_set = ConcatDataset(train)
+        self.val_set = ConcatDataset(val) if val else None
+
+    def train_dataloader(self) -> DataLoader:
+        return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=True, collate_fn=collate,
+                          num_workers=self.num_workers, drop_last=False)
+
+    def val_dataloader(self) -> DataLoader:
+        if self.val_set is None:
+            return []
+        return DataLoader(self.val_set, batch_size=self.batch_size, shuffle=False, collate_fn=collate,
+                          num_workers=self.num_workers)

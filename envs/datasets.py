@@ -1,0 +1,338 @@
+"""HDF5 trajectory datasets: collect them from an env, read them back as windows of object batches.
+
+One file holds the episodes of one env variant. Per episode ``e`` with ``L = length[e]`` steps:
+
+* ``attrs [E, S, M, D]``, ``agent [E, S, G]`` -- states s^0 … s^L (S = max steps + 1, zero-padded)
+* ``actions [E, S-1, A]``, ``rewards [E, S-1, M]`` -- a^t taken in s^t and each object's reward for it
+* ``contacts_gripper [E, S-1, M]``, ``contacts_objects [E, S-1, M, M]`` -- who touched during step t
+* ``cls [E, M]``, ``present [E, M]``, ``latents [E, M, K]`` (true θ), ``length [E]``, ``success [E]``
+* pixels only: ``frames [E, S, H, W, 3]`` uint8 and ``masks [E, S, H, W]`` (object index, -1 none, -2 gripper)
+
+The file's attributes carry the spec (JSON), env id and arguments, split, seed, policy and counts. It
+is written under a temporary name and renamed when complete, so a file with the final name is whole.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from envs.errors import DatasetError, LayoutError
+from envs.registry import make
+from envs.spec import EnvSpec, ObjectBatch
+
+FORMAT_VERSION = 1
+POLICIES = ("random", "scripted")
+
+
+@dataclass
+class DatasetSummary:
+    path: Path
+    env_id: str
+    split: str
+    episodes: int
+    steps: int
+    objects: int
+    success_rate: float
+    mean_return: float
+    contact_rate: float  # fraction of steps in which the gripper touched some object
+    obs_mode: str
+    bytes: int
+    seconds: float = 0.0
+
+
+def _policy_fn(policy: str, env) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
+    if policy == "random":
+        return lambda state: env.action_space.sample()
+    if policy == "scripted":
+        from envs.push_switch.scripted import scripted_action
+
+        return lambda state: scripted_action(state["objects"], state["cls"], state["agent"])
+    raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
+
+
+def collect(
+    env_id: str,
+    episodes: int,
+    out: str | os.PathLike,
+    policy: str = "random",
+    seed: int = 0,
+    overwrite: bool = False,
+    env_kwargs: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> DatasetSummary:
+    """Run ``episodes`` episodes of ``env_id`` with ``policy`` and write them to the HDF5 file ``out``."""
+    out = Path(out)
+    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes <= 0:
+        raise LayoutError(f"--episodes must be a positive integer, got {episodes!r}")
+    if policy not in POLICIES:
+        raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
+    if out.exists() and not overwrite:
+        raise DatasetError(f"{out} already exists; pass --overwrite to replace it")
+    env_kwargs = dict(env_kwargs or {})
+    env = make(env_id, **env_kwargs)
+    base = env.unwrapped
+    spec: EnvSpec = base.object_spec
+    task = base.task
+    S, M, D = task.max_steps + 1, task.n_objects, spec.D
+    pixels = base.obs_mode == "pixels"
+    act = _policy_fn(policy, env)
+    env.action_space.seed(seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".partial")
+    t0 = time.perf_counter()
+    returns, successes, touches = [], [], 0
+    try:
+        with h5py.File(tmp, "w") as f:
+            def ds(name: str, shape: tuple[int, ...], dtype: Any, chunk_episode: bool = True) -> h5py.Dataset:
+                chunks = (1, *shape[1:]) if chunk_episode and len(shape) > 1 else None
+                return f.create_dataset(name, shape=shape, dtype=dtype, chunks=chunks,
+                                        compression="gzip", compression_opts=4, shuffle=True)
+
+            E = episodes
+            d_attrs = ds("attrs", (E, S, M, D), np.float32)
+            d_agent = ds("agent", (E, S, spec.agent_size), np.float32)
+            d_act = ds("actions", (E, S - 1, spec.action_size), np.float32)
+            d_rew = ds("rewards", (E, S - 1, M), np.float32)
+            d_cg = ds("contacts_gripper", (E, S - 1, M), bool)
+            d_co = ds("contacts_objects", (E, S - 1, M, M), bool)
+            d_cls = ds("cls", (E, M), np.int64)
+            d_pres = ds("present", (E, M), np.int8)
+            d_lat = ds("latents", (E, M, len(spec.latent_names)), np.float32)
+            d_len = ds("length", (E,), np.int64, chunk_episode=False)
+            d_succ = ds("success", (E,), bool, chunk_episode=False)
+            if pixels:
+                H = W = base.image_size
+                d_frames = ds("frames", (E, S, H, W, 3), np.uint8)
+                d_masks = ds("masks", (E, S, H, W), np.int16)
+            bar = _progress(progress, E, f"collect {env_id}")
+            for e in range(E):
+                obs, info = env.reset(seed=seed + e)
+                state = info["objects"] if pixels else obs
+                ep = _Episode(S, M, D, spec, pixels, base.image_size)
+                ep.record_state(0, state, obs if pixels else None, info)
+                ret, t, success = 0.0, 0, False
+                while True:
+                    a = np.asarray(act(state), np.float32)
+                    obs, r, terminated, truncated, info = env.step(a)
+                    state = info["objects"] if pixels else obs
+                    ep.record_step(t, a, info)
+                    t += 1
+                    ep.record_state(t, state, obs if pixels else None, info)
+                    ret += r
+                    if terminated or truncated:
+                        success = bool(info["is_success"])
+                        break
+                d_attrs[e], d_agent[e], d_act[e], d_rew[e] = ep.attrs, ep.agent, ep.actions, ep.rewards
+                d_cg[e], d_co[e] = ep.cg, ep.co
+                d_cls[e], d_pres[e], d_lat[e] = state["cls"], state["present"], info["latents"]
+                d_len[e], d_succ[e] = t, success
+                if pixels:
+                    d_frames[e], d_masks[e] = ep.frames, ep.masks
+                returns.append(ret)
+                successes.append(success)
+                touches += int(ep.cg[:t].any(-1).sum())
+                bar.advance()
+            bar.close()
+            n_steps = int(f["length"][:].sum())
+            f.attrs.update({
+                "format_version": FORMAT_VERSION, "spec": spec.to_json(), "env_id": env_id,
+                "env_kwargs": json.dumps(env_kwargs, sort_keys=True), "split": task.split, "seed": seed,
+                "policy": policy, "n_episodes": E, "n_steps": n_steps, "max_steps": S - 1,
+                "obs_mode": base.obs_mode, "complete": True,
+            })
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # an unfinished file is never left under any name
+        raise
+    finally:
+        env.close()
+    return DatasetSummary(out, env_id, task.split, episodes, n_steps, M, float(np.mean(successes)),
+                          float(np.mean(returns)), touches / max(n_steps, 1), base.obs_mode,
+                          out.stat().st_size, time.perf_counter() - t0)
+
+
+class _Episode:
+    """Buffers of one episode, filled step by step and written to the file in one go."""
+
+    def __init__(self, S: int, M: int, D: int, spec: EnvSpec, pixels: bool, size: int):
+        self.attrs = np.zeros((S, M, D), np.float32)
+        self.agent = np.zeros((S, spec.agent_size), np.float32)
+        self.actions = np.zeros((S - 1, spec.action_size), np.float32)
+        self.rewards = np.zeros((S - 1, M), np.float32)
+        self.cg = np.zeros((S - 1, M), bool)
+        self.co = np.zeros((S - 1, M, M), bool)
+        if pixels:
+            self.frames = np.zeros((S, size, size, 3), np.uint8)
+            self.masks = np.full((S, size, size), -1, np.int16)
+
+    def record_state(self, t: int, state: dict[str, np.ndarray], frame: np.ndarray | None, info: dict) -> None:
+        self.attrs[t], self.agent[t] = state["objects"], state["agent"]
+        if frame is not None:
+            self.frames[t], self.masks[t] = frame, info["masks"]
+
+    def record_step(self, t: int, action: np.ndarray, info: dict) -> None:
+        self.actions[t], self.rewards[t] = action, info["rewards"]
+        self.cg[t], self.co[t] = info["contacts_gripper"], info["contacts_objects"]
+
+
+class _progress:
+    """A rich progress bar (or nothing), so collection shows how far it is."""
+
+    def __init__(self, enabled: bool, total: int, label: str):
+        self.p = None
+        if enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+            self.p = Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                              TimeRemainingColumn(), transient=False)
+            self.p.start()
+            self.task = self.p.add_task(label, total=total)
+
+    def advance(self) -> None:
+        if self.p is not None:
+            self.p.advance(self.task)
+
+    def close(self) -> None:
+        if self.p is not None:
+            self.p.stop()
+
+
+# --------------------------------------------------------------------------- reading
+REQUIRED = ("attrs", "agent", "actions", "rewards", "cls", "present", "latents", "length")
+
+
+def open_dataset(path: str | os.PathLike, spec: EnvSpec | None = None) -> h5py.File:
+    """Open a dataset file for reading, checking that it is whole and (optionally) of ``spec``."""
+    path = Path(path)
+    if not path.exists():
+        partial = path.with_name(path.name + ".partial")
+        hint = f" (an unfinished {partial.name} is there: its collection was interrupted)" if partial.exists() else ""
+        raise DatasetError(f"no dataset at {path}{hint}")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise DatasetError(f"{path} is not a readable HDF5 dataset (truncated or corrupt?): {e}") from e
+    try:
+        a = f.attrs
+        if not a.get("complete", False):
+            raise DatasetError(f"{path} is incomplete: its collection did not finish")
+        if int(a.get("format_version", -1)) != FORMAT_VERSION:
+            raise DatasetError(f"{path} has format version {a.get('format_version')}, "
+                               f"this daft-rl reads version {FORMAT_VERSION}")
+        missing = [k for k in REQUIRED if k not in f]
+        if missing:
+            raise DatasetError(f"{path} lacks the arrays {missing}")
+        E = int(a["n_episodes"])
+        for k in REQUIRED:
+            if f[k].shape[0] != E:
+                raise DatasetError(f"{path}: {k} holds {f[k].shape[0]} episodes, the header says {E}")
+        file_spec = EnvSpec.from_json(a["spec"])
+        if spec is not None and not spec.compatible(file_spec):
+            raise DatasetError(f"{path} was collected for spec {file_spec.name!r} with other classes or "
+                               f"attributes than the expected spec {spec.name!r}")
+        # reading the last chunk of every array touches the end of the file: a cut-off file fails here
+        for k in REQUIRED:
+            f[k][E - 1]
+    except DatasetError:
+        f.close()
+        raise
+    except (OSError, KeyError, ValueError) as e:
+        f.close()
+        raise DatasetError(f"{path} is damaged (truncated or corrupt?): {e}") from e
+    return f
+
+
+def file_spec(path: str | os.PathLike) -> EnvSpec:
+    with open_dataset(path) as f:
+        return EnvSpec.from_json(f.attrs["spec"])
+
+
+def summarize(path: str | os.PathLike) -> DatasetSummary:
+    with open_dataset(path) as f:
+        a = f.attrs
+        length = f["length"][:]
+        touches = sum(int(f["contacts_gripper"][e, : length[e]].any(-1).sum()) for e in range(len(length)))
+        return DatasetSummary(Path(path), a["env_id"], a["split"], int(a["n_episodes"]), int(a["n_steps"]),
+                              f["attrs"].shape[2], float(f["success"][:].mean()),
+                              float(f["rewards"][:].sum(axis=(1, 2)).mean()), touches / max(int(length.sum()), 1),
+                              a["obs_mode"], Path(path).stat().st_size)
+
+
+class TrajectoryWindows:
+    """All windows of ``window`` consecutive steps in some episodes of one file (a torch-style dataset).
+
+    Item ``k`` is a dict with ``attrs [T, M, D]``, ``agent [T, G]``, ``actions [T, A]``, ``rewards [T, M]``,
+    ``cls [M]``, ``present [M]``, ``latents [M, K]``, ``contacts_gripper [T, M]``, ``contacts_objects
+    [T, M, M]`` and, for pixel files, ``frames [T, H, W, 3]`` and ``masks [T, H, W]``. Every state in a
+    window has its action, so the model pairs (s^t, a^t) → s^{t+1} inside a window of T states.
+    """
+
+    def __init__(self, path: str | os.PathLike, window: int, spec: EnvSpec | None = None,
+                 episodes: Sequence[int] | None = None):
+        self.path = Path(path)
+        if window < 1:
+            raise DatasetError(f"window must be ≥ 1, got {window}")
+        with open_dataset(self.path, spec) as f:
+            self.spec = EnvSpec.from_json(f.attrs["spec"])
+            length = f["length"][:]
+            self.pixels = "frames" in f
+            self.n_objects = f["attrs"].shape[2]
+        eps = range(len(length)) if episodes is None else episodes
+        self.index = [(e, t) for e in eps for t in range(0, int(length[e]) - window + 1)]
+        if not self.index:
+            raise DatasetError(f"{self.path}: no episode has {window} steps (longest: {int(length.max())})")
+        self.window = window
+        self._f: h5py.File | None = None
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, k: int) -> dict[str, np.ndarray]:
+        if self._f is None:  # opened lazily, so each DataLoader worker has its own handle
+            self._f = h5py.File(self.path, "r")
+        f, (e, t) = self._f, self.index[k]
+        sl = slice(t, t + self.window)
+        item = {name: f[name][e, sl] for name in ("attrs", "agent", "actions", "rewards",
+                                                   "contacts_gripper", "contacts_objects")}
+        item.update({name: f[name][e] for name in ("cls", "present", "latents")})
+        if self.pixels:
+            item["frames"], item["masks"] = f["frames"][e, sl], f["masks"][e, sl]
+        return item
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_f": None}
+
+
+def collate(items: Sequence[dict[str, np.ndarray]]) -> ObjectBatch:
+    """Stack windows into an :class:`ObjectBatch` of torch tensors, padding object slots to the largest M."""
+    import torch
+
+    M = max(it["cls"].shape[0] for it in items)
+
+    def pad(x: np.ndarray, axes: Sequence[int], fill: float = 0) -> np.ndarray:
+        widths = [(0, 0)] * x.ndim
+        for ax in axes:
+            widths[ax] = (0, M - x.shape[ax])
+        return np.pad(x, widths, constant_values=fill)
+
+    obj_axes = {"attrs": [1], "rewards": [1], "contacts_gripper": [1], "contacts_objects": [1, 2],
+                "cls": [0], "present": [0], "latents": [0]}
+    stacked = {}
+    for name in items[0]:
+        arrs = [pad(it[name], obj_axes[name]) if name in obj_axes else it[name] for it in items]
+        stacked[name] = torch.from_numpy(np.stack(arrs))
+    core = ("attrs", "cls", "present", "actions", "rewards", "agent")
+    return ObjectBatch(
+        attrs=stacked["attrs"], cls=stacked["cls"], present=stacked["present"].bool(),
+        actions=stacked["actions"], rewards=stacked["rewards"], agent=stacked["agent"],
+        extras={k: v for k, v in stacked.items() if k not in core},
+    )

@@ -1,0 +1,17 @@
+"""Errors that mean "the input is wrong", as opposed to a bug: the CLI turns them into one line and exit 2."""
+
+
+class DaftError(Exception):
+    """Base of every error the user can fix by changing what they asked for."""
+
+
+class SpecError(DaftError, ValueError):
+    """An object batch, spec or spec description does not fit the data contract."""
+
+
+class LayoutError(DaftError, ValueError):
+    """An env was asked for an impossible layout (too many objects, negative counts, unknown split)."""
+
+
+class DatasetError(DaftError):
+    """A dataset file is missing, truncated, of another spec, or would be overwritten."""

@@ -1,0 +1,173 @@
+"""The Push & Switch gymnasium env: the simulation and the task joined, with symbolic or pixel observations."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from envs.errors import LayoutError
+from envs.push_switch.sim import ACTION_SCALE, GRIPPER_MAX_OPEN, Simulation
+from envs.push_switch.task import PushSwitchTask
+
+WORKSPACE_LOW = np.array([-0.35, -0.35, 0.025])  # grip-site bounds: fingertips stay off the table
+WORKSPACE_HIGH = np.array([0.35, 0.35, 0.25])
+GRIPPER_START = np.array([0.0, 0.0, 0.1])
+OBS_MODES = ("symbolic", "pixels")
+
+
+class PushSwitchEnv(gym.Env):
+    """Push N boxes onto goals and turn M switches to goal angles with a floating gripper.
+
+    Action: 3-D end-effector displacement (× 0.05 m) and a finger command in [-1, 1] (closed → open).
+    ``symbolic`` observations are the object batch of the spec (``objects`` [M, D], ``cls``,
+    ``present``, ``agent`` [7]); ``pixels`` observations are a TinyRenderer image with the same
+    object batch, instance masks and class labels in ``info``. ``info`` always carries per-object
+    rewards, the true latents θ and the contacts of the step (gripper–object, object–object).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 24}
+
+    def __init__(
+        self,
+        n_boxes: int = 2,
+        n_switches: int = 0,
+        latents: str = "train",
+        obs_mode: str = "symbolic",
+        single_object: bool = False,
+        image_size: int = 64,
+        render_mode: str | None = None,
+    ):
+        if obs_mode not in OBS_MODES:
+            raise LayoutError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
+        if not isinstance(image_size, int) or image_size < 8:
+            raise LayoutError(f"image_size must be an integer ≥ 8, got {image_size!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise LayoutError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.task = PushSwitchTask(n_boxes, n_switches, latents, single_object)
+        self.spec_ = self.task.spec
+        self.obs_mode, self.image_size, self.render_mode = obs_mode, image_size, render_mode
+        self.sim = Simulation()
+        M, D = self.task.n_objects, self.spec_.D
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self._symbolic_space = spaces.Dict({
+            "objects": spaces.Box(-np.inf, np.inf, (M, D), np.float32),
+            "cls": spaces.MultiDiscrete([self.spec_.n_classes] * M),
+            "present": spaces.MultiBinary(M),
+            "agent": spaces.Box(-np.inf, np.inf, (self.spec_.agent_size,), np.float32),
+        })
+        if obs_mode == "symbolic":
+            self.observation_space = self._symbolic_space
+        else:
+            self.observation_space = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self._t = 0
+        self._target = GRIPPER_START.copy()
+        self._states: np.ndarray | None = None
+        self._last_masks = np.full((image_size, image_size), -1, np.int16)
+
+    @property
+    def object_spec(self):
+        """The :class:`~envs.spec.EnvSpec` of this variant (named so as not to clash with gym's ``spec``)."""
+        return self.spec_
+
+    # ------------------------------------------------------------------ api
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode; ``options={"latents": [[mass, friction], …]}`` fixes every object's θ."""
+        super().reset(seed=seed)
+        self.sim.reset_world()
+        self.sim.add_gripper(GRIPPER_START)
+        layout = self.task.sample(self.np_random)
+        if options and "latents" in options:
+            latents = np.asarray(options["latents"], float)
+            if latents.shape != layout.latents.shape or not np.all(latents > 0):
+                raise LayoutError(f"options['latents'] must be positive with shape {layout.latents.shape} "
+                                  f"(mass, friction per object), got {latents.tolist()}")
+            layout.latents = latents
+        self.task.build(self.sim, layout)
+        self._t = 0
+        self._target = GRIPPER_START.copy()
+        self._states = self.task.object_states(self.sim)
+        M = self.task.n_objects
+        obs = self._observe()
+        return obs, self._info(np.zeros(M, bool), np.zeros((M, M), bool))
+
+    def step(self, action):
+        if self._states is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.clip(np.asarray(action, np.float64).reshape(4), -1.0, 1.0)
+        self._target = np.clip(self._target + a[:3] * ACTION_SCALE, WORKSPACE_LOW, WORKSPACE_HIGH)
+        self.sim.move_gripper(self._target)
+        self.sim.set_fingers((a[3] + 1.0) / 2.0 * GRIPPER_MAX_OPEN)
+        touch_gripper, touch_objects = self._contacts(self.sim.step())
+        self._t += 1
+        self._states = self.task.object_states(self.sim)
+        rewards = self.task.object_rewards(self._states)
+        success = self.task.is_success(self._states)
+        obs = self._observe()
+        info = self._info(touch_gripper, touch_objects)
+        truncated = self._t >= self.task.max_steps and not success
+        return obs, float(rewards.sum()), success, truncated, info
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self.sim.render(self.image_size, self.image_size)[0]
+        return None
+
+    def close(self):
+        self.sim.close()
+
+    # -------------------------------------------------------------- helpers
+    def symbolic(self) -> dict[str, np.ndarray]:
+        """The current object batch (one time step) as a dict of arrays."""
+        M = self.task.n_objects
+        pos, vel, opening = self.sim.gripper_state()
+        return {
+            "objects": self._states.copy(),
+            "cls": self.task.layout.cls.astype(np.int64),
+            "present": np.ones(M, np.int8),
+            "agent": np.concatenate([pos, vel, [opening]]).astype(np.float32),
+        }
+
+    def _observe(self):
+        if self.obs_mode == "symbolic":
+            return self.symbolic()
+        rgb, body = self.sim.render(self.image_size, self.image_size)
+        # instance masks: object index, -2 for the gripper, -1 for the table and background
+        lut = {b: i for i, b in enumerate(self.task.bodies)}
+        lut[self.sim.gripper] = -2
+        masks = np.full(body.shape, -1, np.int16)
+        for b, i in lut.items():
+            masks[body == b] = i
+        self._last_masks = masks
+        return rgb
+
+    def _info(self, touch_gripper: np.ndarray, touch_objects: np.ndarray) -> dict[str, Any]:
+        info: dict[str, Any] = {
+            "latents": self.task.layout.latents.astype(np.float32),
+            "contacts_gripper": touch_gripper,
+            "contacts_objects": touch_objects,
+            "rewards": self.task.object_rewards(self._states),
+            "is_success": self.task.is_success(self._states),
+            "split": self.task.split,
+        }
+        if self.obs_mode == "pixels":
+            info["objects"] = self.symbolic()
+            info["masks"] = self._last_masks
+        return info
+
+    def _contacts(self, pairs: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
+        index = {b: i for i, b in enumerate(self.task.bodies)}
+        M = self.task.n_objects
+        grip = np.zeros(M, bool)
+        objs = np.zeros((M, M), bool)
+        for a, b in pairs:
+            ia, ib = index.get(a), index.get(b)
+            if ia is not None and ib is not None:
+                objs[ia, ib] = objs[ib, ia] = True
+            elif ia is not None and b == self.sim.gripper:
+                grip[ia] = True
+            elif ib is not None and a == self.sim.gripper:
+                grip[ib] = True
+        return grip, objs

@@ -1,0 +1,195 @@
+"""A scripted expert for Push & Switch, read off the symbolic state: for data collection and tests.
+
+It solves one object at a time and keeps no memory: every decision is read off the current state,
+so it recovers from slips and overshoot by approaching again.
+
+* Boxes: push the first unfinished box whose goal is free, detouring around any object on the way.
+  The task swaps the first two boxes (each one's goal is the other's start), so when every goal is
+  taken the first box is parked beside the other's goal until that one has moved in.
+* Switches: put the fingers against the side of the lever arm and push it tangentially by a
+  fraction of the angle error, so that the arm, which coasts once it leaves the fingers, stops short.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from envs.push_switch.sim import ACTION_SCALE, BOX_HALF, LEVER_LENGTH
+from envs.push_switch.task import COLOURS, SHAPES, SUCCESS_DISTANCE
+
+K = len(COLOURS) + len(SHAPES)  # first non-categorical column of an object row
+CLOSED = -1.0  # finger command: keep the fingers closed
+FINGER_HALF = np.array([0.01, 0.012])  # half extents in x, y of the closed finger pair (m)
+STEP_DT = 10 / 240  # seconds per env step
+GRAVITY = 9.81
+
+TRAVEL_Z = 0.085  # fingertips 2.5 cm above the posts (6 cm), the highest things on the table
+PUSH_Z = 0.035  # fingers cover a box's side from 1.5 cm up; the palm (2 cm above the grip) clears its top
+LEVER_Z = 0.042  # fingers cover the lever arm (2–4 cm high); the palm clears the post top (6 cm)
+LOW = 0.012  # the gripper counts as down when within this of its working height
+DESCEND_RADIUS = 0.008  # go down only once this close (xy) to the point above the target
+
+DONE_FRACTION = 0.6  # an object counts as done at this fraction of the success tolerance
+OCCUPIED = 0.09  # another box this close to a goal takes it; parking moves a box a bit further
+PARK = 0.11  # how far beside the other box's goal a box waits in the swap
+CLEARANCE = 0.065  # a pushed box passes other boxes' centres no closer than this
+SWITCH_CLEARANCE = 0.08  # … and a switch's pivot (the arm reaches 4.5 cm, mostly toward +x)
+DETOUR = 0.085  # a detour's waypoint lies this far beside the obstacle, off the path
+TABLE_EDGE = 0.27  # parking points stay this close to the table centre
+
+APPROACH_GAP = 0.012  # the pusher waits this far behind a box before pushing
+ALIGN = 0.012  # how far off the push line the pusher may be while pushing
+MU_MIN = 0.3  # a lower bound on box friction, for the speed at which a released box still stops in time
+STOP_SLACK = 0.012  # aim to stop the box this far short of its goal: pushes resume, overshoot does not
+MIN_PUSH, MAX_PUSH = 0.003, 0.03  # pusher displacement per step while pushing (m)
+LATERAL_GAIN = 0.5  # fraction of the lateral error corrected per push step
+
+LEVER_HALF_THICKNESS = 0.006
+LEVER_CONTACT = 0.75 * LEVER_LENGTH  # where on the arm the fingers push
+LEVER_GAP = 0.004  # the fingers wait this far from the arm before pushing
+LEVER_GAIN = 0.5  # fraction of the angle error pushed per step: the arm coasts the rest of the way
+MIN_TURN, MAX_TURN = 0.0015, 0.01  # fingertip displacement per step while turning (m)
+
+
+def _toward(grip: np.ndarray, target: np.ndarray, speed: float = 1.0) -> np.ndarray:
+    return np.clip((target - grip) / ACTION_SCALE, -speed, speed)
+
+
+def _pusher_reach(u: np.ndarray) -> float:
+    """How far the closed fingers' edge sticks out of the grip site in direction ``u`` (xy)."""
+    return float(FINGER_HALF @ np.abs(u))
+
+
+def _box_reach(u: np.ndarray) -> float:
+    """Grip site to box centre, along ``u``, when the fingers touch an axis-aligned box."""
+    return float(np.min((BOX_HALF + FINGER_HALF) / np.maximum(np.abs(u), 1e-6)))
+
+
+def _approach(grip: np.ndarray, pre: np.ndarray) -> np.ndarray:
+    """Up, over, down: reach ``pre`` without sweeping through objects."""
+    if np.linalg.norm(grip[:2] - pre[:2]) > DESCEND_RADIUS:
+        if grip[2] < TRAVEL_Z - 0.02:
+            return _toward(grip, np.array([grip[0], grip[1], TRAVEL_Z]))
+        return _toward(grip, np.array([pre[0], pre[1], TRAVEL_Z]))
+    # slow near the bottom so that the servo's lag does not carry the fingers into the table
+    return _toward(grip, pre, speed=float(np.clip((grip[2] - pre[2]) / ACTION_SCALE, 0.2, 1.0)))
+
+
+def _segment_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> tuple[float, float]:
+    """Distance of ``p`` from the segment a→b and where along it (0..1) the closest point lies."""
+    ab = b - a
+    s = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-9), 0.0, 1.0))
+    return float(np.linalg.norm(a + s * ab - p)), s
+
+
+def _obstacles(objects: np.ndarray, cls: np.ndarray, skip: int) -> list[tuple[np.ndarray, float]]:
+    """Every other object as a (centre, clearance) disc that a pushed box must keep out of."""
+    out = []
+    for j, (row, c) in enumerate(zip(objects, cls, strict=True)):
+        if j != skip:
+            out.append((row[K:K + 2], CLEARANCE if c == 0 else SWITCH_CLEARANCE))
+    return out
+
+
+def _waypoint(pos: np.ndarray, goal: np.ndarray, obstacles: list[tuple[np.ndarray, float]]) -> np.ndarray:
+    """The goal, or a point beside the first obstacle on the straight path to it."""
+    hits = []
+    for centre, clear in obstacles:
+        d, s = _segment_distance(pos, goal, centre)
+        if d < clear and 0.0 < s < 1.0:
+            hits.append((s, centre))
+    if not hits:
+        return goal
+    _, centre = min(hits, key=lambda h: h[0])
+    u = (goal - pos) / max(float(np.linalg.norm(goal - pos)), 1e-9)
+    normal = np.array([-u[1], u[0]])
+    side = -1.0 if float((centre - pos) @ normal) > 0 else 1.0  # pass on the side the obstacle is not
+    return centre + side * normal * DETOUR
+
+
+def _park_point(goal_other: np.ndarray, goal_own: np.ndarray) -> np.ndarray:
+    """Beside the other box's goal, off the line between the two goals, on the table's inner side."""
+    axis = goal_own - goal_other
+    normal = np.array([-axis[1], axis[0]]) / max(float(np.linalg.norm(axis)), 1e-9)
+    options = [goal_other + normal * PARK, goal_other - normal * PARK]
+    inside = [o for o in options if np.max(np.abs(o)) <= TABLE_EDGE]
+    return min(inside or options, key=lambda o: float(np.max(np.abs(o))))
+
+
+def push_action(grip: np.ndarray, pos: np.ndarray, target: np.ndarray, remaining: float) -> np.ndarray:
+    """Push the box at ``pos`` toward ``target`` (xy), slow enough to stop within ``remaining``."""
+    d = target - pos
+    u = d / max(float(np.linalg.norm(d)), 1e-9)
+    reach = _box_reach(u)
+    rel = pos - grip[:2]
+    along, across = float(rel @ u), float(rel[0] * u[1] - rel[1] * u[0])
+    low = grip[2] < PUSH_Z + LOW
+    pre = np.array([*(pos - u * (reach + APPROACH_GAP)), PUSH_Z])
+    if low and along > reach - 0.008 and abs(across) < 0.03 + along - reach:
+        if abs(across) > ALIGN or along > reach + 2 * APPROACH_GAP:
+            return _toward(grip, pre, speed=0.5)  # behind the box already: slide into line, staying low
+        # a box released at speed v slides v²/(2 μ g): never faster than it can stop in time
+        v = np.sqrt(2 * MU_MIN * GRAVITY * max(remaining - STOP_SLACK, 0.0))
+        step = float(np.clip(v * STEP_DT, MIN_PUSH, MAX_PUSH))
+        move = u * (step + max(along - reach, 0.0))
+        move += np.array([u[1], -u[0]]) * across * LATERAL_GAIN
+        return np.array([*(move / ACTION_SCALE), (PUSH_Z - grip[2]) / ACTION_SCALE])
+    return _approach(grip, pre)
+
+
+def box_action(objects: np.ndarray, cls: np.ndarray, grip: np.ndarray, i: int, target: np.ndarray) -> np.ndarray:
+    """Push box ``i`` toward ``target``, via a detour where another object is in the way."""
+    pos = objects[i, K:K + 2]
+    via = _waypoint(pos, target, _obstacles(objects, cls, i))
+    remaining = float(np.linalg.norm(via - pos) + np.linalg.norm(target - via))
+    return push_action(grip, pos, via, remaining)
+
+
+def switch_action(grip: np.ndarray, switch: np.ndarray) -> np.ndarray:
+    """Push the lever arm tangentially, by a fraction of the angle error per step."""
+    pivot, angle, goal = switch[K:K + 2], float(switch[K + 3]), float(switch[K + 4])
+    err = goal - angle
+    radial = np.array([np.cos(angle), np.sin(angle)])
+    tangent = np.array([-radial[1], radial[0]]) * np.sign(err)  # the way the arm must move
+    standoff = LEVER_HALF_THICKNESS + _pusher_reach(tangent)  # arm centreline to grip site at contact
+    contact = pivot + LEVER_CONTACT * radial - tangent * standoff
+    rel = grip[:2] - contact
+    behind, off = float(rel @ tangent), float(rel @ radial)
+    low = grip[2] < LEVER_Z + LOW
+    if low and -3 * LEVER_GAP < behind < 0.004 and abs(off) < 0.01:
+        turn = float(np.clip(LEVER_GAIN * abs(err) * LEVER_CONTACT, MIN_TURN, MAX_TURN))
+        move = tangent * (turn - behind) - radial * off
+        return np.array([*(move / ACTION_SCALE), (LEVER_Z - grip[2]) / ACTION_SCALE])
+    return _approach(grip, np.array([*(contact - tangent * LEVER_GAP), LEVER_Z]))
+
+
+def _box_done(row: np.ndarray) -> bool:
+    return float(np.linalg.norm(row[K:K + 3] - row[K + 6:K + 9])) < SUCCESS_DISTANCE * DONE_FRACTION
+
+
+def _occupant(objects: np.ndarray, cls: np.ndarray, i: int) -> int | None:
+    """The other box sitting on box ``i``'s goal, if any."""
+    goal = objects[i, K + 6:K + 8]
+    for j, (row, c) in enumerate(zip(objects, cls, strict=True)):
+        if j != i and c == 0 and np.linalg.norm(row[K:K + 2] - goal) < OCCUPIED:
+            return j
+    return None
+
+
+def scripted_action(objects: np.ndarray, cls: np.ndarray, agent: np.ndarray) -> np.ndarray:
+    """The expert's action for one time step of the symbolic observation."""
+    grip = agent[:3]
+    boxes = [i for i, c in enumerate(cls) if c == 0 and not _box_done(objects[i])]
+    free = [i for i in boxes if _occupant(objects, cls, i) is None]
+    if free:
+        i = free[0]
+        move = box_action(objects, cls, grip, i, objects[i, K + 6:K + 8])
+    elif boxes:  # every open goal is taken: park the first box beside the goal of the box on its own
+        i = boxes[0]
+        j = _occupant(objects, cls, i)
+        move = box_action(objects, cls, grip, i, _park_point(objects[j, K + 6:K + 8], objects[i, K + 6:K + 8]))
+    else:
+        switches = [row for row, c in zip(objects, cls, strict=True)
+                    if c == 1 and abs(row[K + 3] - row[K + 4]) >= SUCCESS_DISTANCE * DONE_FRACTION]
+        move = switch_action(grip, switches[0]) if switches else np.zeros(3)
+    return np.append(np.clip(move, -1.0, 1.0), CLOSED).astype(np.float32)

@@ -1,0 +1,1 @@
+"""perception: built in a later issue (see DESIGN.md)."""

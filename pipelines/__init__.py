@@ -1,0 +1,1 @@
+"""Stages, configs, run directories and the `daft-rl` command line."""

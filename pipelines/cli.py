@@ -1,0 +1,143 @@
+"""The ``daft-rl`` command line: one sub-command per pipeline stage.
+
+Bad usage (an unknown env id, an impossible layout, a missing or damaged dataset, a file that would
+be overwritten) prints one line naming the problem and exits with code 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from envs.errors import DaftError
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from envs.datasets import POLICIES
+    from envs.registry import ENV_IDS
+
+    parser = argparse.ArgumentParser(prog="daft-rl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    c = sub.add_parser("collect", help="roll out a policy in an env and write an HDF5 trajectory dataset")
+    c.add_argument("--env", required=True, metavar="ID", help=f"env id, one of: {', '.join(ENV_IDS)}")
+    c.add_argument("--episodes", required=True, type=_positive_int, metavar="N")
+    c.add_argument("--policy", choices=POLICIES, default="random")
+    c.add_argument("--out", required=True, metavar="PATH", help="HDF5 file to write")
+    c.add_argument("--seed", type=_non_negative_int, default=0, help="episode e is reset with seed + e")
+    c.add_argument("--obs-mode", choices=("symbolic", "pixels"), default="symbolic",
+                   help="pixels also stores frames and instance masks")
+    c.add_argument("--image-size", type=_positive_int, default=64)
+    c.add_argument("--boxes", type=_non_negative_int, help="number of boxes (daft/PushSwitch-v0)")
+    c.add_argument("--switches", type=_non_negative_int, help="number of switches (daft/PushSwitch-v0)")
+    c.add_argument("--latents", choices=("train", "test", "test-extrapolate", "test-interpolate"),
+                   help="latent parameter set (overrides the id's)")
+    c.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    sub.add_parser("envs", help="list the registered env ids and their splits")
+    return parser
+
+
+def _collect(args: argparse.Namespace) -> None:
+    from envs.datasets import collect
+
+    kwargs: dict = {"obs_mode": args.obs_mode, "image_size": args.image_size}
+    for key, value in (("n_boxes", args.boxes), ("n_switches", args.switches), ("latents", args.latents)):
+        if value is not None:
+            kwargs[key] = value
+    summary = collect(args.env, args.episodes, args.out, policy=args.policy, seed=args.seed,
+                      overwrite=args.overwrite, env_kwargs=kwargs, progress=not args.no_progress)
+    print_summaries([summary], title=f"dataset written: {summary.path}")
+
+
+def print_summaries(summaries: Sequence, title: str) -> None:
+    """One column per dataset, one row per figure: narrow enough for an 80-column terminal."""
+    from rich.console import Console
+    from rich.table import Table
+
+    rows = {
+        "file": lambda s: str(s.path),
+        "env": lambda s: s.env_id,
+        "split": lambda s: s.split,
+        "observations": lambda s: s.obs_mode,
+        "episodes": lambda s: str(s.episodes),
+        "steps": lambda s: str(s.steps),
+        "objects": lambda s: str(s.objects),
+        "success rate": lambda s: f"{s.success_rate:.2f}",
+        "mean return": lambda s: f"{s.mean_return:.2f}",
+        "steps with gripper contact": lambda s: f"{s.contact_rate:.1%}",
+        "size": lambda s: f"{s.bytes / 1e6:.2f} MB",
+        "time": lambda s: f"{s.seconds:.1f} s" if s.seconds else "-",
+    }
+    table = Table(title=title, show_header=len(summaries) > 1)
+    table.add_column("")
+    for _ in summaries:
+        table.add_column("", overflow="fold")
+    for name, get in rows.items():
+        table.add_row(name, *(get(s) for s in summaries))
+    Console().print(table)
+
+
+def _envs(_: argparse.Namespace) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from envs.registry import ENV_IDS, make
+
+    table = Table(title="registered environments")
+    for col in ("id", "split", "objects", "episode length"):
+        table.add_column(col)
+    for env_id in ENV_IDS:
+        env = make(env_id)
+        task = env.unwrapped.task
+        table.add_row(env_id, task.split, str(task.n_objects), str(task.max_steps))
+        env.close()
+    Console().print(table)
+
+
+COMMANDS = {"collect": _collect, "envs": _envs}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        COMMANDS[args.command](args)
+    except DaftError as e:
+        print(f"daft-rl {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"daft-rl {args.command}: interrupted; no partial output was kept", file=sys.stderr)
+        return 130
+    return 0
+
+
+def run() -> None:
+    """Console-script entry point."""
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    run()

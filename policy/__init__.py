@@ -1,0 +1,1 @@
+"""policy: built in a later issue (see DESIGN.md)."""

@@ -1,0 +1,200 @@
+"""Push & Switch: gymnasium compliance, determinism, physics of the latents, reward and success, bad layouts."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from envs.errors import LayoutError
+from envs.push_switch import SPEC, PushSwitchEnv, split_name
+from envs.push_switch.scripted import K, scripted_action
+from envs.registry import ENV_IDS, make
+
+POS = slice(K, K + 3)
+
+
+@pytest.mark.parametrize("env_id", list(ENV_IDS))
+def test_check_env_passes_for_every_registered_variant(env_id):
+    env = gym.make(env_id)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_check_env_passes_with_pixels():
+    env = PushSwitchEnv(n_boxes=1, n_switches=1, obs_mode="pixels", image_size=32, render_mode="rgb_array")
+    check_env(env)
+    env.close()
+
+
+def rollout(env, seed, actions, options=None):
+    obs, info = env.reset(seed=seed, options=options)
+    states = [obs["objects"].copy()]
+    for a in actions:
+        obs, *_ = env.step(a)
+        states.append(obs["objects"].copy())
+    return np.stack(states)
+
+
+def test_same_seed_same_trajectory():
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (60, 4)).astype(np.float32)
+    a, b = make("daft/PushSwitch-2P2S-v0"), make("daft/PushSwitch-2P2S-v0")
+    t1 = rollout(a.unwrapped, 5, actions)
+    rollout(a.unwrapped, 9, actions)  # another episode in between must not leak into the next
+    t2 = rollout(a.unwrapped, 5, actions)
+    t3 = rollout(b.unwrapped, 5, actions)
+    np.testing.assert_array_equal(t1, t2)
+    np.testing.assert_array_equal(t1, t3)
+    assert not np.array_equal(t1, rollout(b.unwrapped, 6, actions))
+
+
+def waypoint_actions(env, seed, waypoints, steps_each, speeds=None):
+    """Open-loop actions that drive the gripper through waypoints, recorded once and replayed on other θ."""
+    obs, _ = env.reset(seed=seed)
+    actions = []
+    for k, (wp, n) in enumerate(zip(waypoints, steps_each)):
+        speed = 1.0 if speeds is None else speeds[k]
+        for _ in range(n):
+            a = np.clip((np.asarray(wp) - obs["agent"][:3]) / 0.05, -speed, speed)
+            a = np.append(a, -1.0).astype(np.float32)
+            obs, *_ = env.step(a)
+            actions.append(a)
+    return actions
+
+
+def push_distance(latents):
+    env = PushSwitchEnv(n_boxes=1)
+    obs, _ = env.reset(seed=2)
+    box = obs["objects"][0, POS]
+    start = box[:2] - [0.06, 0.0]
+    # behind the box (from -x), down, then a push of 0.2 m in +x and a pause while it slides
+    wps = [[*start, 0.1], [*start, 0.03], [start[0] + 0.2, start[1], 0.03], [start[0] + 0.2, start[1], 0.03]]
+    actions = waypoint_actions(env, 2, wps, [8, 4, 5, 15])
+    states = rollout(env, 2, actions, options={"latents": latents})
+    return float(np.linalg.norm(states[-1, 0, POS] - states[0, 0, POS]))
+
+
+def test_latents_act_through_the_physics_of_a_push():
+    slippery, rough = push_distance([[6.0, 0.4]]), push_distance([[6.0, 1.0]])
+    light, heavy = push_distance([[4.0, 0.8]]), push_distance([[10.0, 0.8]])
+    assert slippery > rough + 0.02, (slippery, rough)
+    assert light > heavy + 0.01, (light, heavy)
+
+
+def lever_turn(latents):
+    env = PushSwitchEnv(n_boxes=0, n_switches=1)
+    obs, _ = env.reset(seed=4)
+    pivot = obs["objects"][0, K:K + 2]
+    contact = pivot + [0.036, 0.0]
+    # from -y of the arm, a short slow push in +y at arm height, then back off and let it coast
+    wps = [[contact[0], contact[1] - 0.025, 0.1], [contact[0], contact[1] - 0.025, 0.03],
+           [contact[0], contact[1] - 0.002, 0.03], [contact[0], contact[1] - 0.03, 0.03]]
+    actions = waypoint_actions(env, 4, wps, [8, 4, 3, 6], speeds=[1, 1, 0.3, 1])
+    states = rollout(env, 4, actions, options={"latents": latents})
+    return float(abs(states[-1, 0, K + 3] - states[0, 0, K + 3]))
+
+
+def test_switch_with_more_joint_friction_turns_less():
+    loose, stiff = lever_turn([[6.0, 0.4]]), lever_turn([[6.0, 1.0]])
+    assert loose > 0.02 and loose > stiff + 0.01, (loose, stiff)
+
+
+def test_scripted_push_succeeds_and_rewards_are_right():
+    env = make("daft/PushSwitch-2P-v0").unwrapped
+    obs, info = env.reset(seed=0)
+    rewards, total, terminated = [], 0.0, False
+    for _ in range(env.task.max_steps):
+        obs, r, terminated, truncated, info = env.step(scripted_action(obs["objects"], obs["cls"], obs["agent"]))
+        o = obs["objects"]
+        expect = -np.linalg.norm(o[:, POS] - o[:, K + 6:K + 9], axis=-1)
+        np.testing.assert_allclose(info["rewards"], expect, rtol=1e-5, atol=1e-6)
+        assert r == pytest.approx(float(expect.sum()), abs=1e-5)
+        rewards.append(r)
+        total += r
+        if terminated or truncated:
+            break
+    assert terminated and info["is_success"]
+    assert np.all(-info["rewards"] < 0.05)
+    assert rewards[-1] > rewards[0]
+    assert info["contacts_gripper"].dtype == bool
+
+
+def test_pushing_records_gripper_contacts():
+    env = make("daft/PushSwitch-2P-v0").unwrapped
+    obs, info = env.reset(seed=0)
+    touched = np.zeros(2, bool)
+    for _ in range(60):
+        obs, r, te, tr, info = env.step(scripted_action(obs["objects"], obs["cls"], obs["agent"]))
+        touched |= info["contacts_gripper"]
+        if te or tr:
+            break
+    assert touched[0]
+    assert info["latents"].shape == (2, 2)
+    assert set(np.unique(info["latents"][:, 0])) <= {4.0, 6.0, 8.0, 10.0}
+
+
+def test_test_latents_come_from_the_unseen_sets():
+    env = make("daft/PushSwitch-2P-L-v0").unwrapped
+    seen = np.concatenate([env.reset(seed=s)[1]["latents"] for s in range(20)])
+    assert set(seen[:, 0]) <= {1, 2, 3, 5, 7, 9, 11, 13}
+    assert set(np.round(seen[:, 1].astype(float), 2)) <= {0.1, 0.2, 0.5, 0.7, 0.9, 1.1, 1.3}
+
+
+def test_pixels_come_with_masks_that_cover_the_objects():
+    env = PushSwitchEnv(n_boxes=2, n_switches=1, obs_mode="pixels", image_size=64)
+    frame, info = env.reset(seed=1)
+    assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8
+    masks = info["masks"]
+    for i in range(3):
+        pix = frame[masks == i]
+        assert len(pix) > 3, f"object {i} is not visible"
+        colour = info["objects"]["objects"][i, :6].argmax()
+        # the object's dominant channel is the one its colour is brightest in
+        from envs.push_switch.task import COLOURS
+
+        rgb = np.array(list(COLOURS.values())[colour])
+        assert np.corrcoef(pix.mean(0), rgb)[0, 1] > 0.5
+
+
+def test_episode_lengths_and_split_names():
+    assert make("daft/PushSwitch-2P-v0").unwrapped.task.max_steps == 100
+    assert make("daft/PushSwitch-3S-v0").unwrapped.task.max_steps == 60
+    assert make("daft/PushSwitch-3P3S-v0").unwrapped.task.max_steps == 210
+    assert split_name(2, 0, "train") == "2-P"
+    assert split_name(0, 3, "test") == "3-S (L+O)"
+    assert split_name(3, 3, "test") == "3-P+3-S (L+O+S)"
+    assert make("daft/PushSwitch-Single-v0").unwrapped.object_spec.max_objects == 1
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"n_boxes": 20, "n_switches": 10}, "do not fit"),
+        ({"n_boxes": -1}, "n_boxes must be a non-negative integer"),
+        ({"n_boxes": 0, "n_switches": 0}, "at least one"),
+        ({"latents": "weird"}, "unknown latent set 'weird'"),
+        ({"obs_mode": "depth"}, "obs_mode"),
+    ],
+)
+def test_impossible_layouts_are_clear_errors(kwargs, message):
+    with pytest.raises(LayoutError, match=message):
+        PushSwitchEnv(**kwargs)
+
+
+def test_unknown_env_id_and_argument():
+    with pytest.raises(LayoutError, match="unknown env id 'daft/Nope-v0'"):
+        make("daft/Nope-v0")
+    with pytest.raises(LayoutError, match="bad argument"):
+        make("daft/PushSwitch-2P-v0", colour_count=3)
+
+
+def test_observation_is_a_valid_object_batch():
+    env = make("daft/PushSwitch-2P2S-v0").unwrapped
+    obs, _ = env.reset(seed=0)
+    from envs.spec import ObjectBatch
+
+    b = ObjectBatch(obs["objects"][None, None], obs["cls"][None], obs["present"][None],
+                    np.zeros((1, 1, 4)), np.zeros((1, 1, 4)), obs["agent"][None, None])
+    SPEC.validate(b)

@@ -1,0 +1,1 @@
+"""worldmodel: built in a later issue (see DESIGN.md)."""

@@ -22,8 +22,16 @@ class TrajectoryDataModule(L.LightningDataModule):
     marks the real ones.
     """
 
-    def __init__(self, paths: Sequence[str | os.PathLike] | str | os.PathLike, window: int, batch_size: int,
-                 val_fraction: float = 0.1, seed: int = 0, num_workers: int = 0, spec: EnvSpec | None = None):
+    def __init__(
+        self,
+        paths: Sequence[str | os.PathLike] | str | os.PathLike,
+        window: int,
+        batch_size: int,
+        val_fraction: float = 0.1,
+        seed: int = 0,
+        num_workers: int = 0,
+        spec: EnvSpec | None = None,
+    ):
         super().__init__()
         self.paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
         if not self.paths:
@@ -48,7 +56,7 @@ class TrajectoryDataModule(L.LightningDataModule):
             if self.spec is None:
                 self.spec = spec
             order = rng.permutation(E)
-            n_val = int(round(E * self.val_fraction)) if E > 1 else 0
+            n_val = round(E * self.val_fraction) if E > 1 else 0
             train.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[n_val:].tolist())))
             if n_val:
                 val.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[:n_val].tolist())))
@@ -56,11 +64,18 @@ class TrajectoryDataModule(L.LightningDataModule):
         self.val_set = ConcatDataset(val) if val else None
 
     def train_dataloader(self) -> DataLoader:
-        return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=True, collate_fn=collate,
-                          num_workers=self.num_workers, drop_last=False)
+        return DataLoader(
+            self.train_set,
+            batch_size=self.batch_size,
+            shuffle=True,
+            collate_fn=collate,
+            num_workers=self.num_workers,
+            drop_last=False,
+        )
 
     def val_dataloader(self) -> DataLoader:
         if self.val_set is None:
             return []
-        return DataLoader(self.val_set, batch_size=self.batch_size, shuffle=False, collate_fn=collate,
-                          num_workers=self.num_workers)
+        return DataLoader(
+            self.val_set, batch_size=self.batch_size, shuffle=False, collate_fn=collate, num_workers=self.num_workers
+        )

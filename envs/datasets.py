@@ -92,10 +92,12 @@ def collect(
     returns, successes, touches = [], [], 0
     try:
         with h5py.File(tmp, "w") as f:
+
             def ds(name: str, shape: tuple[int, ...], dtype: Any, chunk_episode: bool = True) -> h5py.Dataset:
                 chunks = (1, *shape[1:]) if chunk_episode and len(shape) > 1 else None
-                return f.create_dataset(name, shape=shape, dtype=dtype, chunks=chunks,
-                                        compression="gzip", compression_opts=4, shuffle=True)
+                return f.create_dataset(
+                    name, shape=shape, dtype=dtype, chunks=chunks, compression="gzip", compression_opts=4, shuffle=True
+                )
 
             E = episodes
             d_attrs = ds("attrs", (E, S, M, D), np.float32)
@@ -143,21 +145,42 @@ def collect(
                 bar.advance()
             bar.close()
             n_steps = int(f["length"][:].sum())
-            f.attrs.update({
-                "format_version": FORMAT_VERSION, "spec": spec.to_json(), "env_id": env_id,
-                "env_kwargs": json.dumps(env_kwargs, sort_keys=True), "split": task.split, "seed": seed,
-                "policy": policy, "n_episodes": E, "n_steps": n_steps, "max_steps": S - 1,
-                "obs_mode": base.obs_mode, "complete": True,
-            })
+            f.attrs.update(
+                {
+                    "format_version": FORMAT_VERSION,
+                    "spec": spec.to_json(),
+                    "env_id": env_id,
+                    "env_kwargs": json.dumps(env_kwargs, sort_keys=True),
+                    "split": task.split,
+                    "seed": seed,
+                    "policy": policy,
+                    "n_episodes": E,
+                    "n_steps": n_steps,
+                    "max_steps": S - 1,
+                    "obs_mode": base.obs_mode,
+                    "complete": True,
+                }
+            )
         os.replace(tmp, out)
     except BaseException:
         tmp.unlink(missing_ok=True)  # an unfinished file is never left under any name
         raise
     finally:
         env.close()
-    return DatasetSummary(out, env_id, task.split, episodes, n_steps, M, float(np.mean(successes)),
-                          float(np.mean(returns)), touches / max(n_steps, 1), base.obs_mode,
-                          out.stat().st_size, time.perf_counter() - t0)
+    return DatasetSummary(
+        out,
+        env_id,
+        task.split,
+        episodes,
+        n_steps,
+        M,
+        float(np.mean(successes)),
+        float(np.mean(returns)),
+        touches / max(n_steps, 1),
+        base.obs_mode,
+        out.stat().st_size,
+        time.perf_counter() - t0,
+    )
 
 
 class _Episode:
@@ -192,8 +215,13 @@ class _progress:
         if enabled:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-            self.p = Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                              TimeRemainingColumn(), transient=False)
+            self.p = Progress(
+                "[progress.description]{task.description}",
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeRemainingColumn(),
+                transient=False,
+            )
             self.p.start()
             self.task = self.p.add_task(label, total=total)
 
@@ -226,8 +254,9 @@ def open_dataset(path: str | os.PathLike, spec: EnvSpec | None = None) -> h5py.F
         if not a.get("complete", False):
             raise DatasetError(f"{path} is incomplete: its collection did not finish")
         if int(a.get("format_version", -1)) != FORMAT_VERSION:
-            raise DatasetError(f"{path} has format version {a.get('format_version')}, "
-                               f"this daft-rl reads version {FORMAT_VERSION}")
+            raise DatasetError(
+                f"{path} has format version {a.get('format_version')}, this daft-rl reads version {FORMAT_VERSION}"
+            )
         missing = [k for k in REQUIRED if k not in f]
         if missing:
             raise DatasetError(f"{path} lacks the arrays {missing}")
@@ -237,8 +266,10 @@ def open_dataset(path: str | os.PathLike, spec: EnvSpec | None = None) -> h5py.F
                 raise DatasetError(f"{path}: {k} holds {f[k].shape[0]} episodes, the header says {E}")
         file_spec = EnvSpec.from_json(a["spec"])
         if spec is not None and not spec.compatible(file_spec):
-            raise DatasetError(f"{path} was collected for spec {file_spec.name!r} with other classes or "
-                               f"attributes than the expected spec {spec.name!r}")
+            raise DatasetError(
+                f"{path} was collected for spec {file_spec.name!r} with other classes or "
+                f"attributes than the expected spec {spec.name!r}"
+            )
         # reading the last chunk of every array touches the end of the file: a cut-off file fails here
         for k in REQUIRED:
             f[k][E - 1]
@@ -261,10 +292,19 @@ def summarize(path: str | os.PathLike) -> DatasetSummary:
         a = f.attrs
         length = f["length"][:]
         touches = sum(int(f["contacts_gripper"][e, : length[e]].any(-1).sum()) for e in range(len(length)))
-        return DatasetSummary(Path(path), a["env_id"], a["split"], int(a["n_episodes"]), int(a["n_steps"]),
-                              f["attrs"].shape[2], float(f["success"][:].mean()),
-                              float(f["rewards"][:].sum(axis=(1, 2)).mean()), touches / max(int(length.sum()), 1),
-                              a["obs_mode"], Path(path).stat().st_size)
+        return DatasetSummary(
+            Path(path),
+            a["env_id"],
+            a["split"],
+            int(a["n_episodes"]),
+            int(a["n_steps"]),
+            f["attrs"].shape[2],
+            float(f["success"][:].mean()),
+            float(f["rewards"][:].sum(axis=(1, 2)).mean()),
+            touches / max(int(length.sum()), 1),
+            a["obs_mode"],
+            Path(path).stat().st_size,
+        )
 
 
 class TrajectoryWindows:
@@ -276,8 +316,9 @@ class TrajectoryWindows:
     window has its action, so the model pairs (s^t, a^t) → s^{t+1} inside a window of T states.
     """
 
-    def __init__(self, path: str | os.PathLike, window: int, spec: EnvSpec | None = None,
-                 episodes: Sequence[int] | None = None):
+    def __init__(
+        self, path: str | os.PathLike, window: int, spec: EnvSpec | None = None, episodes: Sequence[int] | None = None
+    ):
         self.path = Path(path)
         if window < 1:
             raise DatasetError(f"window must be ≥ 1, got {window}")
@@ -301,8 +342,10 @@ class TrajectoryWindows:
             self._f = h5py.File(self.path, "r")
         f, (e, t) = self._f, self.index[k]
         sl = slice(t, t + self.window)
-        item = {name: f[name][e, sl] for name in ("attrs", "agent", "actions", "rewards",
-                                                   "contacts_gripper", "contacts_objects")}
+        item = {
+            name: f[name][e, sl]
+            for name in ("attrs", "agent", "actions", "rewards", "contacts_gripper", "contacts_objects")
+        }
         item.update({name: f[name][e] for name in ("cls", "present", "latents")})
         if self.pixels:
             item["frames"], item["masks"] = f["frames"][e, sl], f["masks"][e, sl]
@@ -324,15 +367,26 @@ def collate(items: Sequence[dict[str, np.ndarray]]) -> ObjectBatch:
             widths[ax] = (0, M - x.shape[ax])
         return np.pad(x, widths, constant_values=fill)
 
-    obj_axes = {"attrs": [1], "rewards": [1], "contacts_gripper": [1], "contacts_objects": [1, 2],
-                "cls": [0], "present": [0], "latents": [0]}
+    obj_axes = {
+        "attrs": [1],
+        "rewards": [1],
+        "contacts_gripper": [1],
+        "contacts_objects": [1, 2],
+        "cls": [0],
+        "present": [0],
+        "latents": [0],
+    }
     stacked = {}
     for name in items[0]:
         arrs = [pad(it[name], obj_axes[name]) if name in obj_axes else it[name] for it in items]
         stacked[name] = torch.from_numpy(np.stack(arrs))
     core = ("attrs", "cls", "present", "actions", "rewards", "agent")
     return ObjectBatch(
-        attrs=stacked["attrs"], cls=stacked["cls"], present=stacked["present"].bool(),
-        actions=stacked["actions"], rewards=stacked["rewards"], agent=stacked["agent"],
+        attrs=stacked["attrs"],
+        cls=stacked["cls"],
+        present=stacked["present"].bool(),
+        actions=stacked["actions"],
+        rewards=stacked["rewards"],
+        agent=stacked["agent"],
         extras={k: v for k, v in stacked.items() if k not in core},
     )

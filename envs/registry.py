@@ -12,7 +12,12 @@ PUSH_SWITCH = "envs.push_switch.env:PushSwitchEnv"
 
 #: Push & Switch tasks of the appendix's tables: name → (boxes, switches)
 PUSH_SWITCH_TASKS: dict[str, tuple[int, int]] = {
-    "2P": (2, 0), "3P": (3, 0), "2S": (0, 2), "3S": (0, 3), "2P2S": (2, 2), "3P3S": (3, 3),
+    "2P": (2, 0),
+    "3P": (3, 0),
+    "2S": (0, 2),
+    "3S": (0, 3),
+    "2P2S": (2, 2),
+    "3P3S": (3, 3),
 }
 
 

@@ -129,8 +129,12 @@ class EnvSpec:
         for c in self.classes:
             n, k = len(c.attributes), len(c.latents)
             t = c.template
-            shapes = {"G_ss": (t.G_ss.shape, (n, n)), "G_as": (t.G_as.shape, (n,)),
-                      "G_θs": (t.G_θs.shape, (n, k)), "G_sr": (t.G_sr.shape, (n,))}
+            shapes = {
+                "G_ss": (t.G_ss.shape, (n, n)),
+                "G_as": (t.G_as.shape, (n,)),
+                "G_θs": (t.G_θs.shape, (n, k)),
+                "G_sr": (t.G_sr.shape, (n,)),
+            }
             for key, (got, want) in shapes.items():
                 if got != want:
                     raise SpecError(f"class {c.name!r}: {key} has shape {got}, expected {want}")
@@ -178,8 +182,15 @@ class EnvSpec:
         return np.zeros((len(self.cls(target).attributes), len(self.cls(source).attributes)), dtype=bool)
 
     def with_max_objects(self, max_objects: int) -> EnvSpec:
-        return EnvSpec(self.name, self.classes, self.action_size, self.agent_size, max_objects,
-                       self.interactions, self.continuous_actions)
+        return EnvSpec(
+            self.name,
+            self.classes,
+            self.action_size,
+            self.agent_size,
+            max_objects,
+            self.interactions,
+            self.continuous_actions,
+        )
 
     def compatible(self, other: EnvSpec) -> bool:
         """Same classes, attributes, latents, action and agent sizes (object capacity may differ)."""
@@ -199,8 +210,13 @@ class EnvSpec:
             raise SpecError(f"attrs has D={D}, spec {self.name!r} lays objects out in D={self.D}")
         if M > self.max_objects:
             raise SpecError(f"attrs has M={M} objects, spec {self.name!r} allows at most {self.max_objects}")
-        expect = {"cls": (B, M), "present": (B, M), "actions": (B, T, self.action_size),
-                  "rewards": (B, T, M), "agent": (B, T, self.agent_size)}
+        expect = {
+            "cls": (B, M),
+            "present": (B, M),
+            "actions": (B, T, self.action_size),
+            "rewards": (B, T, M),
+            "agent": (B, T, self.agent_size),
+        }
         for key, shape in expect.items():
             got = np.asarray(getattr(batch, key)).shape
             if got != shape:
@@ -212,14 +228,16 @@ class EnvSpec:
         bad = present & ((cls < 0) | (cls >= self.n_classes))
         if bad.any():
             b, m = np.argwhere(bad)[0]
-            raise SpecError(f"object {m} of batch item {b} has class id {cls[b, m]}, "
-                            f"spec {self.name!r} has {self.n_classes} classes")
+            raise SpecError(
+                f"object {m} of batch item {b} has class id {cls[b, m]}, "
+                f"spec {self.name!r} has {self.n_classes} classes"
+            )
         per_object = np.moveaxis(a, 2, 1)  # [B, M, T, D], so a [B, M] mask picks objects
         for k, c in enumerate(self.classes):
             rows = per_object[present & (cls == k)]  # [n, T, D]
             if rows.size == 0:
                 continue
-            if c.width < D and np.any(rows[..., c.width:] != 0):
+            if c.width < D and np.any(rows[..., c.width :] != 0):
                 raise SpecError(f"class {c.name!r} objects must be zero beyond column {c.width} (padding)")
             for attr, sl in c.slices().items():
                 if c.attributes[c.index(attr)].categorical:
@@ -247,8 +265,7 @@ class EnvSpec:
                 for c in self.classes
             ],
             "interactions": [
-                {"source": p.source, "target": p.target, "G": p.G.astype(int).tolist()}
-                for p in self.interactions
+                {"source": p.source, "target": p.target, "G": p.G.astype(int).tolist()} for p in self.interactions
             ],
         }
 
@@ -271,8 +288,15 @@ class EnvSpec:
                 InteractionPattern(p["source"], p["target"], np.asarray(p["G"], dtype=bool))
                 for p in d.get("interactions", [])
             )
-            return cls(d["name"], classes, int(d["action_size"]), int(d["agent_size"]),
-                       int(d["max_objects"]), inter, bool(d.get("continuous_actions", True)))
+            return cls(
+                d["name"],
+                classes,
+                int(d["action_size"]),
+                int(d["agent_size"]),
+                int(d["max_objects"]),
+                inter,
+                bool(d.get("continuous_actions", True)),
+            )
         except (KeyError, TypeError, ValueError) as e:
             raise SpecError(f"not a valid spec description: {e!r}") from e
 
@@ -335,9 +359,7 @@ def template(
     return ClassTemplateGraph(G_ss, G_as, G_θs, G_sr, action_reward)
 
 
-def pattern(
-    source: ObjectClass, target: ObjectClass, edges: Mapping[str, Sequence[str]]
-) -> InteractionPattern:
+def pattern(source: ObjectClass, target: ObjectClass, edges: Mapping[str, Sequence[str]]) -> InteractionPattern:
     """Build an interaction pattern from named edges: target attribute → its source-class parents."""
     G = np.zeros((len(target.attributes), len(source.attributes)), bool)
     for child, parents in edges.items():

@@ -46,13 +46,20 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--policy", choices=POLICIES, default="random")
     c.add_argument("--out", required=True, metavar="PATH", help="HDF5 file to write")
     c.add_argument("--seed", type=_non_negative_int, default=0, help="episode e is reset with seed + e")
-    c.add_argument("--obs-mode", choices=("symbolic", "pixels"), default="symbolic",
-                   help="pixels also stores frames and instance masks")
+    c.add_argument(
+        "--obs-mode",
+        choices=("symbolic", "pixels"),
+        default="symbolic",
+        help="pixels also stores frames and instance masks",
+    )
     c.add_argument("--image-size", type=_positive_int, default=64)
     c.add_argument("--boxes", type=_non_negative_int, help="number of boxes (daft/PushSwitch-v0)")
     c.add_argument("--switches", type=_non_negative_int, help="number of switches (daft/PushSwitch-v0)")
-    c.add_argument("--latents", choices=("train", "test", "test-extrapolate", "test-interpolate"),
-                   help="latent parameter set (overrides the id's)")
+    c.add_argument(
+        "--latents",
+        choices=("train", "test", "test-extrapolate", "test-interpolate"),
+        help="latent parameter set (overrides the id's)",
+    )
     c.add_argument("--overwrite", action="store_true", help="replace an existing file")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -67,8 +74,16 @@ def _collect(args: argparse.Namespace) -> None:
     for key, value in (("n_boxes", args.boxes), ("n_switches", args.switches), ("latents", args.latents)):
         if value is not None:
             kwargs[key] = value
-    summary = collect(args.env, args.episodes, args.out, policy=args.policy, seed=args.seed,
-                      overwrite=args.overwrite, env_kwargs=kwargs, progress=not args.no_progress)
+    summary = collect(
+        args.env,
+        args.episodes,
+        args.out,
+        policy=args.policy,
+        seed=args.seed,
+        overwrite=args.overwrite,
+        env_kwargs=kwargs,
+        progress=not args.no_progress,
+    )
     print_summaries([summary], title=f"dataset written: {summary.path}")
 
 

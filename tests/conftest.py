@@ -22,6 +22,13 @@ def multi_dataset(tmp_path_factory):
 @pytest.fixture(scope="session")
 def pixel_dataset(tmp_path_factory):
     path = tmp_path_factory.mktemp("data") / "2p_pixels.h5"
-    collect("daft/PushSwitch-2P-v0", episodes=2, out=path, policy="scripted", seed=0, progress=False,
-            env_kwargs={"obs_mode": "pixels", "image_size": 32})
+    collect(
+        "daft/PushSwitch-2P-v0",
+        episodes=2,
+        out=path,
+        policy="scripted",
+        seed=0,
+        progress=False,
+        env_kwargs={"obs_mode": "pixels", "image_size": 32},
+    )
     return path

@@ -86,11 +86,15 @@ def test_latents_act_through_the_physics_of_a_push():
 def lever_turn(latents):
     env = PushSwitchEnv(n_boxes=0, n_switches=1)
     obs, _ = env.reset(seed=4)
-    pivot = obs["objects"][0, K:K + 2]
+    pivot = obs["objects"][0, K : K + 2]
     contact = pivot + [0.036, 0.0]
     # from -y of the arm, a short slow push in +y at arm height, then back off and let it coast
-    wps = [[contact[0], contact[1] - 0.025, 0.1], [contact[0], contact[1] - 0.025, 0.03],
-           [contact[0], contact[1] - 0.002, 0.03], [contact[0], contact[1] - 0.03, 0.03]]
+    wps = [
+        [contact[0], contact[1] - 0.025, 0.1],
+        [contact[0], contact[1] - 0.025, 0.03],
+        [contact[0], contact[1] - 0.002, 0.03],
+        [contact[0], contact[1] - 0.03, 0.03],
+    ]
     actions = waypoint_actions(env, 4, wps, [8, 4, 3, 6], speeds=[1, 1, 0.3, 1])
     states = rollout(env, 4, actions, options={"latents": latents})
     return float(abs(states[-1, 0, K + 3] - states[0, 0, K + 3]))
@@ -108,7 +112,7 @@ def test_scripted_push_succeeds_and_rewards_are_right():
     for _ in range(env.task.max_steps):
         obs, r, terminated, truncated, info = env.step(scripted_action(obs["objects"], obs["cls"], obs["agent"]))
         o = obs["objects"]
-        expect = -np.linalg.norm(o[:, POS] - o[:, K + 6:K + 9], axis=-1)
+        expect = -np.linalg.norm(o[:, POS] - o[:, K + 6 : K + 9], axis=-1)
         np.testing.assert_allclose(info["rewards"], expect, rtol=1e-5, atol=1e-6)
         assert r == pytest.approx(float(expect.sum()), abs=1e-5)
         rewards.append(r)
@@ -195,6 +199,12 @@ def test_observation_is_a_valid_object_batch():
     obs, _ = env.reset(seed=0)
     from envs.spec import ObjectBatch
 
-    b = ObjectBatch(obs["objects"][None, None], obs["cls"][None], obs["present"][None],
-                    np.zeros((1, 1, 4)), np.zeros((1, 1, 4)), obs["agent"][None, None])
+    b = ObjectBatch(
+        obs["objects"][None, None],
+        obs["cls"][None],
+        obs["present"][None],
+        np.zeros((1, 1, 4)),
+        np.zeros((1, 1, 4)),
+        obs["agent"][None, None],
+    )
     SPEC.validate(b)

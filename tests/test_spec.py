@@ -20,8 +20,14 @@ def batch(B=2, T=3, M=3, spec=SPEC) -> ObjectBatch:
             sl = c.slices()
             attrs[b, :, m, sl["colour"].start] = 1
             attrs[b, :, m, sl["shape"].start + cls[b, m]] = 1
-    return ObjectBatch(attrs, cls, np.ones((B, M), np.int8), np.zeros((B, T, spec.action_size)),
-                       np.zeros((B, T, M)), np.zeros((B, T, spec.agent_size)))
+    return ObjectBatch(
+        attrs,
+        cls,
+        np.ones((B, M), np.int8),
+        np.zeros((B, T, spec.action_size)),
+        np.zeros((B, T, M)),
+        np.zeros((B, T, spec.agent_size)),
+    )
 
 
 def test_layout_offsets_follow_declared_order():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -28,7 +28,7 @@ class PushSwitchEnv(gym.Env):
     rewards, the true latents θ and the contacts of the step (gripper–object, object–object).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 24}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 24}
 
     def __init__(
         self,
@@ -52,12 +52,14 @@ class PushSwitchEnv(gym.Env):
         self.sim = Simulation()
         M, D = self.task.n_objects, self.spec_.D
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
-        self._symbolic_space = spaces.Dict({
-            "objects": spaces.Box(-np.inf, np.inf, (M, D), np.float32),
-            "cls": spaces.MultiDiscrete([self.spec_.n_classes] * M),
-            "present": spaces.MultiBinary(M),
-            "agent": spaces.Box(-np.inf, np.inf, (self.spec_.agent_size,), np.float32),
-        })
+        self._symbolic_space = spaces.Dict(
+            {
+                "objects": spaces.Box(-np.inf, np.inf, (M, D), np.float32),
+                "cls": spaces.MultiDiscrete([self.spec_.n_classes] * M),
+                "present": spaces.MultiBinary(M),
+                "agent": spaces.Box(-np.inf, np.inf, (self.spec_.agent_size,), np.float32),
+            }
+        )
         if obs_mode == "symbolic":
             self.observation_space = self._symbolic_space
         else:
@@ -82,8 +84,10 @@ class PushSwitchEnv(gym.Env):
         if options and "latents" in options:
             latents = np.asarray(options["latents"], float)
             if latents.shape != layout.latents.shape or not np.all(latents > 0):
-                raise LayoutError(f"options['latents'] must be positive with shape {layout.latents.shape} "
-                                  f"(mass, friction per object), got {latents.tolist()}")
+                raise LayoutError(
+                    f"options['latents'] must be positive with shape {layout.latents.shape} "
+                    f"(mass, friction per object), got {latents.tolist()}"
+                )
             layout.latents = latents
         self.task.build(self.sim, layout)
         self._t = 0

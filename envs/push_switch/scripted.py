@@ -28,6 +28,8 @@ PUSH_Z = 0.035  # fingers cover a box's side from 1.5 cm up; the palm (2 cm abov
 LEVER_Z = 0.042  # fingers cover the lever arm (2–4 cm high); the palm clears the post top (6 cm)
 LOW = 0.012  # the gripper counts as down when within this of its working height
 DESCEND_RADIUS = 0.008  # go down only once this close (xy) to the point above the target
+SETTLED = 0.1  # … and moving slower than this (m/s)
+ARRIVE_GAIN = 0.7  # fraction of the distance to a travel point covered per step
 
 DONE_FRACTION = 0.6  # an object counts as done at this fraction of the success tolerance
 OCCUPIED = 0.09  # another box this close to a goal takes it; parking moves a box a bit further
@@ -42,6 +44,7 @@ ALIGN = 0.012  # how far off the push line the pusher may be while pushing
 MU_MIN = 0.3  # a lower bound on box friction, for the speed at which a released box still stops in time
 STOP_SLACK = 0.012  # aim to stop the box this far short of its goal: pushes resume, overshoot does not
 MIN_PUSH, MAX_PUSH = 0.003, 0.03  # pusher displacement per step while pushing (m)
+PUSH_ACCEL = 0.008  # how much faster (m per step) the pusher may move than the box already does
 LATERAL_GAIN = 0.5  # fraction of the lateral error corrected per push step
 
 LEVER_HALF_THICKNESS = 0.006
@@ -65,14 +68,17 @@ def _box_reach(u: np.ndarray) -> float:
     return float(np.min((BOX_HALF + FINGER_HALF) / np.maximum(np.abs(u), 1e-6)))
 
 
-def _approach(grip: np.ndarray, pre: np.ndarray) -> np.ndarray:
-    """Up, over, down: reach ``pre`` without sweeping through objects."""
-    if np.linalg.norm(grip[:2] - pre[:2]) > DESCEND_RADIUS:
+def _approach(grip: np.ndarray, velocity: np.ndarray, pre: np.ndarray) -> np.ndarray:
+    """Up, over, down: reach ``pre`` without sweeping through objects.
+
+    The gripper's servo lags its target after a fast move, so it closes in on a point in steps that
+    shrink geometrically and goes down only once it has settled above it.
+    """
+    if np.linalg.norm(grip[:2] - pre[:2]) > DESCEND_RADIUS or np.linalg.norm(velocity[:2]) > SETTLED:
         if grip[2] < TRAVEL_Z - 0.02:
             return _toward(grip, np.array([grip[0], grip[1], TRAVEL_Z]))
-        return _toward(grip, np.array([pre[0], pre[1], TRAVEL_Z]))
-    # slow near the bottom so that the servo's lag does not carry the fingers into the table
-    return _toward(grip, pre, speed=float(np.clip((grip[2] - pre[2]) / ACTION_SCALE, 0.2, 1.0)))
+        return _toward(grip, np.array([pre[0], pre[1], TRAVEL_Z])) * ARRIVE_GAIN
+    return _toward(grip, pre) * ARRIVE_GAIN
 
 
 def _segment_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> tuple[float, float]:
@@ -116,37 +122,42 @@ def _park_point(goal_other: np.ndarray, goal_own: np.ndarray) -> np.ndarray:
     return min(inside or options, key=lambda o: float(np.max(np.abs(o))))
 
 
-def push_action(grip: np.ndarray, pos: np.ndarray, target: np.ndarray, remaining: float) -> np.ndarray:
+def push_action(agent: np.ndarray, pos: np.ndarray, box_velocity: np.ndarray, target: np.ndarray,
+                remaining: float) -> np.ndarray:
     """Push the box at ``pos`` toward ``target`` (xy), slow enough to stop within ``remaining``."""
+    grip = agent[:3]
     d = target - pos
     u = d / max(float(np.linalg.norm(d)), 1e-9)
-    reach = _box_reach(u)
+    reach = BOX_HALF + _pusher_reach(u)  # grip site to box centre at contact with a face-on box
     rel = pos - grip[:2]
     along, across = float(rel @ u), float(rel[0] * u[1] - rel[1] * u[0])
     low = grip[2] < PUSH_Z + LOW
-    pre = np.array([*(pos - u * (reach + APPROACH_GAP)), PUSH_Z])
-    if low and along > reach - 0.008 and abs(across) < 0.03 + along - reach:
-        if abs(across) > ALIGN or along > reach + 2 * APPROACH_GAP:
-            return _toward(grip, pre, speed=0.5)  # behind the box already: slide into line, staying low
-        # a box released at speed v slides v²/(2 μ g): never faster than it can stop in time
+    pre = np.array([*(pos - u * (_box_reach(u) + APPROACH_GAP)), PUSH_Z])
+    if low and along > reach - 0.005 and abs(across) < 0.03 + along - reach:
+        if abs(across) > ALIGN or along > reach + 2 * APPROACH_GAP or grip[2] > PUSH_Z + 0.004:
+            return _toward(grip, pre) * ARRIVE_GAIN  # behind the box already: slide into line, staying low
+        # a box released at speed v slides v²/(2 μ g): never faster than it can stop in time, and
+        # speeding up gradually from the box's own speed, so the fingers do not knock it askew
         v = np.sqrt(2 * MU_MIN * GRAVITY * max(remaining - STOP_SLACK, 0.0))
-        step = float(np.clip(v * STEP_DT, MIN_PUSH, MAX_PUSH))
+        ramp = max(float(box_velocity @ u), 0.0) * STEP_DT + PUSH_ACCEL
+        step = float(np.clip(min(v * STEP_DT, ramp), MIN_PUSH, MAX_PUSH))
         move = u * (step + max(along - reach, 0.0))
         move += np.array([u[1], -u[0]]) * across * LATERAL_GAIN
         return np.array([*(move / ACTION_SCALE), (PUSH_Z - grip[2]) / ACTION_SCALE])
-    return _approach(grip, pre)
+    return _approach(grip, agent[3:6], pre)
 
 
-def box_action(objects: np.ndarray, cls: np.ndarray, grip: np.ndarray, i: int, target: np.ndarray) -> np.ndarray:
+def box_action(objects: np.ndarray, cls: np.ndarray, agent: np.ndarray, i: int, target: np.ndarray) -> np.ndarray:
     """Push box ``i`` toward ``target``, via a detour where another object is in the way."""
     pos = objects[i, K:K + 2]
     via = _waypoint(pos, target, _obstacles(objects, cls, i))
     remaining = float(np.linalg.norm(via - pos) + np.linalg.norm(target - via))
-    return push_action(grip, pos, via, remaining)
+    return push_action(agent, pos, objects[i, K + 3:K + 5], via, remaining)
 
 
-def switch_action(grip: np.ndarray, switch: np.ndarray) -> np.ndarray:
+def switch_action(agent: np.ndarray, switch: np.ndarray) -> np.ndarray:
     """Push the lever arm tangentially, by a fraction of the angle error per step."""
+    grip = agent[:3]
     pivot, angle, goal = switch[K:K + 2], float(switch[K + 3]), float(switch[K + 4])
     err = goal - angle
     radial = np.array([np.cos(angle), np.sin(angle)])
@@ -160,7 +171,7 @@ def switch_action(grip: np.ndarray, switch: np.ndarray) -> np.ndarray:
         turn = float(np.clip(LEVER_GAIN * abs(err) * LEVER_CONTACT, MIN_TURN, MAX_TURN))
         move = tangent * (turn - behind) - radial * off
         return np.array([*(move / ACTION_SCALE), (LEVER_Z - grip[2]) / ACTION_SCALE])
-    return _approach(grip, np.array([*(contact - tangent * LEVER_GAP), LEVER_Z]))
+    return _approach(grip, agent[3:6], np.array([*(contact - tangent * LEVER_GAP), LEVER_Z]))
 
 
 def _box_done(row: np.ndarray) -> bool:
@@ -178,18 +189,18 @@ def _occupant(objects: np.ndarray, cls: np.ndarray, i: int) -> int | None:
 
 def scripted_action(objects: np.ndarray, cls: np.ndarray, agent: np.ndarray) -> np.ndarray:
     """The expert's action for one time step of the symbolic observation."""
-    grip = agent[:3]
+    grip = agent[:2]
     boxes = [i for i, c in enumerate(cls) if c == 0 and not _box_done(objects[i])]
     free = [i for i in boxes if _occupant(objects, cls, i) is None]
-    if free:
-        i = free[0]
-        move = box_action(objects, cls, grip, i, objects[i, K + 6:K + 8])
+    if free:  # the nearest: the one being pushed, even once the box it swaps with has left its goal
+        i = min(free, key=lambda b: float(np.linalg.norm(objects[b, K:K + 2] - grip)))
+        move = box_action(objects, cls, agent, i, objects[i, K + 6:K + 8])
     elif boxes:  # every open goal is taken: park the first box beside the goal of the box on its own
         i = boxes[0]
         j = _occupant(objects, cls, i)
-        move = box_action(objects, cls, grip, i, _park_point(objects[j, K + 6:K + 8], objects[i, K + 6:K + 8]))
+        move = box_action(objects, cls, agent, i, _park_point(objects[j, K + 6:K + 8], objects[i, K + 6:K + 8]))
     else:
         switches = [row for row, c in zip(objects, cls, strict=True)
                     if c == 1 and abs(row[K + 3] - row[K + 4]) >= SUCCESS_DISTANCE * DONE_FRACTION]
-        move = switch_action(grip, switches[0]) if switches else np.zeros(3)
+        move = switch_action(agent, switches[0]) if switches else np.zeros(3)
     return np.append(np.clip(move, -1.0, 1.0), CLOSED).astype(np.float32)

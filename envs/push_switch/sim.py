@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 _LIBC = ctypes.CDLL(None)
 
 
@@ -121,8 +120,9 @@ class Simulation:
             linkJointAxis=[[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 1, 0], [0, -1, 0]],
         )
         for j in range(5):
-            c.changeDynamics(self.gripper, j, lateralFriction=1.0, linearDamping=0.0, angularDamping=0.0,
-                             jointDamping=0.0)
+            c.changeDynamics(
+                self.gripper, j, lateralFriction=1.0, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0
+            )
         start = np.asarray(position, float) + [0, 0, PALM_TO_GRIP]
         for j in range(3):
             c.resetJointState(self.gripper, j, start[j])
@@ -138,8 +138,16 @@ class Simulation:
         col = c.createCollisionShape(p.GEOM_BOX, halfExtents=[BOX_HALF] * 3)
         vis = c.createVisualShape(p.GEOM_BOX, halfExtents=[BOX_HALF] * 3, rgbaColor=rgba)
         body = c.createMultiBody(MASS_UNIT * mass, col, vis, basePosition=[position[0], position[1], BOX_HALF])
-        c.changeDynamics(body, -1, mass=MASS_UNIT * mass, lateralFriction=friction, spinningFriction=0.001,
-                         rollingFriction=0.0, linearDamping=0.0, angularDamping=0.0)
+        c.changeDynamics(
+            body,
+            -1,
+            mass=MASS_UNIT * mass,
+            lateralFriction=friction,
+            spinningFriction=0.001,
+            rollingFriction=0.0,
+            linearDamping=0.0,
+            angularDamping=0.0,
+        )
         return body
 
     def add_switch(self, position: np.ndarray, rgba: list[float], mass: float, friction: float) -> int:
@@ -152,9 +160,12 @@ class Simulation:
         post_col = c.createCollisionShape(p.GEOM_CYLINDER, radius=0.012, height=2 * LEVER_HEIGHT)
         post_vis = c.createVisualShape(p.GEOM_CYLINDER, radius=0.012, length=2 * LEVER_HEIGHT, rgbaColor=rgba)
         arm_half = [LEVER_LENGTH / 2, 0.006, 0.01]
-        arm_col = c.createCollisionShape(p.GEOM_BOX, halfExtents=arm_half, collisionFramePosition=[LEVER_LENGTH / 2, 0, 0])
-        arm_vis = c.createVisualShape(p.GEOM_BOX, halfExtents=arm_half, visualFramePosition=[LEVER_LENGTH / 2, 0, 0],
-                                      rgbaColor=rgba)
+        arm_col = c.createCollisionShape(
+            p.GEOM_BOX, halfExtents=arm_half, collisionFramePosition=[LEVER_LENGTH / 2, 0, 0]
+        )
+        arm_vis = c.createVisualShape(
+            p.GEOM_BOX, halfExtents=arm_half, visualFramePosition=[LEVER_LENGTH / 2, 0, 0], rgbaColor=rgba
+        )
         body = c.createMultiBody(
             baseMass=0,
             baseCollisionShapeIndex=post_col,
@@ -171,12 +182,21 @@ class Simulation:
             linkJointTypes=[p.JOINT_REVOLUTE],
             linkJointAxis=[[0, 0, 1]],
         )
-        c.changeDynamics(body, 0, mass=LEVER_MASS_SCALE * mass, jointLowerLimit=-ANGLE_LIMIT,
-                         jointUpperLimit=ANGLE_LIMIT, jointDamping=SWITCH_DAMPING * friction,
-                         lateralFriction=0.5, linearDamping=0.0, angularDamping=0.0)
+        c.changeDynamics(
+            body,
+            0,
+            mass=LEVER_MASS_SCALE * mass,
+            jointLowerLimit=-ANGLE_LIMIT,
+            jointUpperLimit=ANGLE_LIMIT,
+            jointDamping=SWITCH_DAMPING * friction,
+            lateralFriction=0.5,
+            linearDamping=0.0,
+            angularDamping=0.0,
+        )
         # joint friction: a velocity motor holding zero speed with a bounded torque
-        c.setJointMotorControl2(body, 0, p.VELOCITY_CONTROL, targetVelocity=0.0,
-                                force=SWITCH_FRICTION_TORQUE * friction)
+        c.setJointMotorControl2(
+            body, 0, p.VELOCITY_CONTROL, targetVelocity=0.0, force=SWITCH_FRICTION_TORQUE * friction
+        )
         return body
 
     # ---------------------------------------------------------------- control
@@ -189,13 +209,15 @@ class Simulation:
         # was told to move, so a heavy box is never flung ahead by a catch-up spurt
         limit = ACTION_SCALE / (self.timestep * self.substeps)
         vel = np.clip(vel, -limit, limit)
-        self.client.setJointMotorControlArray(self.gripper, [0, 1, 2], p.VELOCITY_CONTROL,
-                                              targetVelocities=vel.tolist(), forces=[self.gripper_force] * 3)
+        self.client.setJointMotorControlArray(
+            self.gripper, [0, 1, 2], p.VELOCITY_CONTROL, targetVelocities=vel.tolist(), forces=[self.gripper_force] * 3
+        )
 
     def set_fingers(self, opening: float) -> None:
         half = float(np.clip(opening, 0.0, GRIPPER_MAX_OPEN)) / 2 + FINGER_HALF_WIDTH
-        self.client.setJointMotorControlArray(self.gripper, [3, 4], p.POSITION_CONTROL,
-                                              targetPositions=[half, half], forces=[20.0, 20.0])
+        self.client.setJointMotorControlArray(
+            self.gripper, [3, 4], p.POSITION_CONTROL, targetPositions=[half, half], forces=[20.0, 20.0]
+        )
 
     def step(self) -> list[tuple[int, int]]:
         """Advance one env step; return the body pairs that touched during any of its substeps."""
@@ -231,8 +253,9 @@ class Simulation:
     def render(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
         """TinyRenderer RGB image [H, W, 3] uint8 and body-id segmentation [H, W] (-1 background)."""
         c = self.client
-        view = c.computeViewMatrix(cameraEyePosition=[0.0, -0.42, 0.62], cameraTargetPosition=[0, -0.02, 0],
-                                   cameraUpVector=[0, 0, 1])
+        view = c.computeViewMatrix(
+            cameraEyePosition=[0.0, -0.42, 0.62], cameraTargetPosition=[0, -0.02, 0], cameraUpVector=[0, 0, 1]
+        )
         proj = c.computeProjectionMatrixFOV(fov=55, aspect=width / height, nearVal=0.05, farVal=2.0)
         _, _, rgba, _, seg = c.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER)
         rgb = np.asarray(rgba, np.uint8).reshape(height, width, 4)[..., :3].copy()

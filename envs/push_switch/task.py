@@ -51,31 +51,59 @@ def _build_spec(max_objects: int) -> EnvSpec:
     box_attrs = ("colour", "shape", "position", "velocity", "goal")
     box = ObjectClass(
         "box",
-        (Attribute("colour", nc, True), Attribute("shape", ns, True), Attribute("position", 3),
-         Attribute("velocity", 3), Attribute("goal", 3)),
+        (
+            Attribute("colour", nc, True),
+            Attribute("shape", ns, True),
+            Attribute("position", 3),
+            Attribute("velocity", 3),
+            Attribute("goal", 3),
+        ),
         latents,
         # velocity carries the box; friction decelerates it; the gripper's push (action) changes
         # both within one step; mass and friction decide how much (Fig. A5.A1)
-        template(box_attrs, latents,
-                 ss={"colour": ["colour"], "shape": ["shape"], "position": ["position", "velocity"],
-                     "velocity": ["velocity"], "goal": ["goal"]},
-                 action=["position", "velocity"],
-                 latent={"position": ["mass", "friction"], "velocity": ["mass", "friction"]},
-                 reward=["position", "goal"], action_reward=True),
+        template(
+            box_attrs,
+            latents,
+            ss={
+                "colour": ["colour"],
+                "shape": ["shape"],
+                "position": ["position", "velocity"],
+                "velocity": ["velocity"],
+                "goal": ["goal"],
+            },
+            action=["position", "velocity"],
+            latent={"position": ["mass", "friction"], "velocity": ["mass", "friction"]},
+            reward=["position", "goal"],
+            action_reward=True,
+        ),
     )
     sw_attrs = ("colour", "shape", "position", "angle", "goal_angle")
     switch = ObjectClass(
         "switch",
-        (Attribute("colour", nc, True), Attribute("shape", ns, True), Attribute("position", 3),
-         Attribute("angle", 1), Attribute("goal_angle", 1)),
+        (
+            Attribute("colour", nc, True),
+            Attribute("shape", ns, True),
+            Attribute("position", 3),
+            Attribute("angle", 1),
+            Attribute("goal_angle", 1),
+        ),
         latents,
         # the post is fixed, so position neither changes nor moves the angle (Fig. A5.A2)
-        template(sw_attrs, latents,
-                 ss={"colour": ["colour"], "shape": ["shape"], "position": ["position"],
-                     "angle": ["angle"], "goal_angle": ["goal_angle"]},
-                 action=["angle"],
-                 latent={"angle": ["mass", "friction"]},
-                 reward=["angle", "goal_angle"], action_reward=True),
+        template(
+            sw_attrs,
+            latents,
+            ss={
+                "colour": ["colour"],
+                "shape": ["shape"],
+                "position": ["position"],
+                "angle": ["angle"],
+                "goal_angle": ["goal_angle"],
+            },
+            action=["angle"],
+            latent={"angle": ["mass", "friction"]},
+            reward=["angle", "goal_angle"],
+            action_reward=True,
+        ),
     )
     interactions = (
         # boxes collide: each one's position and velocity move the other's (Fig. A5.B)
@@ -85,8 +113,9 @@ def _build_spec(max_objects: int) -> EnvSpec:
         # a lever (fixed post, swinging arm) blocks a box
         pattern(switch, box, {"position": ["position", "angle"], "velocity": ["position", "angle"]}),
     )
-    return EnvSpec("push_switch", (box, switch), action_size=4, agent_size=7, max_objects=max_objects,
-                   interactions=interactions)
+    return EnvSpec(
+        "push_switch", (box, switch), action_size=4, agent_size=7, max_objects=max_objects, interactions=interactions
+    )
 
 
 SPEC = _build_spec(max_objects=CAPACITY)
@@ -130,8 +159,9 @@ class PushSwitchTask:
         elif n_boxes + n_switches == 0:
             raise LayoutError("a Push & Switch task needs at least one box or switch")
         elif n_boxes + n_switches > CAPACITY:
-            raise LayoutError(f"{n_boxes} boxes + {n_switches} switches do not fit on the table: "
-                              f"at most {CAPACITY} objects")
+            raise LayoutError(
+                f"{n_boxes} boxes + {n_switches} switches do not fit on the table: at most {CAPACITY} objects"
+            )
         self.n_boxes, self.n_switches = int(n_boxes), int(n_switches)
         self.single_object = single_object
         self.latent_set = latents
@@ -206,11 +236,11 @@ class PushSwitchTask:
             k = nc + len(SHAPES)
             if lay.cls[i] == 0:
                 st = sim.base_state(body)
-                row[k:k + 3] = st.position
-                row[k + 3:k + 6] = st.velocity
-                row[k + 6:k + 9] = lay.goal[i]
+                row[k : k + 3] = st.position
+                row[k + 3 : k + 6] = st.velocity
+                row[k + 6 : k + 9] = lay.goal[i]
             else:
-                row[k:k + 2] = lay.position[i]
+                row[k : k + 2] = lay.position[i]
                 row[k + 2] = 0.0  # the pivot sits on the table
                 row[k + 3] = sim.lever_angle(body)
                 row[k + 4] = lay.goal[i, 0]
@@ -222,7 +252,7 @@ class PushSwitchTask:
 
     def goal_distances(self, states: np.ndarray) -> np.ndarray:
         k = len(COLOURS) + len(SHAPES)
-        box = np.linalg.norm(states[:, k:k + 3] - states[:, k + 6:k + 9], axis=-1)
+        box = np.linalg.norm(states[:, k : k + 3] - states[:, k + 6 : k + 9], axis=-1)
         switch = np.abs(states[:, k + 3] - states[:, k + 4])
         return np.where(self.layout.cls == 0, box, switch).astype(np.float32)
 

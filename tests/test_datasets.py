@@ -1,0 +1,147 @@
+"""HDF5 datasets: what collect writes, windows as object batches, and clear errors on bad files."""
+
+from __future__ import annotations
+
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+
+from envs.datamodule import TrajectoryDataModule
+from envs.datasets import TrajectoryWindows, collate, collect, open_dataset, summarize
+from envs.errors import DatasetError
+from envs.push_switch import SPEC
+from envs.spec import EnvSpec
+
+
+def test_file_carries_spec_and_counts(multi_dataset):
+    with open_dataset(multi_dataset, SPEC) as f:
+        a = f.attrs
+        assert a["env_id"] == "daft/PushSwitch-2P2S-v0" and a["split"] == "2-P+2-S (S)"
+        assert a["seed"] == 3 and a["n_episodes"] == 4 and a["policy"] == "random"
+        assert EnvSpec.from_json(a["spec"]).compatible(SPEC)
+        assert f["attrs"].shape == (4, 141, 4, SPEC.D)
+        assert f["attrs"].compression == "gzip" and f["attrs"].chunks[0] == 1
+        assert a["n_steps"] == int(f["length"][:].sum())
+        assert f["latents"].shape == (4, 4, 2)
+
+
+def test_stored_steps_replay_in_the_env(multi_dataset):
+    """The file is the env's trajectory: resetting with the stored seed and replaying its actions gives it back."""
+    from envs.registry import make
+
+    env = make("daft/PushSwitch-2P2S-v0").unwrapped
+    with open_dataset(multi_dataset) as f:
+        obs, info = env.reset(seed=3 + 1)
+        np.testing.assert_array_equal(obs["objects"], f["attrs"][1, 0])
+        np.testing.assert_array_equal(info["latents"], f["latents"][1])
+        for t in range(20):
+            obs, _, _, _, info = env.step(f["actions"][1, t])
+            np.testing.assert_array_equal(obs["objects"], f["attrs"][1, t + 1])
+            np.testing.assert_array_equal(info["rewards"], f["rewards"][1, t])
+
+
+def test_windows_are_valid_object_batches(multi_dataset):
+    ds = TrajectoryWindows(multi_dataset, window=8)
+    assert len(ds) == 4 * (140 - 8 + 1)
+    batch = collate([ds[0], ds[len(ds) - 1]])
+    assert tuple(batch.attrs.shape) == (2, 8, 4, SPEC.D)
+    assert tuple(batch.actions.shape) == (2, 8, 4) and tuple(batch.extras["contacts_objects"].shape) == (2, 8, 4, 4)
+    SPEC.with_max_objects(4).validate(batch)
+
+
+def test_datamodule_mixes_object_counts_and_splits_by_episode(multi_dataset, tmp_path):
+    small = tmp_path / "2p.h5"
+    collect("daft/PushSwitch-2P-v0", episodes=3, out=small, seed=0, progress=False)
+    dm = TrajectoryDataModule([multi_dataset, small], window=5, batch_size=16, val_fraction=0.34, seed=1)
+    dm.setup()
+    train_eps = {e for d in dm.train_set.datasets for e, _ in d.index}
+    assert dm.val_set is not None
+    for tr, va in zip(dm.train_set.datasets, dm.val_set.datasets):
+        assert not {e for e, _ in tr.index} & {e for e, _ in va.index}
+    assert train_eps
+    batches = list(dm.train_dataloader())
+    b = batches[0]
+    assert b.attrs.shape[2] == 4 and b.present.dtype.is_floating_point is False
+    for b in batches:
+        SPEC.with_max_objects(4).validate(b)
+    # padded objects of the 2-box file are absent
+    padded = [b for b in batches if not b.present.all()]
+    assert padded and (padded[0].attrs[~padded[0].present.unsqueeze(1).expand(-1, 5, -1)] == 0).all()
+
+
+def test_pixel_files_hold_frames_and_masks(pixel_dataset):
+    ds = TrajectoryWindows(pixel_dataset, window=4)
+    item = ds[0]
+    assert item["frames"].shape == (4, 32, 32, 3) and item["frames"].dtype == np.uint8
+    assert item["masks"].shape == (4, 32, 32)
+    assert set(np.unique(item["masks"])) <= {-2, -1, 0, 1} and (item["masks"] >= 0).any()
+    s = summarize(pixel_dataset)
+    assert s.obs_mode == "pixels" and s.episodes == 2
+
+
+def test_missing_file_names_it(tmp_path):
+    with pytest.raises(DatasetError, match=r"no dataset at .*nothing\.h5"):
+        open_dataset(tmp_path / "nothing.h5")
+
+
+def test_truncated_file_is_a_clear_error(multi_dataset, tmp_path):
+    cut = tmp_path / "cut.h5"
+    data = multi_dataset.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(DatasetError, match=r"cut\.h5"):
+        open_dataset(cut)
+
+
+def test_file_of_another_spec_is_refused(multi_dataset, tmp_path):
+    other = tmp_path / "other.h5"
+    shutil.copy(multi_dataset, other)
+    d = SPEC.to_dict()
+    d["classes"][0]["attributes"][0][1] = 7  # a colour vocabulary of another size
+    with h5py.File(other, "a") as f:
+        f.attrs["spec"] = EnvSpec.from_dict(d).to_json()
+    with pytest.raises(DatasetError, match="other classes or attributes"):
+        open_dataset(other, SPEC)
+
+
+def test_incomplete_file_is_refused(multi_dataset, tmp_path):
+    other = tmp_path / "incomplete.h5"
+    shutil.copy(multi_dataset, other)
+    with h5py.File(other, "a") as f:
+        f.attrs["complete"] = False
+    with pytest.raises(DatasetError, match="incomplete"):
+        open_dataset(other)
+
+
+def test_existing_file_is_not_overwritten_unless_asked(multi_dataset, tmp_path):
+    path = tmp_path / "keep.h5"
+    shutil.copy(multi_dataset, path)
+    before = path.read_bytes()
+    with pytest.raises(DatasetError, match="already exists"):
+        collect("daft/PushSwitch-2P-v0", episodes=1, out=path, progress=False)
+    assert path.read_bytes() == before
+    collect("daft/PushSwitch-2P-v0", episodes=1, out=path, progress=False, overwrite=True)
+    assert summarize(path).env_id == "daft/PushSwitch-2P-v0"
+
+
+def test_interrupted_collection_leaves_old_file_and_no_partial(multi_dataset, tmp_path, monkeypatch):
+    path = tmp_path / "keep.h5"
+    shutil.copy(multi_dataset, path)
+    before = path.read_bytes()
+    import envs.datasets as datasets
+
+    calls = {"n": 0}
+    real = datasets._Episode.record_step
+
+    def interrupt(self, t, action, info):
+        calls["n"] += 1
+        if calls["n"] == 30:
+            raise KeyboardInterrupt
+        real(self, t, action, info)
+
+    monkeypatch.setattr(datasets._Episode, "record_step", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        collect("daft/PushSwitch-2P-v0", episodes=2, out=path, progress=False, overwrite=True)
+    assert path.read_bytes() == before
+    assert not list(tmp_path.glob("*.partial"))

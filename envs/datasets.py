@@ -5,11 +5,13 @@ One file holds the episodes of one env variant. Per episode ``e`` with ``L = len
 * ``attrs [E, S, M, D]``, ``agent [E, S, G]`` -- states s^0 … s^L (S = max steps + 1, zero-padded)
 * ``actions [E, S-1, A]``, ``rewards [E, S-1, M]`` -- a^t taken in s^t and each object's reward for it
 * ``contacts_gripper [E, S-1, M]``, ``contacts_objects [E, S-1, M, M]`` -- who touched during step t
-* ``cls [E, M]``, ``present [E, M]``, ``latents [E, M, K]`` (true θ), ``length [E]``, ``success [E]``
+* ``cls [E, M]``, ``present [E, M]``, ``latents [E, M, K]`` (true θ), ``length [E]``, ``success [E]``,
+  ``returns [E]``
 * pixels only: ``frames [E, S, H, W, 3]`` uint8 and ``masks [E, S, H, W]`` (object index, -1 none, -2 gripper)
 
 The file's attributes carry the spec (JSON), env id and arguments, split, seed, policy and counts. It
-is written under a temporary name and renamed when complete, so a file with the final name is whole.
+is written as ``NAME.partial`` and renamed when complete, so a file with the final name is whole; an
+interrupted collection keeps its finished episodes in the partial file and resumes from them.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from envs.registry import make
 from envs.spec import EnvSpec, ObjectBatch
 
 FORMAT_VERSION = 1
-POLICIES = ("random", "scripted")
+POLICIES = ("random", "scripted", "noisy")
 
 
 @dataclass
@@ -49,13 +51,35 @@ class DatasetSummary:
     seconds: float = 0.0
 
 
-def _policy_fn(policy: str, env) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
-    if policy == "random":
-        return lambda state: env.action_space.sample()
-    if policy == "scripted":
-        from envs.push_switch.scripted import scripted_action
+#: noisy: the expert, but each step with this probability a uniform random action instead, and
+#: Gaussian noise of this scale on the rest, so the data covers contacts *and* varied states
+NOISY_RANDOM, NOISY_SIGMA = 0.3, 0.3
 
-        return lambda state: scripted_action(state["objects"], state["cls"], state["agent"])
+
+def _policy_fn(policy: str, action_size: int, rng: np.random.Generator) -> Callable[[dict], np.ndarray]:
+    """Build a data-collection policy; ``rng`` is the episode's own, so an episode replays alone."""
+
+    def random(state: dict) -> np.ndarray:
+        return rng.uniform(-1.0, 1.0, action_size).astype(np.float32)
+
+    if policy == "random":
+        return random
+    from envs.push_switch.scripted import scripted_action
+
+    def scripted(state: dict) -> np.ndarray:
+        return scripted_action(state["objects"], state["cls"], state["agent"])
+
+    if policy == "scripted":
+        return scripted
+
+    def noisy(state: dict) -> np.ndarray:
+        if rng.random() < NOISY_RANDOM:
+            return random(state)
+        a = scripted(state) + rng.normal(0.0, NOISY_SIGMA, action_size)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+    if policy == "noisy":
+        return noisy
     raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
 
 
@@ -69,10 +93,17 @@ def collect(
     env_kwargs: dict[str, Any] | None = None,
     progress: bool = True,
 ) -> DatasetSummary:
-    """Run ``episodes`` episodes of ``env_id`` with ``policy`` and write them to the HDF5 file ``out``."""
+    """Run ``episodes`` episodes of ``env_id`` with ``policy`` and write them to the HDF5 file ``out``.
+
+    Episode ``e`` is reset with seed ``seed + e`` and its policy draws from its own generator, so
+    every episode is reproducible on its own. Work goes to ``out.partial``, which records how many
+    episodes are done: an interrupted collection, asked again for the same thing, resumes there.
+    """
     out = Path(out)
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes <= 0:
         raise LayoutError(f"--episodes must be a positive integer, got {episodes!r}")
+    if not isinstance(seed, int) or seed < 0:
+        raise LayoutError(f"--seed must be a non-negative integer, got {seed!r}")
     if policy not in POLICIES:
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
     if out.exists() and not overwrite:
@@ -84,67 +115,35 @@ def collect(
     task = base.task
     S, M, D = task.max_steps + 1, task.n_objects, spec.D
     pixels = base.obs_mode == "pixels"
-    act = _policy_fn(policy, env)
-    env.action_space.seed(seed)
+    request = json.dumps(
+        {
+            "env_id": env_id,
+            "env_kwargs": env_kwargs,
+            "policy": policy,
+            "seed": seed,
+            "episodes": episodes,
+            "format_version": FORMAT_VERSION,
+        },
+        sort_keys=True,
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".partial")
     t0 = time.perf_counter()
-    returns, successes, touches = [], [], 0
     try:
-        with h5py.File(tmp, "w") as f:
-
-            def ds(name: str, shape: tuple[int, ...], dtype: Any, chunk_episode: bool = True) -> h5py.Dataset:
-                chunks = (1, *shape[1:]) if chunk_episode and len(shape) > 1 else None
-                return f.create_dataset(
-                    name, shape=shape, dtype=dtype, chunks=chunks, compression="gzip", compression_opts=4, shuffle=True
-                )
-
+        f = _open_partial(tmp, request)
+        with f:
             E = episodes
-            d_attrs = ds("attrs", (E, S, M, D), np.float32)
-            d_agent = ds("agent", (E, S, spec.agent_size), np.float32)
-            d_act = ds("actions", (E, S - 1, spec.action_size), np.float32)
-            d_rew = ds("rewards", (E, S - 1, M), np.float32)
-            d_cg = ds("contacts_gripper", (E, S - 1, M), bool)
-            d_co = ds("contacts_objects", (E, S - 1, M, M), bool)
-            d_cls = ds("cls", (E, M), np.int64)
-            d_pres = ds("present", (E, M), np.int8)
-            d_lat = ds("latents", (E, M, len(spec.latent_names)), np.float32)
-            d_len = ds("length", (E,), np.int64, chunk_episode=False)
-            d_succ = ds("success", (E,), bool, chunk_episode=False)
-            if pixels:
-                H = W = base.image_size
-                d_frames = ds("frames", (E, S, H, W, 3), np.uint8)
-                d_masks = ds("masks", (E, S, H, W), np.int16)
-            bar = _progress(progress, E, f"collect {env_id}")
-            for e in range(E):
-                obs, info = env.reset(seed=seed + e)
-                state = info["objects"] if pixels else obs
-                ep = _Episode(S, M, D, spec, pixels, base.image_size)
-                ep.record_state(0, state, obs if pixels else None, info)
-                ret, t, success = 0.0, 0, False
-                while True:
-                    a = np.asarray(act(state), np.float32)
-                    obs, r, terminated, truncated, info = env.step(a)
-                    state = info["objects"] if pixels else obs
-                    ep.record_step(t, a, info)
-                    t += 1
-                    ep.record_state(t, state, obs if pixels else None, info)
-                    ret += r
-                    if terminated or truncated:
-                        success = bool(info["is_success"])
-                        break
-                d_attrs[e], d_agent[e], d_act[e], d_rew[e] = ep.attrs, ep.agent, ep.actions, ep.rewards
-                d_cg[e], d_co[e] = ep.cg, ep.co
-                d_cls[e], d_pres[e], d_lat[e] = state["cls"], state["present"], info["latents"]
-                d_len[e], d_succ[e] = t, success
-                if pixels:
-                    d_frames[e], d_masks[e] = ep.frames, ep.masks
-                returns.append(ret)
-                successes.append(success)
-                touches += int(ep.cg[:t].any(-1).sum())
+            if "attrs" not in f:
+                _create_arrays(f, E, S, M, D, spec, base.image_size if pixels else 0)
+                f.attrs.update({"request": request, "episodes_done": 0})
+            start = int(f.attrs["episodes_done"])
+            bar = _progress(progress, E, f"collect {env_id}", start)
+            for e in range(start, E):
+                _write_episode(f, e, env, seed, policy, spec, S, M, D, pixels)
+                f.attrs["episodes_done"] = e + 1
+                f.flush()
                 bar.advance()
             bar.close()
-            n_steps = int(f["length"][:].sum())
             f.attrs.update(
                 {
                     "format_version": FORMAT_VERSION,
@@ -155,32 +154,84 @@ def collect(
                     "seed": seed,
                     "policy": policy,
                     "n_episodes": E,
-                    "n_steps": n_steps,
+                    "n_steps": int(f["length"][:].sum()),
                     "max_steps": S - 1,
                     "obs_mode": base.obs_mode,
                     "complete": True,
                 }
             )
         os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)  # an unfinished file is never left under any name
-        raise
     finally:
         env.close()
-    return DatasetSummary(
-        out,
-        env_id,
-        task.split,
-        episodes,
-        n_steps,
-        M,
-        float(np.mean(successes)),
-        float(np.mean(returns)),
-        touches / max(n_steps, 1),
-        base.obs_mode,
-        out.stat().st_size,
-        time.perf_counter() - t0,
-    )
+    summary = summarize(out)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _open_partial(tmp: Path, request: str) -> h5py.File:
+    """The partial file of this very request, to resume; anything else there is started afresh."""
+    if tmp.exists():
+        try:
+            f = h5py.File(tmp, "a")
+            if f.attrs.get("request") == request:
+                return f
+            f.close()
+        except OSError:  # cut off mid-write: nothing in it can be trusted
+            pass
+        tmp.unlink()
+    return h5py.File(tmp, "w")
+
+
+def _create_arrays(f: h5py.File, E: int, S: int, M: int, D: int, spec: EnvSpec, image_size: int) -> None:
+    def ds(name: str, shape: tuple[int, ...], dtype: Any) -> None:
+        chunks = (1, *shape[1:]) if len(shape) > 1 else None  # one episode a chunk
+        f.create_dataset(
+            name, shape=shape, dtype=dtype, chunks=chunks, compression="gzip", compression_opts=4, shuffle=True
+        )
+
+    ds("attrs", (E, S, M, D), np.float32)
+    ds("agent", (E, S, spec.agent_size), np.float32)
+    ds("actions", (E, S - 1, spec.action_size), np.float32)
+    ds("rewards", (E, S - 1, M), np.float32)
+    ds("contacts_gripper", (E, S - 1, M), bool)
+    ds("contacts_objects", (E, S - 1, M, M), bool)
+    ds("cls", (E, M), np.int64)
+    ds("present", (E, M), np.int8)
+    ds("latents", (E, M, len(spec.latent_names)), np.float32)
+    ds("length", (E,), np.int64)
+    ds("success", (E,), bool)
+    ds("returns", (E,), np.float32)
+    if image_size:
+        ds("frames", (E, S, image_size, image_size, 3), np.uint8)
+        ds("masks", (E, S, image_size, image_size), np.int16)
+
+
+def _write_episode(
+    f: h5py.File, e: int, env, seed: int, policy: str, spec: EnvSpec, S: int, M: int, D: int, pixels: bool
+) -> None:
+    base = env.unwrapped
+    act = _policy_fn(policy, spec.action_size, np.random.default_rng([seed, e]))
+    obs, info = env.reset(seed=seed + e)
+    state = info["objects"] if pixels else obs
+    ep = _Episode(S, M, D, spec, pixels, base.image_size)
+    ep.record_state(0, state, obs if pixels else None, info)
+    ret, t = 0.0, 0
+    while True:
+        a = np.asarray(act(state), np.float32)
+        obs, r, terminated, truncated, info = env.step(a)
+        state = info["objects"] if pixels else obs
+        ep.record_step(t, a, info)
+        t += 1
+        ep.record_state(t, state, obs if pixels else None, info)
+        ret += r
+        if terminated or truncated:
+            break
+    f["attrs"][e], f["agent"][e], f["actions"][e], f["rewards"][e] = ep.attrs, ep.agent, ep.actions, ep.rewards
+    f["contacts_gripper"][e], f["contacts_objects"][e] = ep.cg, ep.co
+    f["cls"][e], f["present"][e], f["latents"][e] = state["cls"], state["present"], info["latents"]
+    f["length"][e], f["success"][e], f["returns"][e] = t, bool(info["is_success"]), ret
+    if pixels:
+        f["frames"][e], f["masks"][e] = ep.frames, ep.masks
 
 
 class _Episode:
@@ -210,7 +261,7 @@ class _Episode:
 class _progress:
     """A rich progress bar (or nothing), so collection shows how far it is."""
 
-    def __init__(self, enabled: bool, total: int, label: str):
+    def __init__(self, enabled: bool, total: int, label: str, done: int = 0):
         self.p = None
         if enabled:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
@@ -223,7 +274,7 @@ class _progress:
                 transient=False,
             )
             self.p.start()
-            self.task = self.p.add_task(label, total=total)
+            self.task = self.p.add_task(label, total=total, completed=done)
 
     def advance(self) -> None:
         if self.p is not None:
@@ -235,7 +286,7 @@ class _progress:
 
 
 # --------------------------------------------------------------------------- reading
-REQUIRED = ("attrs", "agent", "actions", "rewards", "cls", "present", "latents", "length")
+REQUIRED = ("attrs", "agent", "actions", "rewards", "cls", "present", "latents", "length", "success", "returns")
 
 
 def open_dataset(path: str | os.PathLike, spec: EnvSpec | None = None) -> h5py.File:
@@ -243,7 +294,11 @@ def open_dataset(path: str | os.PathLike, spec: EnvSpec | None = None) -> h5py.F
     path = Path(path)
     if not path.exists():
         partial = path.with_name(path.name + ".partial")
-        hint = f" (an unfinished {partial.name} is there: its collection was interrupted)" if partial.exists() else ""
+        hint = (
+            f" ({partial.name} is there: its collection was interrupted; run the same collect again to resume)"
+            if partial.exists()
+            else ""
+        )
         raise DatasetError(f"no dataset at {path}{hint}")
     try:
         f = h5py.File(path, "r")

@@ -43,7 +43,12 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("collect", help="roll out a policy in an env and write an HDF5 trajectory dataset")
     c.add_argument("--env", required=True, metavar="ID", help=f"env id, one of: {', '.join(ENV_IDS)}")
     c.add_argument("--episodes", required=True, type=_positive_int, metavar="N")
-    c.add_argument("--policy", choices=POLICIES, default="random")
+    c.add_argument(
+        "--policy",
+        choices=POLICIES,
+        default="random",
+        help="noisy: the scripted expert with random actions and noise mixed in",
+    )
     c.add_argument("--out", required=True, metavar="PATH", help="HDF5 file to write")
     c.add_argument("--seed", type=_non_negative_int, default=0, help="episode e is reset with seed + e")
     c.add_argument(
@@ -144,7 +149,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"daft-rl {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"daft-rl {args.command}: interrupted; no partial output was kept", file=sys.stderr)
+        print(
+            f"daft-rl {args.command}: interrupted; finished work is kept, run the same command to resume",
+            file=sys.stderr,
+        )
         return 130
     return 0
 

@@ -125,23 +125,53 @@ def test_existing_file_is_not_overwritten_unless_asked(multi_dataset, tmp_path):
     assert summarize(path).env_id == "daft/PushSwitch-2P-v0"
 
 
-def test_interrupted_collection_leaves_old_file_and_no_partial(multi_dataset, tmp_path, monkeypatch):
+def _interrupt_after(monkeypatch, episodes: int) -> dict:
+    """Make collection raise KeyboardInterrupt when it starts episode number ``episodes`` + 1."""
+    import envs.datasets as datasets
+
+    real, calls = datasets._write_episode, {"n": 0}
+
+    def interrupt(*args):
+        calls["n"] += 1
+        if calls["n"] > episodes:
+            raise KeyboardInterrupt
+        real(*args)
+
+    monkeypatch.setattr(datasets, "_write_episode", interrupt)
+    return calls
+
+
+def test_interrupted_overwrite_keeps_the_old_file(multi_dataset, tmp_path, monkeypatch):
     path = tmp_path / "keep.h5"
     shutil.copy(multi_dataset, path)
     before = path.read_bytes()
-    import envs.datasets as datasets
-
-    calls = {"n": 0}
-    real = datasets._Episode.record_step
-
-    def interrupt(self, t, action, info):
-        calls["n"] += 1
-        if calls["n"] == 30:
-            raise KeyboardInterrupt
-        real(self, t, action, info)
-
-    monkeypatch.setattr(datasets._Episode, "record_step", interrupt)
+    _interrupt_after(monkeypatch, 1)
     with pytest.raises(KeyboardInterrupt):
-        collect("daft/PushSwitch-2P-v0", episodes=2, out=path, progress=False, overwrite=True)
+        collect("daft/PushSwitch-2P-v0", episodes=3, out=path, progress=False, overwrite=True)
     assert path.read_bytes() == before
-    assert not list(tmp_path.glob("*.partial"))
+
+
+def test_interrupted_collection_resumes_to_the_same_file(tmp_path, monkeypatch):
+    kwargs = dict(episodes=4, policy="noisy", seed=5, progress=False)
+    path = tmp_path / "new.h5"
+    calls = _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        collect("daft/PushSwitch-2P-v0", out=path, **kwargs)
+    with h5py.File(tmp_path / "new.h5.partial") as f:
+        assert f.attrs["episodes_done"] == 2
+    with pytest.raises(DatasetError, match="run the same collect again to resume"):
+        open_dataset(path)
+    monkeypatch.undo()
+    resumed = collect("daft/PushSwitch-2P-v0", out=path, **kwargs)
+    assert calls["n"] == 3 and not (tmp_path / "new.h5.partial").exists()
+    whole = collect("daft/PushSwitch-2P-v0", out=tmp_path / "whole.h5", **kwargs)
+    with h5py.File(path) as a, h5py.File(whole.path) as b:
+        for name in ("attrs", "actions", "rewards", "length", "latents", "contacts_gripper"):
+            np.testing.assert_array_equal(a[name][:], b[name][:])
+    assert resumed.episodes == 4 and resumed.steps == whole.steps
+
+
+def test_noisy_policy_touches_objects_more_than_random(tmp_path):
+    rand = collect("daft/PushSwitch-2P-v0", episodes=3, out=tmp_path / "r.h5", policy="random", progress=False)
+    noisy = collect("daft/PushSwitch-2P-v0", episodes=3, out=tmp_path / "n.h5", policy="noisy", progress=False)
+    assert noisy.contact_rate > 5 * max(rand.contact_rate, 0.01)

@@ -39,6 +39,7 @@ class PushSwitchEnv(gym.Env):
         single_object: bool = False,
         image_size: int = 64,
         render_mode: str | None = None,
+        max_steps: int | None = None,
     ):
         if obs_mode not in OBS_MODES:
             raise LayoutError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
@@ -46,7 +47,7 @@ class PushSwitchEnv(gym.Env):
             raise LayoutError(f"image_size must be an integer ≥ 8, got {image_size!r}")
         if render_mode not in (None, "rgb_array"):
             raise LayoutError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.task = PushSwitchTask(n_boxes, n_switches, latents, single_object)
+        self.task = PushSwitchTask(n_boxes, n_switches, latents, single_object, max_steps)
         self.spec_ = self.task.spec
         self.obs_mode, self.image_size, self.render_mode = obs_mode, image_size, render_mode
         self.sim = Simulation()

@@ -3,9 +3,9 @@
 It solves one object at a time and keeps no memory: every decision is read off the current state,
 so it recovers from slips and overshoot by approaching again.
 
-* Boxes: push the first unfinished box whose goal is free, detouring around any object on the way.
-  The task swaps the first two boxes (each one's goal is the other's start), so when every goal is
-  taken the first box is parked beside the other's goal until that one has moved in.
+* Boxes: push the nearest unfinished box whose goal is free, detouring around objects on the way.
+  On a crowded table a goal may lie on another box's start; when every open goal is taken, the first
+  box is parked beside the other's goal until that one has moved in.
 * Switches: put the fingers against the side of the lever arm and push it tangentially by a
   fraction of the angle error, so that the arm, which coasts once it leaves the fingers, stops short.
 """
@@ -54,8 +54,8 @@ LEVER_GAIN = 0.5  # fraction of the angle error pushed per step: the arm coasts 
 MIN_TURN, MAX_TURN = 0.0015, 0.01  # fingertip displacement per step while turning (m)
 
 
-def _toward(grip: np.ndarray, target: np.ndarray, speed: float = 1.0) -> np.ndarray:
-    return np.clip((target - grip) / ACTION_SCALE, -speed, speed)
+def _toward(grip: np.ndarray, target: np.ndarray, gain: float = 1.0) -> np.ndarray:
+    return np.clip(gain * (target - grip) / ACTION_SCALE, -1.0, 1.0)
 
 
 def _pusher_reach(u: np.ndarray) -> float:
@@ -77,8 +77,8 @@ def _approach(grip: np.ndarray, velocity: np.ndarray, pre: np.ndarray) -> np.nda
     if np.linalg.norm(grip[:2] - pre[:2]) > DESCEND_RADIUS or np.linalg.norm(velocity[:2]) > SETTLED:
         if grip[2] < TRAVEL_Z - 0.02:
             return _toward(grip, np.array([grip[0], grip[1], TRAVEL_Z]))
-        return _toward(grip, np.array([pre[0], pre[1], TRAVEL_Z])) * ARRIVE_GAIN
-    return _toward(grip, pre) * ARRIVE_GAIN
+        return _toward(grip, np.array([pre[0], pre[1], TRAVEL_Z]), ARRIVE_GAIN)
+    return _toward(grip, pre, ARRIVE_GAIN)
 
 
 def _segment_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> tuple[float, float]:
@@ -93,7 +93,7 @@ def _obstacles(objects: np.ndarray, cls: np.ndarray, skip: int) -> list[tuple[np
     out = []
     for j, (row, c) in enumerate(zip(objects, cls, strict=True)):
         if j != skip:
-            out.append((row[K:K + 2], CLEARANCE if c == 0 else SWITCH_CLEARANCE))
+            out.append((row[K : K + 2], CLEARANCE if c == 0 else SWITCH_CLEARANCE))
     return out
 
 
@@ -122,20 +122,23 @@ def _park_point(goal_other: np.ndarray, goal_own: np.ndarray) -> np.ndarray:
     return min(inside or options, key=lambda o: float(np.max(np.abs(o))))
 
 
-def push_action(agent: np.ndarray, pos: np.ndarray, box_velocity: np.ndarray, target: np.ndarray,
-                remaining: float) -> np.ndarray:
+def push_action(
+    agent: np.ndarray, pos: np.ndarray, box_velocity: np.ndarray, target: np.ndarray, remaining: float
+) -> np.ndarray:
     """Push the box at ``pos`` toward ``target`` (xy), slow enough to stop within ``remaining``."""
     grip = agent[:3]
     d = target - pos
     u = d / max(float(np.linalg.norm(d)), 1e-9)
-    reach = BOX_HALF + _pusher_reach(u)  # grip site to box centre at contact with a face-on box
+    # grip site to box centre at contact with a face-on box; a finger pushing along y gives way under
+    # load (it is position-servoed), so the gripper may get closer than this
+    reach = BOX_HALF + _pusher_reach(u)
     rel = pos - grip[:2]
     along, across = float(rel @ u), float(rel[0] * u[1] - rel[1] * u[0])
     low = grip[2] < PUSH_Z + LOW
     pre = np.array([*(pos - u * (_box_reach(u) + APPROACH_GAP)), PUSH_Z])
-    if low and along > reach - 0.005 and abs(across) < 0.03 + along - reach:
+    if low and along > BOX_HALF and abs(across) < 0.03 + max(along - reach, 0.0):
         if abs(across) > ALIGN or along > reach + 2 * APPROACH_GAP or grip[2] > PUSH_Z + 0.004:
-            return _toward(grip, pre) * ARRIVE_GAIN  # behind the box already: slide into line, staying low
+            return _toward(grip, pre, ARRIVE_GAIN)  # behind the box already: slide into line, staying low
         # a box released at speed v slides v²/(2 μ g): never faster than it can stop in time, and
         # speeding up gradually from the box's own speed, so the fingers do not knock it askew
         v = np.sqrt(2 * MU_MIN * GRAVITY * max(remaining - STOP_SLACK, 0.0))
@@ -149,16 +152,16 @@ def push_action(agent: np.ndarray, pos: np.ndarray, box_velocity: np.ndarray, ta
 
 def box_action(objects: np.ndarray, cls: np.ndarray, agent: np.ndarray, i: int, target: np.ndarray) -> np.ndarray:
     """Push box ``i`` toward ``target``, via a detour where another object is in the way."""
-    pos = objects[i, K:K + 2]
+    pos = objects[i, K : K + 2]
     via = _waypoint(pos, target, _obstacles(objects, cls, i))
     remaining = float(np.linalg.norm(via - pos) + np.linalg.norm(target - via))
-    return push_action(agent, pos, objects[i, K + 3:K + 5], via, remaining)
+    return push_action(agent, pos, objects[i, K + 3 : K + 5], via, remaining)
 
 
 def switch_action(agent: np.ndarray, switch: np.ndarray) -> np.ndarray:
     """Push the lever arm tangentially, by a fraction of the angle error per step."""
     grip = agent[:3]
-    pivot, angle, goal = switch[K:K + 2], float(switch[K + 3]), float(switch[K + 4])
+    pivot, angle, goal = switch[K : K + 2], float(switch[K + 3]), float(switch[K + 4])
     err = goal - angle
     radial = np.array([np.cos(angle), np.sin(angle)])
     tangent = np.array([-radial[1], radial[0]]) * np.sign(err)  # the way the arm must move
@@ -175,14 +178,14 @@ def switch_action(agent: np.ndarray, switch: np.ndarray) -> np.ndarray:
 
 
 def _box_done(row: np.ndarray) -> bool:
-    return float(np.linalg.norm(row[K:K + 3] - row[K + 6:K + 9])) < SUCCESS_DISTANCE * DONE_FRACTION
+    return float(np.linalg.norm(row[K : K + 3] - row[K + 6 : K + 9])) < SUCCESS_DISTANCE * DONE_FRACTION
 
 
 def _occupant(objects: np.ndarray, cls: np.ndarray, i: int) -> int | None:
     """The other box sitting on box ``i``'s goal, if any."""
-    goal = objects[i, K + 6:K + 8]
+    goal = objects[i, K + 6 : K + 8]
     for j, (row, c) in enumerate(zip(objects, cls, strict=True)):
-        if j != i and c == 0 and np.linalg.norm(row[K:K + 2] - goal) < OCCUPIED:
+        if j != i and c == 0 and np.linalg.norm(row[K : K + 2] - goal) < OCCUPIED:
             return j
     return None
 
@@ -193,14 +196,17 @@ def scripted_action(objects: np.ndarray, cls: np.ndarray, agent: np.ndarray) -> 
     boxes = [i for i, c in enumerate(cls) if c == 0 and not _box_done(objects[i])]
     free = [i for i in boxes if _occupant(objects, cls, i) is None]
     if free:  # the nearest: the one being pushed, even once the box it swaps with has left its goal
-        i = min(free, key=lambda b: float(np.linalg.norm(objects[b, K:K + 2] - grip)))
-        move = box_action(objects, cls, agent, i, objects[i, K + 6:K + 8])
+        i = min(free, key=lambda b: float(np.linalg.norm(objects[b, K : K + 2] - grip)))
+        move = box_action(objects, cls, agent, i, objects[i, K + 6 : K + 8])
     elif boxes:  # every open goal is taken: park the first box beside the goal of the box on its own
         i = boxes[0]
         j = _occupant(objects, cls, i)
-        move = box_action(objects, cls, agent, i, _park_point(objects[j, K + 6:K + 8], objects[i, K + 6:K + 8]))
+        move = box_action(objects, cls, agent, i, _park_point(objects[j, K + 6 : K + 8], objects[i, K + 6 : K + 8]))
     else:
-        switches = [row for row, c in zip(objects, cls, strict=True)
-                    if c == 1 and abs(row[K + 3] - row[K + 4]) >= SUCCESS_DISTANCE * DONE_FRACTION]
+        switches = [
+            row
+            for row, c in zip(objects, cls, strict=True)
+            if c == 1 and abs(row[K + 3] - row[K + 4]) >= SUCCESS_DISTANCE * DONE_FRACTION
+        ]
         move = switch_action(agent, switches[0]) if switches else np.zeros(3)
     return np.append(np.clip(move, -1.0, 1.0), CLOSED).astype(np.float32)

@@ -53,6 +53,7 @@ LEVER_HEIGHT = 0.03  # height of the arm above the table (m)
 ANGLE_LIMIT = 0.7  # lever angle range [-0.7, 0.7] (rad)
 PALM_TO_GRIP = 0.028  # the palm's centre sits this far above the grip site (m)
 FINGER_HALF_WIDTH = 0.006  # a finger's half thickness: joint position = gap / 2 + this
+FINGER_FORCE = 60.0  # finger servo force (N): stiffer than the arm's 30 N, so closed fingers push rigidly
 ACTION_SCALE = 0.05  # end-effector displacement per env step at |action| = 1 (m), as in Fetch
 MASS_UNIT = 0.1  # kg per unit of the mass latent: a 5 cm cube of mass 4 weighs 0.4 kg
 SWITCH_FRICTION_TORQUE = 0.15  # N·m of joint friction per unit of the friction latent
@@ -216,7 +217,7 @@ class Simulation:
     def set_fingers(self, opening: float) -> None:
         half = float(np.clip(opening, 0.0, GRIPPER_MAX_OPEN)) / 2 + FINGER_HALF_WIDTH
         self.client.setJointMotorControlArray(
-            self.gripper, [3, 4], p.POSITION_CONTROL, targetPositions=[half, half], forces=[20.0, 20.0]
+            self.gripper, [3, 4], p.POSITION_CONTROL, targetPositions=[half, half], forces=[FINGER_FORCE, FINGER_FORCE]
         )
 
     def step(self) -> list[tuple[int, int]]:

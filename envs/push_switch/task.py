@@ -148,7 +148,17 @@ class Layout:
 class PushSwitchTask:
     """N boxes to push onto goal positions and M switches to turn to goal angles."""
 
-    def __init__(self, n_boxes: int, n_switches: int, latents: str = "train", single_object: bool = False):
+    def __init__(
+        self,
+        n_boxes: int,
+        n_switches: int,
+        latents: str = "train",
+        single_object: bool = False,
+        max_steps: int | None = None,
+    ):
+        if max_steps is not None and (not isinstance(max_steps, (int, np.integer)) or max_steps <= 0):
+            raise LayoutError(f"max_steps must be a positive integer or None, got {max_steps!r}")
+        self._max_steps = max_steps
         for name, v in (("n_boxes", n_boxes), ("n_switches", n_switches)):
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
                 raise LayoutError(f"{name} must be a non-negative integer, got {v!r}")
@@ -172,9 +182,14 @@ class PushSwitchTask:
 
     @property
     def max_steps(self) -> int:
-        """Episode length: 50·N (push), 20·M (switch), 70·max(N, M) (both); 50 / 20 for one object."""
+        """Episode length: 50·N (push), 20·M (switch), 70·max(N, M) (both); 100 for D_single (C.1.1).
+
+        ``max_steps`` given to the task overrides it (the appendix's D_multi uses 50-step trajectories).
+        """
+        if self._max_steps is not None:
+            return self._max_steps
         if self.single_object:
-            return 50
+            return 100
         if self.n_boxes and self.n_switches:
             return 70 * max(self.n_boxes, self.n_switches)
         return 50 * self.n_boxes if self.n_boxes else 20 * self.n_switches
@@ -195,12 +210,14 @@ class PushSwitchTask:
         cells = rng.permutation(len(GRID))
         own = cells[:M]
         position = GRID[own] + rng.uniform(-JITTER, JITTER, (M, 2))
-        free = [c for c in cells if c not in set(own[cls == 1])]  # switch cells are never goals
+        # goals go to empty cells first; only a crowded table puts a goal on another box's start
+        boxes_own = [int(c) for c, k in zip(own, cls) if k == 0]
+        candidates = [int(c) for c in cells[M:]] + boxes_own
         goal = np.zeros((M, 3))
         taken: set[int] = set()
         for i in range(M):
             if cls[i] == 0:
-                cell = next(c for c in free if c != own[i] and c not in taken)
+                cell = next(c for c in candidates if c != own[i] and c not in taken)
                 taken.add(cell)
                 goal[i, :2] = GRID[cell] + rng.uniform(-JITTER, JITTER, 2)
                 goal[i, 2] = BOX_HALF

@@ -33,6 +33,23 @@ def _non_negative_int(text: str) -> int:
     return v
 
 
+SUBPARSERS: dict[str, argparse.ArgumentParser] = {}
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """The options every stage shares: which config, which profile, which run directory, overrides."""
+    p.add_argument("--config", metavar="FILE", help="benchmark config, e.g. configs/push_switch.yaml")
+    p.add_argument("--profile", metavar="NAME", help="size profile overlaid on the config's defaults: tiny, cpu, paper")
+    p.add_argument("--run-dir", metavar="DIR", help="run directory (default: runs/BENCHMARK-PROFILE)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config field, e.g. --set collect.datasets.single.episodes=40 (repeatable)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     from envs.datasets import POLICIES
     from envs.registry import ENV_IDS
@@ -40,16 +57,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="daft-rl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    c = sub.add_parser("collect", help="roll out a policy in an env and write an HDF5 trajectory dataset")
-    c.add_argument("--env", required=True, metavar="ID", help=f"env id, one of: {', '.join(ENV_IDS)}")
-    c.add_argument("--episodes", required=True, type=_positive_int, metavar="N")
+    c = SUBPARSERS["collect"] = sub.add_parser(
+        "collect",
+        help="collect trajectory datasets: those of a config into a run directory, or one with --env/--out",
+        description="Either `--config FILE [--profile P] [--run-dir DIR] [--set key=value …]`, collecting every "
+        "dataset the config names into DIR/data/, or `--env ID --episodes N --out FILE` for one dataset.",
+    )
+    _add_run_options(c)
+    c.add_argument("--env", metavar="ID", help=f"env id, one of: {', '.join(ENV_IDS)}")
+    c.add_argument("--episodes", type=_positive_int, metavar="N")
     c.add_argument(
         "--policy",
         choices=POLICIES,
         default="random",
         help="noisy: the scripted expert with random actions and noise mixed in",
     )
-    c.add_argument("--out", required=True, metavar="PATH", help="HDF5 file to write")
+    c.add_argument("--out", metavar="PATH", help="HDF5 file to write")
     c.add_argument("--seed", type=_non_negative_int, default=0, help="episode e is reset with seed + e")
     c.add_argument(
         "--obs-mode",
@@ -65,18 +88,45 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("train", "test", "test-extrapolate", "test-interpolate"),
         help="latent parameter set (overrides the id's)",
     )
-    c.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    c.add_argument("--max-steps", type=_positive_int, help="episode length (overrides the env's)")
+    c.add_argument("--overwrite", action="store_true", help="replace existing datasets")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    sub.add_parser("envs", help="list the registered env ids and their splits")
+    SUBPARSERS["envs"] = sub.add_parser("envs", help="list the registered env ids and their splits")
     return parser
 
 
-def _collect(args: argparse.Namespace) -> None:
+def _collect(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     from envs.datasets import collect
 
-    kwargs: dict = {"obs_mode": args.obs_mode, "image_size": args.image_size}
-    for key, value in (("n_boxes", args.boxes), ("n_switches", args.switches), ("latents", args.latents)):
+    direct = [
+        f"--{k.replace('_', '-')}"
+        for k in ("env", "episodes", "out", "boxes", "switches", "latents", "max_steps")
+        if getattr(args, k) is not None
+    ]
+    if args.config is not None:
+        if direct:
+            parser.error(f"{', '.join(direct)} cannot be combined with --config")
+        from pipelines.collect import run_collect
+        from pipelines.config import save_config
+
+        cfg, run_dir = _load(args)
+        summaries = run_collect(cfg, run_dir, overwrite=args.overwrite, progress=not args.no_progress)
+        save_config(cfg, run_dir / "config.yaml")  # what the data in the run directory was made with
+        print_summaries(summaries, title=f"datasets in {run_dir / 'data'}")
+        return
+    missing = [o for o in ("--env", "--episodes", "--out") if getattr(args, o[2:]) is None]
+    if missing:
+        parser.error(f"give --config FILE, or {' '.join(missing)} for a single dataset")
+    kwargs: dict = {"obs_mode": args.obs_mode}
+    if args.obs_mode == "pixels":
+        kwargs["image_size"] = args.image_size
+    for key, value in (
+        ("n_boxes", args.boxes),
+        ("n_switches", args.switches),
+        ("latents", args.latents),
+        ("max_steps", args.max_steps),
+    ):
         if value is not None:
             kwargs[key] = value
     summary = collect(
@@ -92,13 +142,24 @@ def _collect(args: argparse.Namespace) -> None:
     print_summaries([summary], title=f"dataset written: {summary.path}")
 
 
+def _load(args: argparse.Namespace):
+    """Load and validate the config before any work, and record the resolved config in the run directory."""
+    from pathlib import Path
+
+    from pipelines.config import load_config
+
+    cfg = load_config(args.config, args.profile, args.set)
+    run_dir = Path(args.run_dir or f"runs/{cfg.benchmark}-{args.profile or 'defaults'}")
+    return cfg, run_dir
+
+
 def print_summaries(summaries: Sequence, title: str) -> None:
     """One column per dataset, one row per figure: narrow enough for an 80-column terminal."""
     from rich.console import Console
     from rich.table import Table
 
     rows = {
-        "file": lambda s: str(s.path),
+        "file": lambda s: s.path.name,
         "env": lambda s: s.env_id,
         "split": lambda s: s.split,
         "observations": lambda s: s.obs_mode,
@@ -109,18 +170,18 @@ def print_summaries(summaries: Sequence, title: str) -> None:
         "mean return": lambda s: f"{s.mean_return:.2f}",
         "steps with gripper contact": lambda s: f"{s.contact_rate:.1%}",
         "size": lambda s: f"{s.bytes / 1e6:.2f} MB",
-        "time": lambda s: f"{s.seconds:.1f} s" if s.seconds else "-",
+        "time": lambda s: f"{s.seconds:.1f} s" if s.seconds else "complete, skipped",
     }
-    table = Table(title=title, show_header=len(summaries) > 1)
+    table = Table(title=title)
     table.add_column("")
-    for _ in summaries:
-        table.add_column("", overflow="fold")
+    for s in summaries:
+        table.add_column(s.path.stem, overflow="fold")
     for name, get in rows.items():
         table.add_row(name, *(get(s) for s in summaries))
     Console().print(table)
 
 
-def _envs(_: argparse.Namespace) -> None:
+def _envs(_: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -144,7 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        COMMANDS[args.command](args)
+        COMMANDS[args.command](args, SUBPARSERS[args.command])
     except DaftError as e:
         print(f"daft-rl {args.command}: error: {e}", file=sys.stderr)
         return 2

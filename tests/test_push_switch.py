@@ -125,6 +125,20 @@ def test_scripted_push_succeeds_and_rewards_are_right():
     assert info["contacts_gripper"].dtype == bool
 
 
+@pytest.mark.parametrize("env_id", ["daft/PushSwitch-2P-v0", "daft/PushSwitch-2S-v0", "daft/PushSwitch-Single-v0"])
+def test_scripted_expert_solves_training_tasks(env_id):
+    env = make(env_id).unwrapped
+    wins = 0
+    for seed in range(10, 16):
+        obs, _ = env.reset(seed=seed)
+        while True:
+            obs, _, terminated, truncated, _ = env.step(scripted_action(obs["objects"], obs["cls"], obs["agent"]))
+            if terminated or truncated:
+                break
+        wins += terminated
+    assert wins >= 5
+
+
 def test_pushing_records_gripper_contacts():
     env = make("daft/PushSwitch-2P-v0").unwrapped
     obs, info = env.reset(seed=0)

@@ -1,0 +1,57 @@
+"""Success rate of the scripted expert on every Push & Switch variant (the quality of `scripted` data).
+
+    python bench/scripted.py [--episodes 50]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+
+import numpy as np  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from envs.push_switch.scripted import scripted_action  # noqa: E402
+from envs.registry import ENV_IDS, make  # noqa: E402
+
+
+def success_rate(env_id: str, episodes: int) -> tuple[float, float]:
+    env = make(env_id)
+    wins, steps = [], []
+    for seed in range(episodes):
+        obs, _ = env.reset(seed=seed)
+        n = 0
+        while True:
+            obs, _, terminated, truncated, _ = env.step(scripted_action(obs["objects"], obs["cls"], obs["agent"]))
+            n += 1
+            if terminated or truncated:
+                break
+        wins.append(terminated)
+        steps.append(n)
+    return float(np.mean(wins)), float(np.mean(steps))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=50)
+    args = ap.parse_args()
+    table = Table(title=f"scripted expert, {args.episodes} seeded episodes per variant")
+    for col in ("env id", "split", "success", "mean steps", "episode length", "time"):
+        table.add_column(col, justify="right")
+    for env_id in (i for i in ENV_IDS if i != "daft/PushSwitch-v0"):
+        t0 = time.perf_counter()
+        rate, steps = success_rate(env_id, args.episodes)
+        task = make(env_id).unwrapped.task
+        table.add_row(env_id, task.split, f"{rate:.2f}", f"{steps:.0f}", str(task.max_steps),
+                      f"{time.perf_counter() - t0:.0f} s")
+    Console().print(table)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,75 @@
+"""The collect stage: every dataset a config names, into ``RUN_DIR/data/NAME.h5``.
+
+A dataset already there and collected with the same settings is complete and skipped; one whose
+collection was interrupted resumes; one collected with other settings is an error unless
+``overwrite`` (so a changed config never mixes silently with old data).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from envs.datasets import DatasetSummary, collect, open_dataset, summarize
+from envs.errors import DatasetError
+from pipelines.config import Config, DatasetConfig
+
+
+def env_kwargs(d: DatasetConfig) -> dict[str, Any]:
+    kwargs: dict[str, Any] = {"obs_mode": d.obs_mode, **d.env_kwargs}
+    if d.obs_mode == "pixels":
+        kwargs["image_size"] = d.image_size
+    if d.max_steps is not None:
+        kwargs["max_steps"] = d.max_steps
+    return kwargs
+
+
+def dataset_path(run_dir: Path, name: str) -> Path:
+    return Path(run_dir) / "data" / f"{name}.h5"
+
+
+def _mismatch(path: Path, d: DatasetConfig) -> str | None:
+    """The first setting in which the file at ``path`` differs from ``d``, or None."""
+    with open_dataset(path) as f:
+        a = f.attrs
+        have = {
+            "env": a["env_id"],
+            "episodes": int(a["n_episodes"]),
+            "policy": a["policy"],
+            "seed": int(a["seed"]),
+            "env arguments": json.loads(a["env_kwargs"]),
+        }
+    want = {"env": d.env, "episodes": d.episodes, "policy": d.policy, "seed": d.seed, "env arguments": env_kwargs(d)}
+    for key in want:
+        if have[key] != want[key]:
+            return f"{key}: file has {have[key]!r}, config asks for {want[key]!r}"
+    return None
+
+
+def run_collect(cfg: Config, run_dir: Path, overwrite: bool = False, progress: bool = True) -> list[DatasetSummary]:
+    """Collect (or skip, or resume) every dataset of ``cfg``; return their summaries."""
+    out = []
+    for name, d in cfg.collect.datasets.items():
+        path = dataset_path(run_dir, name)
+        if path.exists() and not overwrite:
+            why = _mismatch(path, d)
+            if why is not None:
+                raise DatasetError(
+                    f"{path} was collected with other settings ({why}); pass --overwrite or use another --run-dir"
+                )
+            out.append(summarize(path))
+            continue
+        out.append(
+            collect(
+                d.env,
+                d.episodes,
+                path,
+                policy=d.policy,
+                seed=d.seed,
+                overwrite=overwrite,
+                env_kwargs=env_kwargs(d),
+                progress=progress,
+            )
+        )
+    return out

@@ -1,0 +1,192 @@
+"""Typed run configs: one YAML per benchmark, a ``defaults`` block and named ``profiles`` that overlay it.
+
+    defaults: {benchmark: push_switch, collect: {datasets: {single: {env: …, episodes: 400}}}}
+    profiles: {tiny: {collect: {datasets: {single: {episodes: 4}}}}, cpu: {}, paper: {}}
+
+``load_config(path, profile, overrides)`` merges defaults ← profile ← ``key.path=value`` overrides
+and checks the result against the dataclasses below *before any work starts*: an unknown key, a
+missing field or a value of the wrong type is a :class:`ConfigError` naming the dotted key.
+
+Why not jsonargparse: its ``parse_object`` (4.54) accepted an unknown top-level key silently and
+reported errors inside a dict of dataclasses without naming the entry; both matter here.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from envs.errors import DaftError
+
+PROFILES = ("tiny", "cpu", "paper")
+
+
+class ConfigError(DaftError, ValueError):
+    """A config file, profile or override is wrong; the message names the key."""
+
+
+@dataclass
+class DatasetConfig:
+    """One dataset of a run, collected into ``RUN_DIR/data/NAME.h5``."""
+
+    env: str
+    """gymnasium id; ``daft-rl envs`` lists them"""
+    episodes: int
+    """number of episodes (trajectories)"""
+    policy: Literal["random", "scripted", "noisy"] = "noisy"
+    """behaviour policy; noisy = the scripted expert with random actions and noise mixed in"""
+    seed: int = 0
+    """episode e is reset with seed + e"""
+    obs_mode: Literal["symbolic", "pixels"] = "symbolic"
+    """pixels also stores frames and instance masks"""
+    image_size: int = 64
+    """frame size for pixels"""
+    max_steps: int | None = None
+    """episode length; None keeps the env's own"""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """further env arguments (n_boxes, n_switches, latents, …)"""
+
+
+@dataclass
+class CollectConfig:
+    """The collect stage: named datasets (``single`` for Step 1, ``multi_*`` for Step 2, C.1.1)."""
+
+    datasets: dict[str, DatasetConfig]
+
+
+@dataclass
+class Config:
+    """A whole run; later stages add their sections."""
+
+    benchmark: str
+    """name of the benchmark, used for the default run directory"""
+    collect: CollectConfig
+    seed: int = 0
+    """global seed of the run"""
+
+
+# ------------------------------------------------------------------------------ loading
+def load_config(path: str | Path, profile: str | None = None, overrides: list[str] | None = None) -> Config:
+    """Read, overlay and validate a config; the resolved mapping is ``to_dict(result)``."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"no config file at {path}")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path} is not valid YAML: {e}") from e
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping with 'defaults' and 'profiles'")
+    unknown = set(raw) - {"defaults", "profiles"}
+    if unknown:
+        raise ConfigError(f"{path}: unknown top-level key(s) {sorted(unknown)}; expected 'defaults' and 'profiles'")
+    merged = copy.deepcopy(raw.get("defaults") or {})
+    profiles = raw.get("profiles") or {}
+    if profile is not None:
+        if profile not in profiles:
+            raise ConfigError(f"{path} has no profile {profile!r}; it has {sorted(profiles)}")
+        merged = _overlay(merged, profiles[profile] or {})
+    for item in overrides or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"override {item!r} must look like key.path=value")
+        try:
+            parsed = yaml.safe_load(value)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"override {item!r}: value is not valid YAML: {e}") from e
+        merged = _overlay(merged, _nest(key.split("."), parsed))
+    return build(Config, merged, "")
+
+
+def _overlay(base: Any, top: Any) -> Any:
+    """Deep-merge mappings; anything else in ``top`` replaces what ``base`` had."""
+    if isinstance(base, dict) and isinstance(top, dict):
+        out = dict(base)
+        for k, v in top.items():
+            out[k] = _overlay(base.get(k), v) if k in base else copy.deepcopy(v)
+        return out
+    return copy.deepcopy(top)
+
+
+def _nest(keys: list[str], value: Any) -> Any:
+    return {keys[0]: _nest(keys[1:], value)} if keys else value
+
+
+def build(cls: type, data: Any, where: str) -> Any:
+    """Build dataclass ``cls`` from ``data``, checking keys and types; ``where`` is the dotted key so far."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'config'}: expected a mapping for {cls.__name__}, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(data) - set(fields)
+    if unknown:
+        key = _join(where, sorted(unknown)[0])
+        raise ConfigError(f"unknown key {key!r}; {cls.__name__} has {sorted(fields)}")
+    kwargs = {}
+    for name, f in fields.items():
+        key = _join(where, name)
+        if name in data:
+            kwargs[name] = _value(hints[name], data[name], key)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"missing key {key!r} ({_type_name(hints[name])})")
+    return cls(**kwargs)
+
+
+def _value(tp: Any, v: Any, key: str) -> Any:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if dataclasses.is_dataclass(tp):
+        return build(tp, v, key)
+    if origin in (typing.Union, types.UnionType):
+        if v is None and type(None) in args:
+            return None
+        for a in (a for a in args if a is not type(None)):
+            try:
+                return _value(a, v, key)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{key}: expected {_type_name(tp)}, got {v!r}")
+    if origin is Literal:
+        if v not in args:
+            raise ConfigError(f"{key}: expected one of {list(args)}, got {v!r}")
+        return v
+    if origin is dict:
+        if not isinstance(v, dict):
+            raise ConfigError(f"{key}: expected a mapping, got {v!r}")
+        kt, vt = args or (str, Any)
+        return {_value(kt, k, key): _value(vt, x, _join(key, str(k))) for k, x in v.items()}
+    if origin is list:
+        if not isinstance(v, list):
+            raise ConfigError(f"{key}: expected a list, got {v!r}")
+        return [_value(args[0], x, f"{key}[{i}]") for i, x in enumerate(v)]
+    if tp is Any:
+        return v
+    if tp is float and isinstance(v, int) and not isinstance(v, bool):
+        return float(v)
+    if tp in (int, float, str, bool) and (not isinstance(v, tp) or (tp is int and isinstance(v, bool))):
+        raise ConfigError(f"{key}: expected {tp.__name__}, got {v!r}")
+    return v
+
+
+def _join(where: str, name: str) -> str:
+    return f"{where}.{name}" if where else name
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def to_dict(cfg: Any) -> Any:
+    """The resolved config as plain data, for ``config.yaml`` in the run directory."""
+    return dataclasses.asdict(cfg)
+
+
+def save_config(cfg: Config, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))

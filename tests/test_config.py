@@ -1,0 +1,106 @@
+"""Configs: profiles overlay defaults, overrides reach any field, bad input names the key before any work."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from envs.datasets import summarize
+from pipelines.cli import main
+from pipelines.collect import run_collect
+from pipelines.config import ConfigError, load_config
+
+CONFIGS = sorted(Path(__file__).resolve().parents[1].joinpath("configs").glob("*.yaml"))
+
+
+def write(tmp_path, data) -> Path:
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+BASE = {
+    "defaults": {
+        "benchmark": "b",
+        "collect": {"datasets": {"single": {"env": "daft/PushSwitch-Single-v0", "episodes": 10}}},
+    },
+    "profiles": {"tiny": {"collect": {"datasets": {"single": {"episodes": 2, "max_steps": 5}}}}},
+}
+
+
+def test_profile_overlays_and_overrides_reach_any_field(tmp_path):
+    cfg = load_config(write(tmp_path, BASE), "tiny", ["collect.datasets.single.seed=7", "seed=3"])
+    d = cfg.collect.datasets["single"]
+    assert (d.episodes, d.max_steps, d.seed, d.policy, cfg.seed) == (2, 5, 7, "noisy", 3)
+    assert load_config(write(tmp_path, BASE)).collect.datasets["single"].episodes == 10
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["collect.datasets.single.epsodes=3"], "unknown key 'collect.datasets.single.epsodes'"),
+        (["colect.x=1"], "unknown key 'colect'"),
+        (["collect.datasets.single.episodes=many"], "collect.datasets.single.episodes: expected int"),
+        (["collect.datasets.single.policy=greedy"], "collect.datasets.single.policy: expected one of"),
+        (["collect.datasets.single.max_steps=1.5"], "collect.datasets.single.max_steps"),
+        (["seed"], "must look like key.path=value"),
+        (["collect.datasets.extra.episodes=3"], "missing key 'collect.datasets.extra.env'"),
+    ],
+)
+def test_bad_config_names_the_key(tmp_path, overrides, message):
+    with pytest.raises(ConfigError, match=message.replace(".", r"\.")):
+        load_config(write(tmp_path, BASE), "tiny", overrides)
+
+
+def test_unknown_profile_and_file(tmp_path):
+    with pytest.raises(ConfigError, match="no profile 'huge'"):
+        load_config(write(tmp_path, BASE), "huge")
+    with pytest.raises(ConfigError, match="no config file"):
+        load_config(tmp_path / "none.yaml")
+
+
+def test_bad_config_fails_before_any_work(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    code = main(
+        [
+            "collect",
+            "--config",
+            str(write(tmp_path, BASE)),
+            "--profile",
+            "tiny",
+            "--run-dir",
+            str(run_dir),
+            "--set",
+            "collect.datasets.single.episodes=-",
+        ]
+    )
+    assert code == 2 and "collect.datasets.single.episodes" in capsys.readouterr().err
+    assert not run_dir.exists()
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=[c.stem for c in CONFIGS])
+def test_every_shipped_config_collects_in_its_tiny_profile(config, tmp_path):
+    cfg = load_config(config, "tiny")
+    for profile in ("cpu", "paper"):
+        load_config(config, profile)  # every profile validates
+    summaries = run_collect(cfg, tmp_path, progress=False)
+    assert [s.path.stem for s in summaries] == list(cfg.collect.datasets)
+    # a second run finds every dataset complete and skips it
+    again = run_collect(cfg, tmp_path, progress=False)
+    assert [s.seconds for s in again] == [0.0] * len(again)
+
+
+def test_run_dir_collect_skips_complete_and_refuses_changed_settings(tmp_path, capsys):
+    cfg_path = write(tmp_path, BASE)
+    run = tmp_path / "run"
+    args = ["collect", "--config", str(cfg_path), "--profile", "tiny", "--run-dir", str(run), "--no-progress"]
+    assert main(args) == 0
+    assert (run / "config.yaml").exists() and summarize(run / "data" / "single.h5").episodes == 2
+    before = (run / "data" / "single.h5").read_bytes()
+    assert main(args) == 0 and "complete, skipped" in capsys.readouterr().out
+    assert main([*args, "--set", "collect.datasets.single.episodes=3"]) == 2
+    assert "other settings (episodes" in capsys.readouterr().err
+    assert (run / "data" / "single.h5").read_bytes() == before
+    assert yaml.safe_load((run / "config.yaml").read_text())["collect"]["datasets"]["single"]["episodes"] == 2

@@ -73,7 +73,8 @@ def _build_spec(max_objects: int) -> EnvSpec:
             },
             action=["position", "velocity"],
             latent={"position": ["mass", "friction"], "velocity": ["mass", "friction"]},
-            reward=["position", "goal"],
+            # r^t = -|position^{t+1} - goal| is read after the step, so the step's motion counts too
+            reward=["position", "velocity", "goal"],
             action_reward=True,
         ),
     )

@@ -1,0 +1,262 @@
+"""What every world model shares: the spec as tensors, data normalisation, and the common interface.
+
+The interface, used by the policy learner and the planner, whatever the model (DAFT or a baseline):
+
+* ``loss(batch) -> dict`` -- teacher-forced one-step losses over a window (``"loss"`` is the total)
+* ``infer(batch) -> Context`` -- from a context of real steps: latents θ, interactions, recurrent state
+* ``predict(state, action, ctx) -> (next state, per-object rewards, ctx)`` -- one step
+* ``rollout(state, actions [B, H, A], ctx)`` -- a horizon in one batched call
+
+States travel as :class:`State` (object attributes in the spec's padded layout, class ids, presence,
+agent state), in the env's own units: normalisation is the model's business.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from envs.spec import EnvSpec, ObjectBatch
+
+
+@dataclass
+class State:
+    """One time step of an object batch."""
+
+    attrs: Tensor  # [B, M, D]
+    cls: Tensor  # [B, M] long
+    present: Tensor  # [B, M] bool
+    agent: Tensor  # [B, G]
+
+    @classmethod
+    def at(cls, batch: ObjectBatch, t: int) -> State:
+        return cls(batch.attrs[:, t], batch.cls.long(), batch.present.bool(), batch.agent[:, t])
+
+
+@dataclass
+class Context:
+    """What a model inferred from real steps and carries through a rollout."""
+
+    latents: Tensor | None = None  # θ [B, M, K]
+    hidden: Any = None  # recurrent state of the dynamics
+    extras: dict[str, Any] = field(default_factory=dict)  # model-specific (interaction state, binding, …)
+
+
+class SpecTensors(nn.Module):
+    """The spec's layout as buffers: which dims belong to which attribute of which class.
+
+    ``member[c, l, d]`` is 1 when dim ``d`` of a class-``c`` row belongs to its attribute ``l``;
+    ``categorical[c, l]`` and ``valid[c, l]`` say what kind of attribute slot ``l`` is, if any.
+    """
+
+    def __init__(self, spec: EnvSpec):
+        super().__init__()
+        self.spec = spec
+        C, D = spec.n_classes, spec.D
+        L = max(len(c.attributes) for c in spec.classes)
+        member = torch.zeros(C, L, D)
+        categorical = torch.zeros(C, L, dtype=torch.bool)
+        valid = torch.zeros(C, L, dtype=torch.bool)
+        width = torch.zeros(C, D)
+        for k, c in enumerate(spec.classes):
+            for l, (a, sl) in enumerate(zip(c.attributes, c.slices().values())):
+                member[k, l, sl] = 1.0
+                categorical[k, l] = a.categorical
+                valid[k, l] = True
+            width[k, : c.width] = 1.0
+        self.n_classes, self.n_slots, self.D = C, L, D
+        self.register_buffer("member", member, persistent=False)
+        self.register_buffer("categorical", categorical, persistent=False)
+        self.register_buffer("valid", valid, persistent=False)
+        self.register_buffer("width", width, persistent=False)  # [C, D] dims a class uses
+        self.register_buffer("continuous_dims", (member * (~categorical)[..., None]).sum(1), persistent=False)
+
+
+class Normalizer(nn.Module):
+    """Per-class, per-dim statistics of states and one-step deltas, and of agent states and rewards.
+
+    Fitted once from training data and saved with the model, so a checkpoint predicts in env units.
+    """
+
+    def __init__(self, spec: EnvSpec):
+        super().__init__()
+        C, D = spec.n_classes, spec.D
+        self.register_buffer("mean", torch.zeros(C, D))
+        self.register_buffer("std", torch.ones(C, D))
+        self.register_buffer("delta_std", torch.ones(C, D))
+        self.register_buffer("agent_mean", torch.zeros(spec.agent_size))
+        self.register_buffer("agent_std", torch.ones(spec.agent_size))
+        self.register_buffer("agent_delta_std", torch.ones(spec.agent_size))
+        self.register_buffer("reward_mean", torch.zeros(()))
+        self.register_buffer("reward_std", torch.ones(()))
+
+    @torch.no_grad()
+    def fit(self, batches: list[ObjectBatch], tensors: SpecTensors) -> Normalizer:
+        """Statistics over every present object and step of ``batches``; categorical dims stay unscaled."""
+        C, D = self.mean.shape
+        s1, s2, d2, n = (torch.zeros(C, D, dtype=torch.float64) for _ in range(4))
+        agents, agent_deltas, rewards = [], [], []
+        for b in batches:
+            attrs, cls, present = b.attrs.double(), b.cls.long(), b.present.bool()
+            delta = attrs[:, 1:] - attrs[:, :-1]
+            for k in range(C):
+                sel = (present & (cls == k))[:, None].expand(-1, attrs.shape[1], -1)
+                x = attrs[sel]  # [n, D]
+                dx = delta[sel[:, 1:]]
+                s1[k] += x.sum(0)
+                s2[k] += (x**2).sum(0)
+                d2[k] += (dx**2).sum(0)
+                n[k] += x.shape[0]
+            agents.append(b.agent.reshape(-1, b.agent.shape[-1]).double())
+            agent_deltas.append((b.agent[:, 1:] - b.agent[:, :-1]).reshape(-1, b.agent.shape[-1]).double())
+            rewards.append(b.rewards[b.present.bool()[:, None].expand_as(b.rewards)].double())
+        n = n.clamp(min=1)
+        mean = s1 / n
+        std = (s2 / n - mean**2).clamp(min=0).sqrt()
+        dstd = (d2 / n).sqrt()
+        keep = tensors.continuous_dims.bool() & tensors.width.bool()  # only continuous dims get scaled
+        self.mean.copy_(torch.where(keep, mean, 0).float())
+        self.std.copy_(torch.where(keep, std.clamp(min=1e-3), 1).float())
+        self.delta_std.copy_(torch.where(keep, dstd.clamp(min=1e-4), 1).float())
+        a = torch.cat(agents)
+        da = torch.cat(agent_deltas)
+        self.agent_mean.copy_(a.mean(0).float())
+        self.agent_std.copy_(a.std(0).clamp(min=1e-3).float())
+        self.agent_delta_std.copy_(da.pow(2).mean(0).sqrt().clamp(min=1e-4).float())
+        r = torch.cat(rewards)
+        self.reward_mean.copy_(r.mean().float())
+        self.reward_std.copy_(r.std().clamp(min=1e-3).float())
+        return self
+
+    def states(self, attrs: Tensor, cls: Tensor) -> Tensor:
+        """Normalised attributes: ``attrs [..., M, D]`` with ``cls [..., M]`` broadcast over leading dims."""
+        return (attrs - self.mean[cls]) / self.std[cls]
+
+    def agent(self, agent: Tensor) -> Tensor:
+        return (agent - self.agent_mean) / self.agent_std
+
+
+class WorldModel(nn.Module, ABC):
+    """Base of every world model: one-step prediction in normalised space, and all that follows from it.
+
+    A subclass implements :meth:`step`; this class turns it into the training loss (teacher-forced
+    over a window, A1/A4/A5's prediction terms), one-step ``predict`` in env units, and ``rollout``.
+
+    ``step`` sees normalised object states ``x [B, M, D]``, class ids, presence, the action input
+    ``u [B, A + G]`` (action and normalised agent state: where the gripper is decides what a push
+    does) and returns per dim of each object a prediction ``out [B, M, D]`` -- the normalised delta
+    s^{t+1} - s^t for continuous dims, logits of the next category for one-hot ones -- the
+    normalised per-object reward ``[B, M]``, the normalised agent delta ``[B, G]`` and its state.
+    """
+
+    def __init__(self, spec: EnvSpec):
+        super().__init__()
+        self.spec = spec
+        self.tensors = SpecTensors(spec)
+        self.norm = Normalizer(spec)
+
+    @abstractmethod
+    def step(self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, ctx: Context) -> StepOutput:
+        """One step in normalised space (see the class docstring)."""
+
+    def infer(self, batch: ObjectBatch) -> Context:
+        """Context from real steps; models without latents or interactions need none."""
+        return Context()
+
+    def regularizer(self, ctx: Context) -> dict[str, Tensor]:
+        """Extra weighted loss terms (sparsity A2/A7, KL A6) added to the prediction loss; none by default."""
+        return {}
+
+    # ------------------------------------------------------------------ training
+    def loss(self, batch: ObjectBatch) -> dict[str, Tensor]:
+        """Teacher-forced one-step losses over the window: per-attribute prediction, reward, agent."""
+        ctx = self.infer(batch)
+        cls, present = batch.cls.long(), batch.present.bool()
+        x = self.norm.states(batch.attrs, cls[:, None])  # [B, T, M, D]
+        ag = self.norm.agent(batch.agent)  # [B, T, G]
+        T = x.shape[1]
+        outs, rewards, agents = [], [], []
+        for t in range(T - 1):
+            u = torch.cat([batch.actions[:, t], ag[:, t]], -1)
+            o = self.step(x[:, t], cls, present, u, ctx)
+            ctx = o.ctx
+            outs.append(o.out)
+            rewards.append(o.reward)
+            agents.append(o.agent)
+        out, reward, agent = torch.stack(outs, 1), torch.stack(rewards, 1), torch.stack(agents, 1)
+        attr_loss = self.attribute_loss(out, batch.attrs, cls, present)  # [B, T-1, M, L]
+        slots = (present[:, None, :, None] & self.tensors.valid[cls][:, None]).expand_as(attr_loss)
+        r_target = (batch.rewards[:, :-1] - self.norm.reward_mean) / self.norm.reward_std
+        r_mask = present[:, None].expand_as(r_target)
+        a_target = (batch.agent[:, 1:] - batch.agent[:, :-1]) / self.norm.agent_delta_std
+        parts = {
+            "pred": attr_loss[slots].mean(),
+            "reward": ((reward - r_target) ** 2)[r_mask].mean(),
+            "agent": ((agent - a_target) ** 2).mean(),
+        }
+        parts.update(self.regularizer(ctx))
+        parts["loss"] = sum(parts.values())
+        parts["per_attribute"] = attr_loss.detach()  # [B, T-1, M, L], for metrics
+        return parts
+
+    def attribute_loss(self, out: Tensor, attrs: Tensor, cls: Tensor, present: Tensor) -> Tensor:
+        """Per (step, object, attribute slot) loss: squared error of normalised deltas (a unit-variance
+        Gaussian) for continuous attributes, cross-entropy for one-hot ones. [B, T-1, M, L]"""
+        member = self.tensors.member[cls][:, None]  # [B, 1, M, L, D]
+        cat = self.tensors.categorical[cls][:, None]  # [B, 1, M, L]
+        delta = (attrs[:, 1:] - attrs[:, :-1]) / self.norm.delta_std[cls][:, None]  # [B, T-1, M, D]
+        sq = (((out - delta) ** 2).unsqueeze(-2) * member).sum(-1)  # [B, T-1, M, L]
+        logits = out.unsqueeze(-2).masked_fill(member == 0, -1e9)  # [B, T-1, M, L, D]
+        target = (attrs[:, 1:].unsqueeze(-2) * member).argmax(-1)  # [B, T-1, M, L]
+        ce = torch.nn.functional.cross_entropy(logits.flatten(0, -2), target.flatten(), reduction="none")
+        return torch.where(cat, ce.view_as(sq), sq)
+
+    # ---------------------------------------------------------------- prediction
+    def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
+        """One step in env units: the next state (one-hot attributes as argmax), per-object rewards."""
+        cls = state.cls
+        x = self.norm.states(state.attrs, cls)
+        u = torch.cat([action, self.norm.agent(state.agent)], -1)
+        o = self.step(x, cls, state.present, u, ctx)
+        cont = self.tensors.continuous_dims[cls]  # [B, M, D]
+        moved = state.attrs + o.out * self.norm.delta_std[cls]
+        hot = onehot_argmax(o.out, self.tensors.member[cls] * self.tensors.categorical[cls][..., None])
+        attrs = torch.where(cont.bool(), moved, hot) * self.tensors.width[cls] * state.present[..., None]
+        agent = state.agent + o.agent * self.norm.agent_delta_std
+        reward = (o.reward * self.norm.reward_std + self.norm.reward_mean) * state.present
+        return replace(state, attrs=attrs, agent=agent), reward, o.ctx
+
+    def rollout(self, state: State, actions: Tensor, ctx: Context) -> tuple[Tensor, Tensor, Tensor]:
+        """Imagine ``H = actions.shape[1]`` steps from ``state``: attrs [B, H, M, D], rewards [B, H, M], agent."""
+        attrs, rewards, agents = [], [], []
+        for h in range(actions.shape[1]):
+            state, r, ctx = self.predict(state, actions[:, h], ctx)
+            attrs.append(state.attrs)
+            rewards.append(r)
+            agents.append(state.agent)
+        return torch.stack(attrs, 1), torch.stack(rewards, 1), torch.stack(agents, 1)
+
+
+@dataclass
+class StepOutput:
+    out: Tensor  # [B, M, D] normalised deltas (continuous dims) / logits (one-hot dims)
+    reward: Tensor  # [B, M] normalised
+    agent: Tensor  # [B, G] normalised agent delta
+    ctx: Context
+
+
+def onehot_argmax(logits: Tensor, member: Tensor) -> Tensor:
+    """Turn per-dim logits of categorical attributes into one-hot rows: [..., D] with ``member [..., L, D]``."""
+    masked = logits.unsqueeze(-2).masked_fill(member == 0, float("-inf"))  # [..., L, D]
+    idx = masked.argmax(-1, keepdim=True)
+    hot = torch.zeros_like(masked).scatter_(-1, idx, 1.0) * (member.sum(-1, keepdim=True) > 0)
+    return hot.sum(-2)
+
+
+def to_numpy(x: Tensor) -> np.ndarray:
+    return x.detach().cpu().numpy()

@@ -1,6 +1,6 @@
 """Success rate of the scripted expert on every Push & Switch variant (the quality of `scripted` data).
 
-    python bench/scripted.py [--episodes 50]
+python bench/scripted.py [--episodes 50]
 """
 
 from __future__ import annotations
@@ -48,8 +48,9 @@ def main() -> None:
         t0 = time.perf_counter()
         rate, steps = success_rate(env_id, args.episodes)
         task = make(env_id).unwrapped.task
-        table.add_row(env_id, task.split, f"{rate:.2f}", f"{steps:.0f}", str(task.max_steps),
-                      f"{time.perf_counter() - t0:.0f} s")
+        table.add_row(
+            env_id, task.split, f"{rate:.2f}", f"{steps:.0f}", str(task.max_steps), f"{time.perf_counter() - t0:.0f} s"
+        )
     Console().print(table)
 
 

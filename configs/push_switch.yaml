@@ -13,6 +13,17 @@ defaults:
       # D_multi: 500 trajectories of 50 steps, from the two training tasks 2-Push and 2-Switch
       multi_push: {env: daft/PushSwitch-2P-v0, episodes: 250, max_steps: 50, seed: 100000}
       multi_switch: {env: daft/PushSwitch-2S-v0, episodes: 250, max_steps: 50, seed: 200000}
+  model:
+    single: single
+    multi: [multi_push, multi_switch]
+    # D.2.3: batch 80 (Step 1) and 100 (Step 2), lr 2.5e-5 halved every 100 epochs, sparsity 0.015
+    # (Step 1), KL 0.9 and sparsity 0.2 (Step 2.2). The sparsity terms here are sums of edge
+    # probabilities against a per-attribute mean loss, so their weights are on another scale.
+    step1: {steps: 20000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 80, window: 10, gamma_sparse: 0.015, sparse_warmup: 0.3}
+    step2_1: {steps: 10000, lr: 2.5e-5, batch_size: 100, window: 10}
+    step2_2: {steps: 10000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.2, gamma_uniform: 1.0, sparse_warmup: 0.3}
+    e2e: {steps: 20000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.015, gamma_uniform: 1.0, sparse_warmup: 0.3}
+    baseline: {steps: 20000, lr: 2.5e-5, batch_size: 100, window: 10}
   # The appendix collects with a uniform random policy. Here a uniform random gripper touches an
   # object in ~1 % of steps, too rarely for action binding and interactions to be learned, so every
   # profile uses `noisy` (the scripted expert with 30 % random actions and noise) instead.
@@ -24,5 +35,22 @@ profiles:
         single: {episodes: 6, max_steps: 30}
         multi_push: {episodes: 3, max_steps: 30}
         multi_switch: {episodes: 3, max_steps: 30}
-  cpu: {}
+    model:
+      step1: {steps: 4, batch_size: 8, window: 6}
+      step2_1: {steps: 3, batch_size: 8, window: 6}
+      step2_2: {steps: 3, batch_size: 8, window: 6}
+      e2e: {steps: 3, batch_size: 8, window: 6}
+      baseline: {steps: 3, batch_size: 8, window: 6}
+      baseline_hidden: 32
+      eval_batches: 2
+      daft: {mlp: 16, gru: 16, binding_hidden: 16, latent_hidden: 16, interaction_hidden: 16}
+  # cpu: a larger learning rate than the paper's 2.5e-5 (1e-3 for the networks, 1e-2 for the graph
+  # logits), so each step converges in minutes on this machine instead of hours
+  cpu:
+    model:
+      step1: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
+      step2_1: {steps: 500, lr: 1.0e-3}
+      step2_2: {steps: 500, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003}
+      e2e: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003}
+      baseline: {steps: 500, lr: 1.0e-3}
   paper: {}

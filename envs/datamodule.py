@@ -73,6 +73,13 @@ class TrajectoryDataModule(L.LightningDataModule):
             drop_last=False,
         )
 
+    def eval_dataloader(self) -> DataLoader:
+        """Held-out windows in a fixed order (the training windows, unshuffled, when there is no validation split)."""
+        data = self.val_set if self.val_set is not None else self.train_set
+        return DataLoader(
+            data, batch_size=self.batch_size, shuffle=False, collate_fn=collate, num_workers=self.num_workers
+        )
+
     def val_dataloader(self) -> DataLoader:
         if self.val_set is None:
             return []

@@ -388,6 +388,7 @@ class TrajectoryWindows:
             raise DatasetError(f"{self.path}: no episode has {window} steps (longest: {int(length.max())})")
         self.window = window
         self._f: h5py.File | None = None
+        self._cache: dict[str, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.index)
@@ -407,7 +408,7 @@ class TrajectoryWindows:
         return item
 
     def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_f": None}
+        return {**self.__dict__, "_f": None, "_cache": None}
 
 
 def collate(items: Sequence[dict[str, np.ndarray]]) -> ObjectBatch:

@@ -193,11 +193,21 @@ class EnvSpec:
         )
 
     def compatible(self, other: EnvSpec) -> bool:
-        """Same classes, attributes, latents, action and agent sizes (object capacity may differ)."""
-        a, b = self.to_dict(), other.to_dict()
-        a.pop("max_objects")
-        b.pop("max_objects")
-        return a == b
+        """Same data layout: classes, attributes, latents, action and agent sizes.
+
+        Object capacity may differ, and so may the true graphs: they describe the env, not the data.
+        """
+
+        def layout(s: EnvSpec) -> list:
+            return [
+                s.name,
+                s.action_size,
+                s.agent_size,
+                s.continuous_actions,
+                [(c.name, c.attributes, c.latents) for c in s.classes],
+            ]
+
+        return layout(self) == layout(other)
 
     # ----------------------------------------------------------- validation
     def validate(self, batch: ObjectBatch) -> None:

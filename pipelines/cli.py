@@ -92,6 +92,25 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", action="store_true", help="replace existing datasets")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    from pipelines.model import STAGES, VARIANTS
+
+    m = SUBPARSERS["model"] = sub.add_parser(
+        "model",
+        help="learn the world model (DAFT Steps 1, 2.1, 2.2, end to end, baselines) and measure it",
+        description="Trains what --stage asks for on the run directory's datasets (collecting missing ones), "
+        "skipping complete steps and resuming interrupted ones, then prints graph recovery, binding and edge "
+        "accuracy, θ R² and one-step errors, and writes metrics JSON and graph heatmaps.",
+    )
+    _add_run_options(m)
+    m.add_argument(
+        "--stage",
+        choices=STAGES,
+        default="all",
+        help="1, 2.1, 2.2 (each after the one before), all (DAFT + baselines), e2e, baselines",
+    )
+    m.add_argument("--variant", choices=sorted(VARIANTS), help="an ablation of Fig. A3")
+    m.add_argument("--no-progress", action="store_true", help="no progress bars")
+
     SUBPARSERS["envs"] = sub.add_parser("envs", help="list the registered env ids and their splits")
     return parser
 
@@ -198,7 +217,46 @@ def _envs(_: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     Console().print(table)
 
 
-COMMANDS = {"collect": _collect, "envs": _envs}
+def _model(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    from pipelines.config import save_config
+    from pipelines.model import run_model
+
+    if args.config is None:
+        parser.error("--config FILE is required")
+    cfg, run_dir = _load(args)
+    metrics = run_model(cfg, run_dir, stage=args.stage, variant=args.variant, progress=not args.no_progress)
+    save_config(cfg, run_dir / "config.yaml")
+    print_model_metrics(metrics)
+
+
+def print_model_metrics(metrics: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    title = "world model" + (f" — variant {metrics['variant']}" if metrics.get("variant") else "")
+    table = Table(title=title)
+    table.add_column("measure")
+    table.add_column("value", justify="right")
+    for name, g in metrics.get("graphs", {}).items():
+        table.add_row(f"nSHD {name}", f"{g['nshd']:.3f}  ({g['wrong']} of {g['edges']} edges wrong)")
+    if "binding_accuracy" in metrics:
+        table.add_row("action binding accuracy (contact steps)", f"{metrics['binding_accuracy']:.3f}")
+    if "edge_accuracy" in metrics:
+        table.add_row(
+            "interaction edge accuracy",
+            f"{metrics['edge_accuracy']:.3f}  (always 'no edge': {metrics['edge_base_rate']:.3f})",
+        )
+    for k, v in metrics.get("latent_r2", {}).items():
+        table.add_row(f"θ linear-probe R² ({k})", f"{v:.3f}")
+    for k, v in metrics.get("one_step_error", {}).items():
+        table.add_row(f"one-step error: {k}", f"{v:.4f}")
+    if "figure" in metrics:
+        table.add_row("graph heatmaps", metrics["figure"])
+    table.add_row("metrics", metrics["path"])
+    Console().print(table)
+
+
+COMMANDS = {"collect": _collect, "model": _model, "envs": _envs}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

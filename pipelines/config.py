@@ -24,6 +24,7 @@ from typing import Any, Literal
 import yaml
 
 from envs.errors import DaftError
+from worldmodel.daft import DAFTConfig
 
 PROFILES = ("tiny", "cpu", "paper")
 
@@ -62,14 +63,75 @@ class CollectConfig:
 
 
 @dataclass
+class StageConfig:
+    """One training stage of a world model (C.1.1)."""
+
+    steps: int
+    """optimisation steps"""
+    lr: float
+    """Adam learning rate of the networks"""
+    batch_size: int
+    window: int
+    """steps per training window (T of A1–A8)"""
+    graph_lr: float | None = None
+    """learning rate of the graph logits (None: lr)"""
+    gamma_sparse: float = 0.0
+    """weight of the sparsity term (A3 / A8)"""
+    gamma_kl: float = 0.0
+    """weight of the dNRI KL term (A8)"""
+    gamma_uniform: float = 0.0
+    """weight of KL(q ‖ uniform) on the edge posterior, annealed to 0 over the first 60 % of the stage"""
+    sparse_warmup: float = 0.0
+    """fraction of the stage trained without the sparsity term, so predictors learn to use their inputs"""
+    decay_every: int = 100
+    """epochs between halvings of the learning rate (D.2.3)"""
+
+
+@dataclass
+class TrainerConfig:
+    """Lightning Trainer settings: the scale-out knobs (DDP across GPUs and nodes comes from here)."""
+
+    accelerator: str = "cpu"
+    devices: int = 1
+    strategy: str = "auto"
+    num_nodes: int = 1
+    precision: str = "32-true"
+    threads: int = 1
+    """torch CPU threads per process; 1 is fastest for these small models on a shared 2-core machine"""
+
+
+@dataclass
+class ModelConfig:
+    """The world-model stage: DAFT's three steps, the end-to-end variant, the baselines."""
+
+    step1: StageConfig
+    step2_1: StageConfig
+    step2_2: StageConfig
+    e2e: StageConfig
+    baseline: StageConfig
+    daft: DAFTConfig = field(default_factory=DAFTConfig)
+    single: str = "single"
+    """dataset of D_single (a key of collect.datasets)"""
+    multi: list[str] = field(default_factory=lambda: ["multi_push", "multi_switch"])
+    """datasets of D_multi"""
+    baselines: list[str] = field(default_factory=lambda: ["gnn", "self_attention", "deep_sets"])
+    baseline_hidden: int = 128
+    val_fraction: float = 0.1
+    eval_batches: int = 8
+    """held-out batches for the metrics"""
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+
+@dataclass
 class Config:
-    """A whole run; later stages add their sections."""
+    """A whole run; each stage reads its own section."""
 
     benchmark: str
     """name of the benchmark, used for the default run directory"""
     collect: CollectConfig
     seed: int = 0
     """global seed of the run"""
+    model: ModelConfig | None = None
 
 
 # ------------------------------------------------------------------------------ loading

@@ -89,9 +89,9 @@ def test_bad_spec_description_is_a_spec_error():
 def test_true_graphs_say_what_the_physics_does():
     box, switch = SPEC.cls("box"), SPEC.cls("switch")
     t = box.template
-    # velocity moves position, position does not drive velocity; colour and shape only persist
+    # velocity moves position, goals never move; colour and shape only persist
     assert t.G_ss[box.index("position"), box.index("velocity")]
-    assert not t.G_ss[box.index("velocity"), box.index("position")]
+    assert t.G_ss[box.index("goal")].nonzero()[0].tolist() == [box.index("goal")]
     assert t.G_ss[box.index("colour")].sum() == 1 and t.G_ss[box.index("shape")].sum() == 1
     # the action reaches a switch only through its angle; θ too
     assert switch.template.G_as.nonzero()[0].tolist() == [switch.index("angle")]

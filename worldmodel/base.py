@@ -64,10 +64,10 @@ class SpecTensors(nn.Module):
         valid = torch.zeros(C, L, dtype=torch.bool)
         width = torch.zeros(C, D)
         for k, c in enumerate(spec.classes):
-            for l, (a, sl) in enumerate(zip(c.attributes, c.slices().values())):
-                member[k, l, sl] = 1.0
-                categorical[k, l] = a.categorical
-                valid[k, l] = True
+            for slot, (a, sl) in enumerate(zip(c.attributes, c.slices().values())):
+                member[k, slot, sl] = 1.0
+                categorical[k, slot] = a.categorical
+                valid[k, slot] = True
             width[k, : c.width] = 1.0
         self.n_classes, self.n_slots, self.D = C, L, D
         self.register_buffer("member", member, persistent=False)
@@ -115,14 +115,17 @@ class Normalizer(nn.Module):
             agents.append(b.agent.reshape(-1, b.agent.shape[-1]).double())
             agent_deltas.append((b.agent[:, 1:] - b.agent[:, :-1]).reshape(-1, b.agent.shape[-1]).double())
             rewards.append(b.rewards[b.present.bool()[:, None].expand_as(b.rewards)].double())
+        seen = (n > 0).any(-1, keepdim=True)  # a class absent from the data keeps the identity scaling
         n = n.clamp(min=1)
         mean = s1 / n
         std = (s2 / n - mean**2).clamp(min=0).sqrt()
         dstd = (d2 / n).sqrt()
-        keep = tensors.continuous_dims.bool() & tensors.width.bool()  # only continuous dims get scaled
+        # only continuous dims get scaled; constant ones (goals, fixed posts) keep a 1 mm floor, so
+        # numerical noise in them cannot blow up
+        keep = tensors.continuous_dims.bool() & tensors.width.bool() & seen
         self.mean.copy_(torch.where(keep, mean, 0).float())
         self.std.copy_(torch.where(keep, std.clamp(min=1e-3), 1).float())
-        self.delta_std.copy_(torch.where(keep, dstd.clamp(min=1e-4), 1).float())
+        self.delta_std.copy_(torch.where(keep, dstd.clamp(min=1e-3), 1).float())
         a = torch.cat(agents)
         da = torch.cat(agent_deltas)
         self.agent_mean.copy_(a.mean(0).float())

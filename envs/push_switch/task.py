@@ -60,7 +60,8 @@ def _build_spec(max_objects: int) -> EnvSpec:
         ),
         latents,
         # velocity carries the box; friction decelerates it; the gripper's push (action) changes
-        # both within one step; mass and friction decide how much (Fig. A5.A1)
+        # both within one step; mass and friction decide how much (Fig. A5.A1). Whether a push
+        # lands depends on where the box is relative to the gripper, so position → velocity too.
         template(
             box_attrs,
             latents,
@@ -68,7 +69,7 @@ def _build_spec(max_objects: int) -> EnvSpec:
                 "colour": ["colour"],
                 "shape": ["shape"],
                 "position": ["position", "velocity"],
-                "velocity": ["velocity"],
+                "velocity": ["position", "velocity"],
                 "goal": ["goal"],
             },
             action=["position", "velocity"],
@@ -89,7 +90,8 @@ def _build_spec(max_objects: int) -> EnvSpec:
             Attribute("goal_angle", 1),
         ),
         latents,
-        # the post is fixed, so position neither changes nor moves the angle (Fig. A5.A2)
+        # the post is fixed, so its position never changes (Fig. A5.A2); where it stands relative to the
+        # gripper decides whether a push reaches the lever, so position → angle
         template(
             sw_attrs,
             latents,
@@ -97,7 +99,7 @@ def _build_spec(max_objects: int) -> EnvSpec:
                 "colour": ["colour"],
                 "shape": ["shape"],
                 "position": ["position"],
-                "angle": ["angle"],
+                "angle": ["position", "angle"],
                 "goal_angle": ["goal_angle"],
             },
             action=["angle"],

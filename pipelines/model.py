@@ -1,0 +1,269 @@
+"""The model stage: DAFT's Steps 1, 2.1, 2.2 (or end to end) and the baselines, on a run directory.
+
+    RUN_DIR/models/daft[-VARIANT]/step1.pt, step2.1.pt, step2.2.pt   the model after each step
+    RUN_DIR/models/daft[-VARIANT]/lightning/STEP/last.ckpt           to resume an interrupted step
+    RUN_DIR/models/baseline-NAME.pt
+    RUN_DIR/metrics/model[-VARIANT].json, RUN_DIR/figures/graphs[-VARIANT].png
+
+A step whose ``.pt`` exists is complete and skipped; one that was interrupted resumes from its last
+Lightning checkpoint. Datasets that are missing are collected first.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+
+from envs.datamodule import TrajectoryDataModule
+from envs.datasets import file_spec
+from envs.errors import DaftError
+from pipelines.collect import dataset_path, run_collect
+from pipelines.config import Config, ConfigError, ModelConfig, StageConfig
+from worldmodel.base import WorldModel
+from worldmodel.baselines import make_baseline
+from worldmodel.daft import DAFTConfig, DAFTWorldModel
+from worldmodel.graphs import heatmaps, true_patterns, true_template
+from worldmodel.metrics import binding_accuracy, edge_accuracy, graph_scores, latent_r2, learned_graphs, one_step_error
+from worldmodel.training import CheckpointError, WorldModelModule, load_model, save_model
+
+#: ablations of Fig. A3 by name → the DAFTConfig switch they flip
+VARIANTS: dict[str, dict[str, bool]] = {
+    "no_latents": {"latents": False},  # I
+    "unfactored_template": {"factored_template": False},  # II
+    "no_interaction_graph": {"dynamic_interactions": False},  # III
+    "unfactored_interactions": {"factored_interactions": False},  # IV
+    "single_class": {"single_class": True},  # V
+    "no_binding": {"action_binding": False},  # VI
+    "hard_binding": {"hard_binding": True},  # VII
+}
+STAGES = ("1", "2.1", "2.2", "all", "e2e", "baselines")
+
+
+def daft_config(mc: ModelConfig, variant: str | None) -> DAFTConfig:
+    if variant is None:
+        return mc.daft
+    if variant not in VARIANTS:
+        raise ConfigError(f"unknown variant {variant!r}; variants are {sorted(VARIANTS)}")
+    return replace(mc.daft, **VARIANTS[variant])
+
+
+def _datamodule(cfg: Config, run_dir: Path, names: list[str], stage: StageConfig, spec) -> TrajectoryDataModule:
+    paths = [dataset_path(run_dir, n) for n in names]
+    return TrajectoryDataModule(
+        paths,
+        window=stage.window,
+        batch_size=stage.batch_size,
+        val_fraction=cfg.model.val_fraction,
+        seed=cfg.seed,
+        spec=spec,
+    )
+
+
+def _fit(
+    module: WorldModelModule, dm: TrajectoryDataModule, stage: StageConfig, mc: ModelConfig, work: Path, progress: bool
+) -> None:
+    """Train through a Lightning Trainer (strategy, devices, nodes from the config), resuming from ``work``."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.loggers import TensorBoardLogger
+
+    work.mkdir(parents=True, exist_ok=True)
+    ckpt = ModelCheckpoint(dirpath=work, save_last=True, every_n_train_steps=max(1, stage.steps // 10), save_top_k=0)
+    t = mc.trainer
+    trainer = L.Trainer(
+        max_steps=stage.steps,
+        accelerator=t.accelerator,
+        devices=t.devices,
+        strategy=t.strategy,
+        num_nodes=t.num_nodes,
+        precision=t.precision,
+        logger=TensorBoardLogger(work.parent, name="tensorboard", version=work.name),
+        callbacks=[ckpt],
+        enable_progress_bar=progress,
+        enable_model_summary=False,
+        limit_val_batches=0,
+        num_sanity_val_steps=0,
+        log_every_n_steps=max(1, min(50, stage.steps // 10)),
+    )
+    last = work / "last.ckpt"
+    trainer.fit(module, dm, ckpt_path=str(last) if last.exists() else None)
+
+
+def _fit_normaliser(model: WorldModel, cfg: Config, run_dir: Path, s: StageConfig, spec) -> None:
+    """Statistics from D_single and D_multi alike, so every model scales every dataset the same way."""
+    mc = cfg.model
+    batches = []
+    for name in (mc.single, *mc.multi):
+        dm = _datamodule(cfg, run_dir, [name], s, spec)
+        dm.setup()
+        batches += [b for _, b in zip(range(10), dm.train_dataloader())]
+    model.norm.fit(batches, model.tensors)
+
+
+def _module(model: WorldModel, stage_name: str, s: StageConfig) -> WorldModelModule:
+    return WorldModelModule(
+        model,
+        stage_name,
+        lr=s.lr,
+        gamma_sparse=s.gamma_sparse,
+        gamma_kl=s.gamma_kl,
+        decay_every=s.decay_every,
+        graph_lr=s.graph_lr,
+        max_steps=s.steps,
+        sparse_warmup=s.sparse_warmup,
+        gamma_uniform=s.gamma_uniform,
+    )
+
+
+def _check_datasets(cfg: Config, run_dir: Path, names: list[str]):
+    specs = [file_spec(dataset_path(run_dir, n)) for n in names]
+    for n, s in zip(names[1:], specs[1:]):
+        if not specs[0].compatible(s):
+            raise DaftError(f"dataset {n!r} has another spec than {names[0]!r}")
+    return specs[0].with_max_objects(max(s.max_objects for s in specs))
+
+
+def run_model(
+    cfg: Config, run_dir: Path, stage: str = "all", variant: str | None = None, progress: bool = True
+) -> dict[str, Any]:
+    """Train what ``stage`` asks for (skipping complete steps), then measure and write the metrics."""
+    if cfg.model is None:
+        raise ConfigError("the config has no 'model' section")
+    if stage not in STAGES:
+        raise ConfigError(f"unknown stage {stage!r}; stages are {STAGES}")
+    mc = cfg.model
+    dcfg = daft_config(mc, variant)
+    run_dir = Path(run_dir)
+    run_collect(cfg, run_dir, progress=progress)  # collects only what is missing
+    torch.set_num_threads(mc.trainer.threads)
+    spec = _check_datasets(cfg, run_dir, [mc.single, *mc.multi])
+    name = "daft" + (f"-{variant}" if variant else "")
+    mdir = run_dir / "models" / name
+    path = {s: mdir / f"step{s}.pt" for s in ("1", "2.1", "2.2")}
+    path["e2e"] = mdir / "e2e.pt"
+    timings: dict[str, float] = {}
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+
+    def train_daft(step: str, prev: str | None, data: list[str], s: StageConfig) -> None:
+        if path[step].exists():
+            return
+        if prev is None:
+            model = DAFTWorldModel(spec, dcfg)
+            _fit_normaliser(model, cfg, run_dir, s, spec)
+            dm = _datamodule(cfg, run_dir, data, s, spec)
+        else:
+            if not path[prev].exists():
+                raise CheckpointError(
+                    f"step {step} needs step {prev} first: {path[prev]} is missing (run `daft-rl model --stage {prev}`)"
+                )
+            model, _ = load_model(path[prev], spec)
+            dm = _datamodule(cfg, run_dir, data, s, spec)
+        t0 = time.perf_counter()
+        _fit(_module(model, "e2e" if step == "e2e" else step, s), dm, s, mc, mdir / "lightning" / step, progress)
+        timings[step] = time.perf_counter() - t0
+        model.set_stage("e2e" if step == "e2e" else step)
+        save_model(model, path[step], "daft", {"seconds": timings[step], "steps": s.steps})
+
+    # a single step needs the one before it to exist; "all" runs whatever is missing, in order
+    if stage in ("1", "all"):
+        train_daft("1", None, [mc.single], mc.step1)
+    if stage in ("2.1", "all"):
+        train_daft("2.1", "1", mc.multi, mc.step2_1)
+    if stage in ("2.2", "all"):
+        train_daft("2.2", "2.1", mc.multi, mc.step2_2)
+    if stage == "e2e":
+        train_daft("e2e", None, mc.multi, mc.e2e)
+    baselines: dict[str, WorldModel] = {}
+    if stage in ("all", "baselines"):
+        for b in mc.baselines:
+            bpath = run_dir / "models" / f"baseline-{b}.pt"
+            if not bpath.exists():
+                model = make_baseline(b, spec, hidden=mc.baseline_hidden)
+                _fit_normaliser(model, cfg, run_dir, mc.baseline, spec)
+                dm = _datamodule(cfg, run_dir, [mc.single, *mc.multi], mc.baseline, spec)
+                t0 = time.perf_counter()
+                _fit(
+                    _module(model, "baseline", mc.baseline),
+                    dm,
+                    mc.baseline,
+                    mc,
+                    run_dir / "models" / "lightning" / f"baseline-{b}",
+                    progress,
+                )
+                save_model(model, bpath, b, {"seconds": time.perf_counter() - t0, "steps": mc.baseline.steps})
+            baselines[b], _ = load_model(bpath, spec)
+    final = next((path[s] for s in ("e2e", "2.2", "2.1", "1") if path[s].exists()), None)
+    if final is None and not baselines:
+        raise CheckpointError(f"no trained model in {mdir}")
+    return evaluate(cfg, run_dir, spec, final, baselines, variant)
+
+
+def evaluate(
+    cfg: Config, run_dir: Path, spec, final: Path | None, baselines: dict[str, WorldModel], variant: str | None
+) -> dict[str, Any]:
+    """Metrics on held-out D_multi windows (the same windows for every model), written as JSON and PNG."""
+    mc = cfg.model
+    s = mc.step2_2
+    dm = _datamodule(cfg, run_dir, mc.multi, s, spec)
+    dm.setup()
+    held_out = [b for _, b in zip(range(mc.eval_batches), dm.eval_dataloader())]
+    metrics: dict[str, Any] = {"variant": variant, "one_step_error": {}}
+    if final is not None:
+        model, _ = load_model(final, spec)
+        metrics["daft_stage"] = model.stage
+        metrics["one_step_error"]["daft"] = one_step_error(model, held_out)
+        metrics["graphs"] = {k: {"nshd": v[0], "wrong": v[1], "edges": v[2]} for k, v in graph_scores(model).items()}
+        if model.stage != "1":
+            metrics["binding_accuracy"] = binding_accuracy(model, held_out)
+        if model.uses_step2:
+            acc, base = edge_accuracy(model, held_out)
+            metrics["edge_accuracy"], metrics["edge_base_rate"] = acc, base
+            if model.K:
+                metrics["latent_r2"] = latent_r2(model, held_out)
+        metrics["figure"] = str(_figure(model, run_dir, variant))
+    for name, b in baselines.items():
+        metrics["one_step_error"][name] = one_step_error(b, held_out)
+    out = run_dir / "metrics" / ("model" + (f"-{variant}" if variant else "") + ".json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(metrics, indent=2, default=float))
+    metrics["path"] = str(out)
+    return metrics
+
+
+def _template_block(g: dict[str, np.ndarray], c: int, n: int, k: int) -> np.ndarray:
+    """One class's template graph as in Fig. A5: rows = next-step attributes and the reward, columns =
+    the attributes at t, the action and the latents."""
+    top = np.concatenate([g["G_ss"][c, :n, :n], g["G_as"][c, :n, None], g["G_θs"][c, :n]], 1)
+    bottom = np.concatenate([g["G_sr"][c, None, :n], np.array([[g["G_ar"][c]]]), np.zeros((1, k))], 1)
+    return np.concatenate([top, bottom], 0)
+
+
+def _figure(model: DAFTWorldModel, run_dir: Path, variant: str | None) -> Path:
+    spec, L_ = model.spec, model.L
+    learned, tt, tp = learned_graphs(model), true_template(spec, L_), true_patterns(spec, L_)
+    figs_l, figs_t, labels = {}, {}, {}
+    C, K = (1 if model.config.single_class else spec.n_classes), len(spec.latent_names)
+    for c in range(C):
+        oc = spec.classes[c]
+        names, n = oc.attribute_names(), len(oc.attributes)
+        key = f"class template: {oc.name}"
+        figs_l[key], figs_t[key] = _template_block(learned, c, n, K), _template_block(tt, c, n, K)
+        labels[key] = ([*names, "reward"], [*names, "action", *spec.latent_names])
+    if not model.config.single_class:
+        box = spec.classes[0]
+        key = f"interaction pattern: {box.name}→{box.name}"
+        n = len(box.attributes)
+        figs_l[key], figs_t[key] = learned["patterns"][0, 0, :n, :n], tp[0, 0, :n, :n]
+        labels[key] = (box.attribute_names(), box.attribute_names())
+    name = "graphs" + (f"-{variant}" if variant else "") + ".png"
+    return heatmaps(figs_l, figs_t, labels, run_dir / "figures" / name, f"learned vs true graphs ({model.stage})")
+
+
+def config_dict(cfg: Config) -> dict[str, Any]:
+    return asdict(cfg)

@@ -1,0 +1,135 @@
+"""The model stage on a run directory: a tiny run of every step, skipping, stage order, bad data, DDP."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import lightning as L
+import pytest
+import torch
+
+from envs.errors import DaftError
+from pipelines.cli import main
+from pipelines.collect import dataset_path
+from pipelines.config import load_config
+from pipelines.model import run_model
+from worldmodel.training import CheckpointError
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "push_switch.yaml"
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("run")
+    cfg = load_config(CONFIG, "tiny")
+    metrics = run_model(cfg, run, stage="all", progress=False)
+    return cfg, run, metrics
+
+
+def test_tiny_run_trains_every_step_and_writes_metrics(tiny_run):
+    cfg, run, metrics = tiny_run
+    for step in ("1", "2.1", "2.2"):
+        assert (run / "models" / "daft" / f"step{step}.pt").exists()
+    assert set(metrics["one_step_error"]) == {"daft", "gnn", "self_attention", "deep_sets"}
+    assert {"template box", "template switch", "pattern box→box"} <= set(metrics["graphs"])
+    assert "binding_accuracy" in metrics and "edge_accuracy" in metrics and "latent_r2" in metrics
+    assert Path(metrics["figure"]).exists() and Path(metrics["path"]).exists()
+
+
+def test_complete_steps_are_skipped(tiny_run):
+    cfg, run, metrics = tiny_run
+    before = {p: p.stat().st_mtime_ns for p in (run / "models").rglob("*.pt")}
+    again = run_model(cfg, run, stage="all", progress=False)
+    assert {p: p.stat().st_mtime_ns for p in (run / "models").rglob("*.pt")} == before
+    assert again["one_step_error"] == pytest.approx(metrics["one_step_error"])
+
+
+def test_a_step_before_its_predecessor_is_a_clear_error(tmp_path):
+    cfg = load_config(CONFIG, "tiny")
+    run = tmp_path / "run"
+    with pytest.raises(CheckpointError, match=r"step 2\.1 needs step 1 first"):
+        run_model(cfg, run, stage="2.1", progress=False)
+    run_model(cfg, run, stage="1", progress=False)
+    with pytest.raises(CheckpointError, match=r"step 2\.2 needs step 2\.1 first"):
+        run_model(cfg, run, stage="2.2", progress=False)
+    assert (
+        main(
+            [
+                "model",
+                "--config",
+                str(CONFIG),
+                "--profile",
+                "tiny",
+                "--run-dir",
+                str(run),
+                "--stage",
+                "2.2",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
+
+
+def test_dataset_of_another_spec_is_refused(tmp_path):
+    cfg = load_config(CONFIG, "tiny")
+    run = tmp_path / "run"
+    from pipelines.collect import run_collect
+
+    run_collect(cfg, run, progress=False)
+    with h5py.File(dataset_path(run, "multi_push"), "a") as f:
+        f.attrs["spec"] = f.attrs["spec"].replace('"colour", 6', '"colour", 7')
+    with pytest.raises(DaftError, match="another spec"):
+        run_model(cfg, run, stage="1", progress=False)
+
+
+def test_cli_model_prints_the_table(tiny_run, capsys):
+    cfg, run, _ = tiny_run
+    assert main(["model", "--config", str(CONFIG), "--profile", "tiny", "--run-dir", str(run), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "nSHD template box" in out and "one-step error: gnn" in out
+
+
+class SaveWeights(L.Callback):
+    """Each DDP rank writes its final weights, so the test can compare them."""
+
+    def __init__(self, folder: str):
+        self.folder = folder
+
+    def on_train_end(self, trainer, module):
+        torch.save(module.model.state_dict(), f"{self.folder}/rank{trainer.global_rank}.pt")
+
+
+def test_step_1_under_ddp_ends_with_the_same_weights_on_both_ranks(tiny_run, tmp_path):
+    from envs.datamodule import TrajectoryDataModule
+    from envs.push_switch import SPEC
+    from worldmodel.daft import DAFTWorldModel
+    from worldmodel.training import WorldModelModule
+
+    cfg, run, _ = tiny_run
+    dm = TrajectoryDataModule([dataset_path(run, "single")], window=6, batch_size=4, seed=0)
+    dm.setup()
+    model = DAFTWorldModel(SPEC.with_max_objects(1), cfg.model.daft)
+    model.norm.fit([next(iter(dm.train_dataloader()))], model.tensors)
+    module = WorldModelModule(model, "1", lr=1e-3, gamma_sparse=0.003)
+    trainer = L.Trainer(
+        max_steps=3,
+        accelerator="cpu",
+        devices=2,
+        strategy="ddp_spawn",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=[SaveWeights(str(tmp_path))],
+        limit_val_batches=0,
+        num_sanity_val_steps=0,
+    )
+    trainer.fit(module, dm)
+    a, b = torch.load(tmp_path / "rank0.pt"), torch.load(tmp_path / "rank1.pt")
+    start = DAFTWorldModel(SPEC.with_max_objects(1), cfg.model.daft).state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k])
+    assert any(not torch.equal(a[k], start[k]) for k in a if a[k].dtype.is_floating_point)

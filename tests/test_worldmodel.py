@@ -1,0 +1,158 @@
+"""The DAFT world model: straight-through graphs, recovery of a known sparse graph, action binding,
+checkpoints, stage order and a tiny run of the whole model stage."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from envs.spec import Attribute, EnvSpec, ObjectBatch, ObjectClass, template
+from worldmodel.base import State
+from worldmodel.daft import DAFTConfig, DAFTWorldModel
+from worldmodel.graphs import gumbel_sigmoid
+from worldmodel.metrics import learned_graphs
+from worldmodel.training import CheckpointError, WorldModelModule, load_model, save_model
+
+SMALL = DAFTConfig(mlp=32, gru=32, binding_hidden=32, latent_hidden=16, interaction_hidden=16)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small models on a shared 2-core machine run far faster on one thread."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def toy_spec(max_objects: int = 1) -> EnvSpec:
+    """p' = p + 0.1 v, v' = 0.9 v + 0.5 a (when bound), g constant, r = -|p' - g|."""
+    attrs = ("p", "v", "g")
+    t = template(
+        attrs,
+        ("m",),
+        ss={"p": ["p", "v"], "v": ["v"], "g": ["g"]},
+        action=["v"],
+        latent={},
+        reward=["p", "v", "g"],
+        action_reward=False,
+    )
+    c = ObjectClass("obj", (Attribute("p", 1), Attribute("v", 1), Attribute("g", 1)), ("m",), t)
+    return EnvSpec("toy", (c,), action_size=1, agent_size=1, max_objects=max_objects)
+
+
+def toy_batch(B: int, T: int, gen: torch.Generator, M: int = 1) -> ObjectBatch:
+    """M objects; the action drives the one whose p is nearest the agent's position."""
+    p = torch.zeros(B, T, M)
+    v = torch.zeros(B, T, M)
+    g = (torch.rand(B, M, generator=gen) * 2 - 1)[:, None].expand(B, T, M)
+    a = torch.rand(B, T, generator=gen) * 2 - 1
+    agent = torch.rand(B, T, 1, generator=gen) * 2 - 1
+    r = torch.zeros(B, T, M)
+    p[:, 0] = torch.rand(B, M, generator=gen) * 2 - 1
+    v[:, 0] = torch.randn(B, M, generator=gen) * 0.5
+    bound = torch.zeros(B, T, M)
+    for t in range(T - 1):
+        near = (p[:, t] - agent[:, t]).abs().argmin(-1)
+        bound[:, t] = torch.nn.functional.one_hot(near, M).float()
+        p[:, t + 1] = p[:, t] + 0.1 * v[:, t]
+        v[:, t + 1] = 0.9 * v[:, t] + 0.5 * a[:, t, None] * bound[:, t]
+        r[:, t] = -(p[:, t + 1] - g[:, t]).abs()
+    attrs = torch.stack([p, v, g], -1)  # [B, T, M, 3]
+    return ObjectBatch(
+        attrs,
+        torch.zeros(B, M, dtype=torch.long),
+        torch.ones(B, M, dtype=torch.bool),
+        a[..., None],
+        r,
+        agent,
+        extras={"bound": bound},
+    )
+
+
+def train(model, stage, batches, steps, lr=3e-3, graph_lr=3e-2, gamma_sparse=0.003):
+    module = WorldModelModule(model, stage, lr=lr, graph_lr=graph_lr, gamma_sparse=gamma_sparse)
+    opt = module.configure_optimizers()["optimizer"]
+    for step in range(steps):
+        model.gamma_sparse = gamma_sparse if step >= 0.3 * steps else 0.0  # the sparsity warm-up
+        out = model.loss(batches(step))
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    return out
+
+
+def test_straight_through_samples_are_binary_and_pass_gradients():
+    logits = torch.zeros(50, requires_grad=True)
+    g = gumbel_sigmoid(logits)
+    assert torch.allclose(g.detach(), g.detach().round(), atol=1e-6)
+    (g * torch.arange(50.0)).sum().backward()
+    assert logits.grad is not None and logits.grad.abs().sum() > 0
+
+
+def test_sparsity_recovers_a_known_sparse_graph():
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(0)
+    model = DAFTWorldModel(toy_spec(), SMALL)
+    model.norm.fit([toy_batch(256, 8, gen)], model.tensors)
+    train(model, "1", lambda s: toy_batch(64, 6, gen), steps=400)
+    g = learned_graphs(model)
+    true = toy_spec().classes[0].template
+    np.testing.assert_array_equal(g["G_ss"][0], true.G_ss)
+    np.testing.assert_array_equal(g["G_as"][0], true.G_as)
+    np.testing.assert_array_equal(g["G_sr"][0], true.G_sr)
+    assert bool(g["G_ar"][0]) == bool(true.G_ar)
+
+
+def test_binding_picks_the_object_the_action_moves():
+    torch.manual_seed(1)
+    gen = torch.Generator().manual_seed(1)
+    model = DAFTWorldModel(toy_spec(max_objects=3), SMALL)
+    model.norm.fit([toy_batch(256, 8, gen, M=3)], model.tensors)
+    train(model, "1", lambda s: toy_batch(64, 6, gen, M=1), steps=150)
+    train(model, "2.1", lambda s: toy_batch(64, 6, gen, M=3), steps=300, gamma_sparse=0.0)
+    model.eval()
+    b = toy_batch(256, 6, gen, M=3)
+    x = model.norm.states(b.attrs, b.cls[:, None])
+    u = torch.cat([b.actions, model.norm.agent(b.agent)], -1)
+    hits = []
+    for t in range(5):
+        alpha, _ = model.binding(model.features(x[:, t], b.cls), b.present, u[:, t])
+        hits.append((alpha.argmax(-1) == b.extras["bound"][:, t].argmax(-1)).float().mean())
+    assert float(torch.stack(hits).mean()) > 0.9
+
+
+def test_checkpoint_round_trip_predicts_the_same(tmp_path):
+    gen = torch.Generator().manual_seed(2)
+    spec = toy_spec(max_objects=2)
+    model = DAFTWorldModel(spec, SMALL)
+    b = toy_batch(8, 5, gen, M=2)
+    model.norm.fit([b], model.tensors)
+    model.set_stage("2.2")
+    model.eval()
+    path = save_model(model, tmp_path / "m.pt", "daft")
+    again, _ = load_model(path, spec)
+    again.eval()
+    state = State.at(b, 0)
+    ctx1, ctx2 = model.infer(b), again.infer(b)
+    out1 = model.rollout(state, b.actions[:, :4], ctx1)
+    out2 = again.rollout(state, b.actions[:, :4], ctx2)
+    for x, y in zip(out1, out2):
+        torch.testing.assert_close(x, y)
+    assert out1[0].shape == (8, 4, 2, 3) and out1[1].shape == (8, 4, 2)
+
+
+def test_damaged_or_missing_checkpoints_are_clear_errors(tmp_path):
+    with pytest.raises(CheckpointError, match="no model checkpoint"):
+        load_model(tmp_path / "none.pt")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable model checkpoint"):
+        load_model(bad)
+    model = DAFTWorldModel(toy_spec(), SMALL)
+    path = save_model(model, tmp_path / "toy.pt", "daft")
+    from envs.push_switch import SPEC
+
+    with pytest.raises(CheckpointError, match="another spec"):
+        load_model(path, SPEC)

@@ -1,0 +1,365 @@
+"""The DAFT-MDP world model: factored per-(class, attribute) predictors over masked inputs.
+
+For object ``i`` of class ``c`` and its attribute slot ``l``, the predictor p_λs(c, l) sees (A5):
+
+* its own attributes masked by ``G_ss[c, l]``                          -- the class template graph
+* the action input ``G_as[c, l] · α_i · f_v(a, agent)``                 -- action binding (A4)
+* its latent ``G_θs[c, l] ⊙ θ_i``                                      -- latent parameters
+* ``Σ_j G_inter(i, j) · (G[c, c_j, l] ⊙ o_j)``, one sum per source class -- interactions
+
+Every predictor is an MLP (64) → GRU (128) → MLP (64) (D.2.3), and all of them run in one batched
+pass: weights are stacked over predictors ``P = classes × slots`` and applied with ``einsum``;
+every object goes through every class's predictors and keeps its own class's outputs. There is
+no Python loop over objects or attributes.
+
+Ablations (Fig. A3) are switches of this one model: ``latents`` (I), ``factored_template`` (II),
+``dynamic_interactions`` (III), ``factored_interactions`` (IV), ``single_class`` (V),
+``action_binding`` (VI), ``hard_binding`` (VII).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from envs.spec import EnvSpec, ObjectBatch
+from worldmodel.base import Context, StepOutput, WorldModel
+from worldmodel.graphs import ClassTemplateGraphs, InteractionPatterns
+
+
+@dataclass
+class DAFTConfig:
+    """Sizes and switches of the DAFT world model."""
+
+    mlp: int = 64
+    """width of the MLPs before and after each predictor's GRU (D.2.3)"""
+    gru: int = 128
+    """hidden size of each predictor's GRU (D.2.3)"""
+    binding_hidden: int = 128
+    """hidden width of the key, query and value networks (D.2.3)"""
+    latent_hidden: int = 64
+    """width of the amortised θ encoder"""
+    interaction_hidden: int = 64
+    """width of the dNRI encoder"""
+    tau: float = 1.0
+    """temperature of the graphs' Gumbel-sigmoid samples"""
+    edge_tau: float = 0.5
+    """temperature of the dynamic interaction graph's Gumbel-softmax (Step 2.2)"""
+    latents: bool = True
+    """ablation I off: no latent parameters θ"""
+    factored_template: bool = True
+    """ablation II off: every class template edge on"""
+    dynamic_interactions: bool = True
+    """ablation III off: every pair of objects interacts at every step"""
+    factored_interactions: bool = True
+    """ablation IV off: every interaction pattern edge on"""
+    single_class: bool = False
+    """ablation V on: one class (one set of predictors and graphs) for all objects"""
+    action_binding: bool = True
+    """ablation VI off: the action reaches every object"""
+    hard_binding: bool = False
+    """ablation VII on: one-hot (straight-through) attention instead of soft"""
+
+
+class GroupedLinear(nn.Module):
+    """``P`` independent linear maps applied at once: ``[..., P, in] → [..., P, out]``."""
+
+    def __init__(self, P: int, d_in: int, d_out: int):
+        super().__init__()
+        bound = 1 / math.sqrt(d_in)
+        self.weight = nn.Parameter(torch.empty(P, d_in, d_out).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(P, d_out).uniform_(-bound, bound))
+
+    def forward(self, x: Tensor) -> Tensor:
+        lead, (P, d_in) = x.shape[:-2], x.shape[-2:]
+        flat = x.reshape(-1, P, d_in).transpose(0, 1)  # [P, N, in]: one batched matmul, no broadcast copies
+        y = torch.bmm(flat, self.weight).transpose(0, 1)  # [N, P, out]
+        return y.reshape(*lead, P, -1) + self.bias
+
+
+class GroupedGRUCell(nn.Module):
+    """``P`` independent GRU cells, one per predictor, stepped together."""
+
+    def __init__(self, P: int, d_in: int, hidden: int):
+        super().__init__()
+        self.ih = GroupedLinear(P, d_in, 3 * hidden)
+        self.hh = GroupedLinear(P, hidden, 3 * hidden)
+
+    def forward(self, x: Tensor, h: Tensor) -> Tensor:
+        ri, zi, ni = self.ih(x).chunk(3, -1)
+        rh, zh, nh = self.hh(h).chunk(3, -1)
+        r, z = torch.sigmoid(ri + rh), torch.sigmoid(zi + zh)
+        n = torch.tanh(ni + r * nh)
+        return (1 - z) * n + z * h
+
+
+class ActionBinding(nn.Module):
+    """Soft attention α_i^t over objects (Step 2.1, A4): key f_k(o_i), query f_q(a, agent), value f_v(a, agent).
+
+    The value network is a zero-initialised residual on the raw action input, so Step 2.1 starts from
+    exactly what the Step-1 predictors were trained on (the lone object always bound, fed ``u``).
+    """
+
+    def __init__(self, d_obj: int, d_u: int, hidden: int, hard: bool = False):
+        super().__init__()
+        self.f_k = nn.Sequential(nn.Linear(d_obj, hidden), nn.ReLU(), nn.Linear(hidden, hidden))
+        self.f_q = nn.Sequential(nn.Linear(d_u, hidden), nn.ReLU(), nn.Linear(hidden, hidden))
+        self.f_v = nn.Sequential(nn.Linear(d_u, hidden), nn.ReLU(), nn.Linear(hidden, d_u))
+        nn.init.zeros_(self.f_v[-1].weight)
+        nn.init.zeros_(self.f_v[-1].bias)
+        self.hard = hard
+        self.scale = 1 / math.sqrt(hidden)
+
+    def forward(self, obj: Tensor, present: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """obj [B, M, d_obj], present [B, M], u [B, d_u] → α [B, M], value [B, d_u]."""
+        scores = torch.einsum("bmh,bh->bm", self.f_k(obj), self.f_q(u)) * self.scale
+        alpha = scores.masked_fill(~present, float("-inf")).softmax(-1)
+        if self.hard:
+            hot = F.one_hot(alpha.argmax(-1), alpha.shape[-1]).to(alpha.dtype)
+            alpha = hot + alpha - alpha.detach()
+        return alpha, u + self.f_v(u)
+
+
+class LatentEncoder(nn.Module):
+    """θ_i from object i's own trajectory (amortised): a pooled MLP over (state, change, action input)."""
+
+    def __init__(self, d_obj: int, d_u: int, hidden: int, n_latents: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(2 * d_obj + d_u, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        self.head = nn.Linear(hidden, n_latents)
+
+    def forward(self, x: Tensor, u: Tensor, present: Tensor) -> Tensor:
+        """x [B, T, M, d_obj] (T ≥ 2), u [B, T, d_u] → θ [B, M, K]."""
+        dx = x[:, 1:] - x[:, :-1]
+        uu = u[:, :-1, None].expand(-1, -1, x.shape[2], -1)
+        h = self.net(torch.cat([x[:, :-1], dx, uu], -1)).mean(1)  # [B, M, hidden]
+        return self.head(h) * present[..., None]
+
+
+class DAFTWorldModel(WorldModel):
+    """The attribute-factored world model; ``stage`` decides which parts are active.
+
+    stage ``"1"``: class template graphs and predictors, no binding (the lone object is bound), no θ,
+    no interactions (A1–A3); ``"2.1"``: + action binding (A4); ``"2.2"`` and ``"e2e"``: + θ, interaction
+    patterns and the dynamic interaction graph (A5–A8).
+    """
+
+    STAGES = ("1", "2.1", "2.2", "e2e")
+
+    def __init__(self, spec: EnvSpec, config: DAFTConfig | None = None):
+        super().__init__(spec)
+        self.config = cfg = config or DAFTConfig()
+        t = self.tensors
+        C, L, D = t.n_classes, t.n_slots, t.D
+        self.Cp = 1 if cfg.single_class else C  # classes as the predictors see them
+        valid = t.valid.any(0, keepdim=True) if cfg.single_class else t.valid  # [Cp, L]
+        self.K = len(spec.latent_names) if cfg.latents else 0
+        self.d_u = spec.action_size + spec.agent_size
+        self.template = ClassTemplateGraphs(valid, max(self.K, 1))
+        self.patterns = InteractionPatterns(valid)
+        if not cfg.factored_template:
+            for g in self.template.groups().values():
+                g.force_on()
+        if not cfg.factored_interactions:
+            self.patterns.G.force_on()
+        # a slot's dims: the union over classes when one class stands for all (ablation V)
+        member = t.member.amax(0, keepdim=True) if cfg.single_class else t.member  # [Cp, L, D]
+        self.register_buffer("slot_member", member, persistent=False)
+        # where each dim's prediction sits in its slot's output vector
+        pos = (member.cumsum(-1) - 1).clamp(min=0) * member  # [Cp, L, D]
+        self.register_buffer("dim_pos", pos.sum(1).long(), persistent=False)  # [Cp, D]
+        self.register_buffer("dim_slot", member.argmax(1), persistent=False)  # [Cp, D]
+        self.O = int(member.sum(-1).max())
+        P = self.Cp * L
+        self.P, self.L = P, L
+        d_in = D + self.d_u + max(self.K, 1) + self.Cp * D
+        self.inp = GroupedLinear(P, d_in, cfg.mlp)
+        self.gru = GroupedGRUCell(P, cfg.mlp, cfg.gru)
+        self.out1 = GroupedLinear(P, cfg.gru, cfg.mlp)
+        self.out2 = GroupedLinear(P, cfg.mlp, self.O)
+        self.reward1 = GroupedLinear(self.Cp, D + self.d_u, cfg.mlp)
+        self.reward2 = GroupedLinear(self.Cp, cfg.mlp, cfg.mlp)
+        self.reward3 = GroupedLinear(self.Cp, cfg.mlp, 1)
+        self.agent_net = nn.Sequential(
+            nn.Linear(self.d_u + D, cfg.mlp),
+            nn.ReLU(),
+            nn.Linear(cfg.mlp, cfg.mlp),
+            nn.ReLU(),
+            nn.Linear(cfg.mlp, spec.agent_size),
+        )
+        d_obj = D + C
+        self.binding = ActionBinding(d_obj, self.d_u, cfg.binding_hidden, cfg.hard_binding)
+        self.latent_encoder = LatentEncoder(d_obj, self.d_u, cfg.latent_hidden, max(self.K, 1))
+        from worldmodel.interaction import DynamicInteractionGraph
+
+        self.interaction = DynamicInteractionGraph(d_obj, hidden=cfg.interaction_hidden, tau=cfg.edge_tau)
+        self.stage = "1"
+        self.gamma_sparse = 0.0
+        self.gamma_kl = 0.0
+        self.gamma_uniform = 0.0
+
+    # ----------------------------------------------------------------- stages
+    def set_stage(self, stage: str) -> None:
+        if stage not in self.STAGES:
+            raise ValueError(f"unknown stage {stage!r}; stages are {self.STAGES}")
+        self.stage = stage
+
+    @property
+    def uses_binding(self) -> bool:
+        return self.stage != "1" and self.config.action_binding
+
+    @property
+    def uses_step2(self) -> bool:
+        return self.stage in ("2.2", "e2e")
+
+    def pclass(self, cls: Tensor) -> Tensor:
+        return torch.zeros_like(cls) if self.config.single_class else cls
+
+    def features(self, x: Tensor, cls: Tensor) -> Tensor:
+        """Object features for binding, θ and interactions: normalised attributes and class one-hot."""
+        onehot = F.one_hot(cls, self.tensors.n_classes).to(x.dtype)
+        return torch.cat([x, onehot.expand(*x.shape[:-1], -1)], -1)
+
+    # ---------------------------------------------------------------- context
+    def infer(self, batch: ObjectBatch) -> Context:
+        """θ from the first half of the window (so it cannot simply encode what it predicts), and, in
+        Step 2.2, the dynamic interaction graph's posterior over the whole window (A5–A6)."""
+        ctx = Context(extras={"t": 0})
+        if not self.uses_step2:
+            return ctx
+        cls, present = batch.cls.long(), batch.present.bool()
+        x = self.norm.states(batch.attrs, cls[:, None])
+        feats = self.features(x, cls[:, None].expand(-1, x.shape[1], -1))
+        u = torch.cat([batch.actions, self.norm.agent(batch.agent)], -1)
+        if self.K:
+            half = max(2, x.shape[1] // 2)
+            ctx.latents = self.latent_encoder(feats[:, :half], u[:, :half], present)
+        if self.config.dynamic_interactions and x.shape[2] > 1:
+            inter = self.interaction(feats, present)
+            ctx.extras["edges"] = inter.edges  # [B, T, M, M]
+            ctx.extras["kl"] = inter.kl
+            ctx.extras["kl_uniform"] = inter.kl_uniform
+            ctx.extras["edge_prob"] = inter.edge_prob
+        return ctx
+
+    def infer_latents(self, batch: ObjectBatch) -> Tensor:
+        """θ [B, M, K] from a whole context of real steps (adaptation, probes)."""
+        cls, present = batch.cls.long(), batch.present.bool()
+        x = self.norm.states(batch.attrs, cls[:, None])
+        feats = self.features(x, cls[:, None].expand(-1, x.shape[1], -1))
+        u = torch.cat([batch.actions, self.norm.agent(batch.agent)], -1)
+        return self.latent_encoder(feats, u, present)
+
+    def regularizer(self, ctx: Context) -> dict[str, Tensor]:
+        terms: dict[str, Tensor] = {}
+        if self.gamma_sparse:
+            if self.uses_step2:  # A7: interaction patterns and θ → s
+                s = self.patterns.G.sparsity() + (self.template.G_θs.sparsity() if self.K else 0.0)
+            else:  # A2
+                g = self.template.groups(latents=False)
+                s = sum(e.sparsity() for e in g.values())
+            terms["sparse"] = self.gamma_sparse * s
+        if self.gamma_kl and "kl" in ctx.extras:
+            terms["kl"] = self.gamma_kl * ctx.extras["kl"]  # A6
+        if self.gamma_uniform and "kl_uniform" in ctx.extras:
+            # warm-up, not in the paper: without it the posterior collapses to "all edges" early on
+            terms["kl_uniform"] = self.gamma_uniform * ctx.extras["kl_uniform"]
+        return terms
+
+    # ------------------------------------------------------------------- step
+    def step(self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, ctx: Context) -> StepOutput:
+        B, M, D = x.shape
+        t_idx = ctx.extras.get("t", 0)
+        pc = self.pclass(cls)  # [B, M]
+        T = self.template
+        G_ss = T.G_ss.sample(self.config.tau)  # [Cp, L, L]
+        G_as = T.G_as.sample(self.config.tau)  # [Cp, L]
+        G_sr = T.G_sr.sample(self.config.tau)  # [Cp, L]
+        G_ar = T.G_ar.sample(self.config.tau)  # [Cp]
+        member = self.slot_member  # [Cp, L, D]
+        # dim-level masks per predictor p = (class, slot): which of an object's dims it may read
+        own_mask = torch.einsum("clj,cjd->cld", G_ss, member).clamp(max=1).reshape(self.P, D)  # [P, D]
+        feats = self.features(x, cls)
+        # action binding: α_i and the value f_v(u) (A4); Step 1 (one object) binds it alone, raw
+        if self.uses_binding:
+            alpha, value = self.binding(feats, present, u)
+        else:  # Step 1 (the lone object), or ablation VI (the action reaches every object)
+            alpha, value = present.to(x.dtype), u
+        own = x[:, :, None, :] * own_mask  # [B, M, P, D]
+        act = alpha[:, :, None, None] * value[:, None, None, :] * G_as.reshape(1, 1, self.P, 1)  # [B, M, P, A+G]
+        if self.uses_step2 and self.K:
+            G_θs = T.G_θs.sample(self.config.tau).reshape(self.P, self.K)
+            theta = ctx.latents[:, :, None, :] * G_θs  # [B, M, P, K]
+        else:
+            theta = x.new_zeros(B, M, self.P, max(self.K, 1))
+        msg = self._messages(x, cls, pc, present, ctx, t_idx, feats)  # [B, M, P, Cp*D]
+        h_in = torch.relu(self.inp(torch.cat([own, act, theta, msg], -1)))  # [B, M, P, mlp]
+        hidden = ctx.hidden if ctx.hidden is not None else x.new_zeros(B, M, self.P, self.config.gru)
+        hidden = self.gru(h_in, hidden)
+        slot_out = self.out2(torch.relu(self.out1(hidden)))  # [B, M, P, O]
+        # keep each object's own class's predictors and lay their outputs back onto its dims
+        slot_out = slot_out.view(B, M, self.Cp, self.L, self.O)
+        mine = torch.gather(slot_out, 2, pc[:, :, None, None, None].expand(-1, -1, 1, self.L, self.O))[:, :, 0]
+        ds, dp = self.dim_slot[pc], self.dim_pos[pc]  # [B, M, D]
+        out = torch.gather(mine, 2, ds[..., None].expand(-1, -1, -1, self.O))  # [B, M, D, O]
+        out = torch.gather(out, 3, dp[..., None]).squeeze(-1)  # [B, M, D]
+        # reward p_λr per object (A1): masked attributes and action input, per class
+        r_mask = torch.einsum("cl,cld->cd", G_sr, member).clamp(max=1)  # [Cp, D]
+        r_in = torch.cat(
+            [x[:, :, None, :] * r_mask, (alpha[..., None, None] * value[:, None, None, :]) * G_ar[None, None, :, None]],
+            -1,
+        )  # [B, M, Cp, D + A+G]
+        r_all = self.reward3(torch.relu(self.reward2(torch.relu(self.reward1(r_in)))))[..., 0]  # [B, M, Cp]
+        reward = torch.gather(r_all, 2, pc[..., None])[..., 0]
+        bound = (alpha[..., None] * x).sum(1)  # the bound object's state
+        agent = self.agent_net(torch.cat([u, bound], -1))
+        new_ctx = Context(latents=ctx.latents, hidden=hidden, extras={**ctx.extras, "t": t_idx + 1, "alpha": alpha})
+        return StepOutput(out, reward, agent, new_ctx)
+
+    def _messages(
+        self, x: Tensor, cls: Tensor, pc: Tensor, present: Tensor, ctx: Context, t_idx: int, feats: Tensor
+    ) -> Tensor:
+        """Σ_j G_inter(i, j)^t · (G[c_i, c_j, l] ⊙ o_j^t), one sum per source class: [B, M, P, Cp·D] (A5)."""
+        B, M, D = x.shape
+        if not self.uses_step2 or M == 1:
+            return x.new_zeros(B, M, self.P, self.Cp * D)
+        if not self.config.dynamic_interactions:
+            edges = (present[:, :, None] & present[:, None, :]).to(x.dtype)
+            edges = edges * (1 - torch.eye(M, device=x.device))
+        elif "edges" in ctx.extras and t_idx < ctx.extras["edges"].shape[1]:
+            edges = ctx.extras["edges"][:, t_idx]
+        else:  # beyond the observed window: the learned prior, stepped online
+            prob, state = self.interaction.prior(feats[:, None], present, ctx.extras.get("prior_state"))
+            ctx.extras["prior_state"] = state
+            edges = prob[:, 0]
+        src = F.one_hot(pc, self.Cp).to(x.dtype)  # [B, M, Cp]
+        S = torch.einsum("bij,bjc,bjd->bicd", edges, src, x)  # [B, M, Cp, D] Σ over neighbours by class
+        G = self.patterns.G.sample(self.config.tau)  # [Cp(target), Cp(source), L, L]
+        mask = torch.einsum("tslj,sjd->tlsd", G, self.slot_member).clamp(max=1)  # [Cp_t, L, Cp_s, D]
+        mask = mask.reshape(self.P, self.Cp, D)  # predictor p = (target class, slot)
+        return (S[:, :, None] * mask).reshape(B, M, self.P, self.Cp * D)
+
+    # --------------------------------------------------------------- reading
+    def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
+        """The parameters each training step owns (which one trains what: C.1.1)."""
+        T = self.template
+        return {
+            "template": [T.G_ss.logits, T.G_as.logits, T.G_sr.logits, T.G_ar.logits],
+            "predictors": [
+                *self.inp.parameters(),
+                *self.gru.parameters(),
+                *self.out1.parameters(),
+                *self.out2.parameters(),
+                *self.reward1.parameters(),
+                *self.reward2.parameters(),
+                *self.reward3.parameters(),
+                *self.agent_net.parameters(),
+            ],
+            "binding": list(self.binding.parameters()),
+            "latents": [*self.latent_encoder.parameters(), T.G_θs.logits],
+            "interaction": [*self.interaction.parameters(), *self.patterns.parameters()],
+        }

@@ -1,0 +1,121 @@
+"""What the world model is measured by: graph recovery (nSHD), binding and edge accuracy, θ R², prediction error."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+import torch
+
+from envs.spec import ObjectBatch
+from worldmodel.base import WorldModel
+from worldmodel.daft import DAFTWorldModel
+from worldmodel.graphs import nshd, true_patterns, true_template
+
+
+def learned_graphs(model: DAFTWorldModel) -> dict[str, np.ndarray]:
+    t = model.template
+    out = {name: g.read() for name, g in t.groups().items()}
+    out["patterns"] = model.patterns.G.read()
+    return out
+
+
+def graph_scores(model: DAFTWorldModel) -> dict[str, tuple[float, int, int]]:
+    """nSHD of each class's template graph (all five groups together) and of each interaction pattern."""
+    spec, L = model.spec, model.L
+    if model.config.single_class:  # one class for all: not comparable edge by edge
+        return {}
+    true_t, true_p = true_template(spec, L), true_patterns(spec, L)
+    learned = learned_graphs(model)
+    groups = model.template.groups(latents=model.uses_step2 and model.K > 0)  # θ → s is learned in Step 2.2
+    scores = {}
+    for c, oc in enumerate(spec.classes):
+        wrong = total = 0
+        for name, g in groups.items():
+            _, w, n = nshd(learned[name][c], true_t[name][c], g.free[c].cpu().numpy())
+            wrong, total = wrong + w, total + n
+        scores[f"template {oc.name}"] = (wrong / max(total, 1), wrong, total)
+    free = model.patterns.G.free.cpu().numpy()
+    for ct, target in enumerate(spec.classes):
+        for cs, source in enumerate(spec.classes):
+            scores[f"pattern {source.name}→{target.name}"] = nshd(
+                learned["patterns"][ct, cs], true_p[ct, cs], free[ct, cs]
+            )
+    return scores
+
+
+@torch.no_grad()
+def one_step_error(model: WorldModel, batches: Iterable[ObjectBatch]) -> float:
+    """Mean per-attribute one-step loss (normalised units) over held-out windows."""
+    model.eval()
+    vals = [float(model.loss(b)["pred"]) for b in batches]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+@torch.no_grad()
+def binding_accuracy(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> float:
+    """How often argmax α is the object the gripper touches, over steps where it touches exactly one."""
+    model.eval()
+    hits = total = 0
+    for b in batches:
+        cls, present = b.cls.long(), b.present.bool()
+        x = model.norm.states(b.attrs, cls[:, None])
+        u = torch.cat([b.actions, model.norm.agent(b.agent)], -1)
+        touch = b.extras["contacts_gripper"].bool()  # [B, T, M]
+        for t in range(x.shape[1]):
+            one = touch[:, t].sum(-1) == 1
+            if not one.any():
+                continue
+            alpha, _ = model.binding(model.features(x[:, t], cls), present, u[:, t])
+            hits += int((alpha.argmax(-1) == touch[:, t].float().argmax(-1))[one].sum())
+            total += int(one.sum())
+    return hits / total if total else float("nan")
+
+
+@torch.no_grad()
+def edge_accuracy(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> tuple[float, float]:
+    """Agreement of the posterior interaction graph (p > 0.5) with true object–object contacts, over all
+    ordered pairs of present objects and steps; and the accuracy of always answering 'no edge'."""
+    model.eval()
+    agree = total = none = 0
+    for b in batches:
+        ctx = model.infer(b)
+        if "edge_prob" not in ctx.extras:
+            continue
+        prob = ctx.extras["edge_prob"]  # [B, T, M, M]
+        truth = b.extras["contacts_objects"].bool()
+        present = b.present.bool()
+        M = present.shape[1]
+        pair = (present[:, :, None] & present[:, None, :] & ~torch.eye(M, dtype=torch.bool))[:, None]
+        pair = pair.expand_as(truth)
+        agree += int(((prob > 0.5) == truth)[pair].sum())
+        none += int((~truth)[pair].sum())
+        total += int(pair.sum())
+    return (agree / total, none / total) if total else (float("nan"), float("nan"))
+
+
+@torch.no_grad()
+def latent_r2(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> dict[str, float]:
+    """R² of a linear probe (least squares, fitted and scored on halves) from learned θ to each true latent."""
+    model.eval()
+    thetas, trues = [], []
+    for b in batches:
+        present = b.present.bool()
+        th = model.infer_latents(b)  # [B, M, K]
+        thetas.append(th[present].numpy())
+        trues.append(b.extras["latents"][present].numpy())
+    if not thetas:
+        return {}
+    X, Y = np.concatenate(thetas), np.concatenate(trues)
+    X = np.concatenate([X, np.ones((len(X), 1))], 1)
+    n = len(X) // 2
+    if n < 4:
+        return {}
+    coef, *_ = np.linalg.lstsq(X[:n], Y[:n], rcond=None)
+    pred = X[n:] @ coef
+    out = {}
+    for k, name in enumerate(model.spec.latent_names):
+        resid = ((Y[n:, k] - pred[:, k]) ** 2).sum()
+        var = ((Y[n:, k] - Y[n:, k].mean()) ** 2).sum()
+        out[name] = float(1 - resid / var) if var > 0 else float("nan")
+    return out

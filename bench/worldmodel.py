@@ -1,0 +1,81 @@
+"""World-model training speed: one optimisation step of DAFT (each stage) beside the baselines.
+
+    python bench/worldmodel.py [--batch 100] [--window 10] [--threads 1] [--repeats 10]
+
+Same data for every model: windows of a 2-Push + 2-Switch dataset collected on the fly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+
+import torch  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from envs.datasets import TrajectoryWindows, collate, collect  # noqa: E402
+from worldmodel.baselines import make_baseline  # noqa: E402
+from worldmodel.daft import DAFTWorldModel  # noqa: E402
+from worldmodel.training import WorldModelModule  # noqa: E402
+
+
+def time_step(model, stage: str, batch, repeats: int) -> float:
+    module = WorldModelModule(model, stage, lr=1e-3, gamma_sparse=0.003, gamma_kl=0.1)
+    opt = module.configure_optimizers()["optimizer"]
+    model.train()
+    times = []
+    for i in range(repeats + 2):
+        t0 = time.perf_counter()
+        out = model.loss(batch)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        if i >= 2:  # the first steps warm up allocators
+            times.append(time.perf_counter() - t0)
+    return 1000 * sorted(times)[len(times) // 2]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=100)
+    ap.add_argument("--window", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=10)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "2p2s.h5"
+        collect("daft/PushSwitch-2P2S-v0", episodes=8, out=path, policy="noisy", progress=False,
+                env_kwargs={"max_steps": 50})
+        ds = TrajectoryWindows(path, args.window)
+        batch = collate([ds[i % len(ds)] for i in range(args.batch)])
+        spec = ds.spec.with_max_objects(ds.n_objects)
+    table = Table(title=f"one training step, batch {args.batch} × window {args.window}, 4 objects, "
+                        f"{args.threads} thread(s)")
+    for col in ("model", "ms / step", "× GNN"):
+        table.add_column(col, justify="right")
+    rows = []
+    for name in ("gnn", "self_attention", "deep_sets"):
+        m = make_baseline(name, spec, hidden=128)
+        m.norm.fit([batch], m.tensors)
+        rows.append((name, time_step(m, "baseline", batch, args.repeats)))
+    for stage in ("1", "2.1", "2.2"):
+        m = DAFTWorldModel(spec)
+        m.norm.fit([batch], m.tensors)
+        rows.append((f"DAFT step {stage}", time_step(m, stage, batch, args.repeats)))
+    gnn = rows[0][1]
+    for name, ms in rows:
+        table.add_row(name, f"{ms:.0f}", f"{ms / gnn:.2f}")
+    Console().print(table)
+
+
+if __name__ == "__main__":
+    main()

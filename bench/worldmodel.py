@@ -53,13 +53,20 @@ def main() -> None:
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "2p2s.h5"
-        collect("daft/PushSwitch-2P2S-v0", episodes=8, out=path, policy="noisy", progress=False,
-                env_kwargs={"max_steps": 50})
+        collect(
+            "daft/PushSwitch-2P2S-v0",
+            episodes=8,
+            out=path,
+            policy="noisy",
+            progress=False,
+            env_kwargs={"max_steps": 50},
+        )
         ds = TrajectoryWindows(path, args.window)
         batch = collate([ds[i % len(ds)] for i in range(args.batch)])
         spec = ds.spec.with_max_objects(ds.n_objects)
-    table = Table(title=f"one training step, batch {args.batch} × window {args.window}, 4 objects, "
-                        f"{args.threads} thread(s)")
+    table = Table(
+        title=f"one training step, batch {args.batch} × window {args.window}, 4 objects, {args.threads} thread(s)"
+    )
     for col in ("model", "ms / step", "× GNN"):
         table.add_column(col, justify="right")
     rows = []

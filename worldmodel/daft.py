@@ -7,10 +7,9 @@ For object ``i`` of class ``c`` and its attribute slot ``l``, the predictor p_λ
 * its latent ``G_θs[c, l] ⊙ θ_i``                                      -- latent parameters
 * ``Σ_j G_inter(i, j) · (G[c, c_j, l] ⊙ o_j)``, one sum per source class -- interactions
 
-Every predictor is an MLP (64) → GRU (128) → MLP (64) (D.2.3), and all of them run in one batched
-pass: weights are stacked over predictors ``P = classes × slots`` and applied with ``einsum``;
-every object goes through every class's predictors and keeps its own class's outputs. There is
-no Python loop over objects or attributes.
+Every predictor is an MLP (64) → GRU (128) → MLP (64) (D.2.3). Their weights are stacked over
+(class, slot); objects are grouped by class and each group runs all its slots' predictors in one
+batched matmul. The only Python loop is over classes: none over objects or attributes.
 
 Ablations (Fig. A3) are switches of this one model: ``latents`` (I), ``factored_template`` (II),
 ``dynamic_interactions`` (III), ``factored_interactions`` (IV), ``single_class`` (V),
@@ -66,32 +65,37 @@ class DAFTConfig:
 
 
 class GroupedLinear(nn.Module):
-    """``P`` independent linear maps applied at once: ``[..., P, in] → [..., P, out]``."""
+    """Independent linear maps, one per (class, slot): ``x [N, L, in]`` of objects with classes ``cls [N]``.
 
-    def __init__(self, P: int, d_in: int, d_out: int):
+    Each object is multiplied only by its own class's ``L`` maps: objects are grouped by class and
+    each group goes through one batched matmul over its slots (a loop over classes, not objects).
+    """
+
+    def __init__(self, C: int, L: int, d_in: int, d_out: int):
         super().__init__()
         bound = 1 / math.sqrt(d_in)
-        self.weight = nn.Parameter(torch.empty(P, d_in, d_out).uniform_(-bound, bound))
-        self.bias = nn.Parameter(torch.empty(P, d_out).uniform_(-bound, bound))
+        self.weight = nn.Parameter(torch.empty(C, L, d_in, d_out).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(C, L, d_out).uniform_(-bound, bound))
 
-    def forward(self, x: Tensor) -> Tensor:
-        lead, (P, d_in) = x.shape[:-2], x.shape[-2:]
-        flat = x.reshape(-1, P, d_in).transpose(0, 1)  # [P, N, in]: one batched matmul, no broadcast copies
-        y = torch.bmm(flat, self.weight).transpose(0, 1)  # [N, P, out]
-        return y.reshape(*lead, P, -1) + self.bias
+    def forward(self, x: Tensor, groups: list[tuple[int, Tensor]]) -> Tensor:
+        out = x.new_empty(*x.shape[:-1], self.weight.shape[-1])  # [N, L, out]
+        for c, rows in groups:
+            xc = x.index_select(0, rows).transpose(0, 1)  # [L, n_c, in]
+            out[rows] = (torch.bmm(xc, self.weight[c]) + self.bias[c][:, None]).transpose(0, 1)
+        return out
 
 
 class GroupedGRUCell(nn.Module):
-    """``P`` independent GRU cells, one per predictor, stepped together."""
+    """One GRU cell per (class, slot), stepped together."""
 
-    def __init__(self, P: int, d_in: int, hidden: int):
+    def __init__(self, C: int, L: int, d_in: int, hidden: int):
         super().__init__()
-        self.ih = GroupedLinear(P, d_in, 3 * hidden)
-        self.hh = GroupedLinear(P, hidden, 3 * hidden)
+        self.ih = GroupedLinear(C, L, d_in, 3 * hidden)
+        self.hh = GroupedLinear(C, L, hidden, 3 * hidden)
 
-    def forward(self, x: Tensor, h: Tensor) -> Tensor:
-        ri, zi, ni = self.ih(x).chunk(3, -1)
-        rh, zh, nh = self.hh(h).chunk(3, -1)
+    def forward(self, x: Tensor, h: Tensor, groups: list[tuple[int, Tensor]]) -> Tensor:
+        ri, zi, ni = self.ih(x, groups).chunk(3, -1)
+        rh, zh, nh = self.hh(h, groups).chunk(3, -1)
         r, z = torch.sigmoid(ri + rh), torch.sigmoid(zi + zh)
         n = torch.tanh(ni + r * nh)
         return (1 - z) * n + z * h
@@ -174,16 +178,16 @@ class DAFTWorldModel(WorldModel):
         self.register_buffer("dim_pos", pos.sum(1).long(), persistent=False)  # [Cp, D]
         self.register_buffer("dim_slot", member.argmax(1), persistent=False)  # [Cp, D]
         self.O = int(member.sum(-1).max())
-        P = self.Cp * L
-        self.P, self.L = P, L
+        self.L = L
         d_in = D + self.d_u + max(self.K, 1) + self.Cp * D
-        self.inp = GroupedLinear(P, d_in, cfg.mlp)
-        self.gru = GroupedGRUCell(P, cfg.mlp, cfg.gru)
-        self.out1 = GroupedLinear(P, cfg.gru, cfg.mlp)
-        self.out2 = GroupedLinear(P, cfg.mlp, self.O)
-        self.reward1 = GroupedLinear(self.Cp, D + self.d_u, cfg.mlp)
-        self.reward2 = GroupedLinear(self.Cp, cfg.mlp, cfg.mlp)
-        self.reward3 = GroupedLinear(self.Cp, cfg.mlp, 1)
+        Cp = self.Cp
+        self.inp = GroupedLinear(Cp, L, d_in, cfg.mlp)
+        self.gru = GroupedGRUCell(Cp, L, cfg.mlp, cfg.gru)
+        self.out1 = GroupedLinear(Cp, L, cfg.gru, cfg.mlp)
+        self.out2 = GroupedLinear(Cp, L, cfg.mlp, self.O)
+        self.reward1 = GroupedLinear(Cp, 1, D + self.d_u, cfg.mlp)
+        self.reward2 = GroupedLinear(Cp, 1, cfg.mlp, cfg.mlp)
+        self.reward3 = GroupedLinear(Cp, 1, cfg.mlp, 1)
         self.agent_net = nn.Sequential(
             nn.Linear(self.d_u + D, cfg.mlp),
             nn.ReLU(),
@@ -273,60 +277,57 @@ class DAFTWorldModel(WorldModel):
     # ------------------------------------------------------------------- step
     def step(self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, ctx: Context) -> StepOutput:
         B, M, D = x.shape
+        L, N = self.L, B * M
         t_idx = ctx.extras.get("t", 0)
         pc = self.pclass(cls)  # [B, M]
+        flat = pc.reshape(N)
+        groups = [(c, (flat == c).nonzero().squeeze(1)) for c in range(self.Cp)]
+        groups = [(c, rows) for c, rows in groups if rows.numel()]
         T = self.template
         G_ss = T.G_ss.sample(self.config.tau)  # [Cp, L, L]
         G_as = T.G_as.sample(self.config.tau)  # [Cp, L]
         G_sr = T.G_sr.sample(self.config.tau)  # [Cp, L]
         G_ar = T.G_ar.sample(self.config.tau)  # [Cp]
         member = self.slot_member  # [Cp, L, D]
-        # dim-level masks per predictor p = (class, slot): which of an object's dims it may read
-        own_mask = torch.einsum("clj,cjd->cld", G_ss, member).clamp(max=1).reshape(self.P, D)  # [P, D]
+        # dim-level masks: which of an object's dims the predictor of each of its slots may read
+        own_mask = torch.einsum("clj,cjd->cld", G_ss, member).clamp(max=1)[pc]  # [B, M, L, D]
         feats = self.features(x, cls)
         # action binding: α_i and the value f_v(u) (A4); Step 1 (one object) binds it alone, raw
         if self.uses_binding:
             alpha, value = self.binding(feats, present, u)
         else:  # Step 1 (the lone object), or ablation VI (the action reaches every object)
             alpha, value = present.to(x.dtype), u
-        own = x[:, :, None, :] * own_mask  # [B, M, P, D]
-        act = alpha[:, :, None, None] * value[:, None, None, :] * G_as.reshape(1, 1, self.P, 1)  # [B, M, P, A+G]
+        own = x[:, :, None, :] * own_mask  # [B, M, L, D]
+        act = alpha[:, :, None, None] * value[:, None, None, :] * G_as[pc][..., None]  # [B, M, L, A+G]
         if self.uses_step2 and self.K:
-            G_θs = T.G_θs.sample(self.config.tau).reshape(self.P, self.K)
-            theta = ctx.latents[:, :, None, :] * G_θs  # [B, M, P, K]
+            theta = ctx.latents[:, :, None, :] * T.G_θs.sample(self.config.tau)[pc]  # [B, M, L, K]
         else:
-            theta = x.new_zeros(B, M, self.P, max(self.K, 1))
-        msg = self._messages(x, cls, pc, present, ctx, t_idx, feats)  # [B, M, P, Cp*D]
-        h_in = torch.relu(self.inp(torch.cat([own, act, theta, msg], -1)))  # [B, M, P, mlp]
-        hidden = ctx.hidden if ctx.hidden is not None else x.new_zeros(B, M, self.P, self.config.gru)
-        hidden = self.gru(h_in, hidden)
-        slot_out = self.out2(torch.relu(self.out1(hidden)))  # [B, M, P, O]
-        # keep each object's own class's predictors and lay their outputs back onto its dims
-        slot_out = slot_out.view(B, M, self.Cp, self.L, self.O)
-        mine = torch.gather(slot_out, 2, pc[:, :, None, None, None].expand(-1, -1, 1, self.L, self.O))[:, :, 0]
+            theta = x.new_zeros(B, M, L, max(self.K, 1))
+        msg = self._messages(x, pc, present, ctx, t_idx, feats)  # [B, M, L, Cp·D]
+        inputs = torch.cat([own, act, theta, msg], -1).reshape(N, L, -1)
+        h_in = torch.relu(self.inp(inputs, groups))  # [N, L, mlp]
+        hidden = ctx.hidden if ctx.hidden is not None else x.new_zeros(N, L, self.config.gru)
+        hidden = self.gru(h_in, hidden, groups)
+        slot_out = self.out2(torch.relu(self.out1(hidden, groups)), groups).reshape(B, M, L, self.O)
+        # lay each slot's output vector back onto its object's dims
         ds, dp = self.dim_slot[pc], self.dim_pos[pc]  # [B, M, D]
-        out = torch.gather(mine, 2, ds[..., None].expand(-1, -1, -1, self.O))  # [B, M, D, O]
+        out = torch.gather(slot_out, 2, ds[..., None].expand(-1, -1, -1, self.O))  # [B, M, D, O]
         out = torch.gather(out, 3, dp[..., None]).squeeze(-1)  # [B, M, D]
         # reward p_λr per object (A1): masked attributes and action input, per class
-        r_mask = torch.einsum("cl,cld->cd", G_sr, member).clamp(max=1)  # [Cp, D]
-        r_in = torch.cat(
-            [x[:, :, None, :] * r_mask, (alpha[..., None, None] * value[:, None, None, :]) * G_ar[None, None, :, None]],
-            -1,
-        )  # [B, M, Cp, D + A+G]
-        r_all = self.reward3(torch.relu(self.reward2(torch.relu(self.reward1(r_in)))))[..., 0]  # [B, M, Cp]
-        reward = torch.gather(r_all, 2, pc[..., None])[..., 0]
+        r_mask = torch.einsum("cl,cld->cd", G_sr, member).clamp(max=1)[pc]  # [B, M, D]
+        r_in = torch.cat([x * r_mask, alpha[..., None] * value[:, None, :] * G_ar[pc][..., None]], -1)
+        r = torch.relu(self.reward1(r_in.reshape(N, 1, -1), groups))
+        reward = self.reward3(torch.relu(self.reward2(r, groups)), groups).reshape(B, M)
         bound = (alpha[..., None] * x).sum(1)  # the bound object's state
         agent = self.agent_net(torch.cat([u, bound], -1))
         new_ctx = Context(latents=ctx.latents, hidden=hidden, extras={**ctx.extras, "t": t_idx + 1, "alpha": alpha})
         return StepOutput(out, reward, agent, new_ctx)
 
-    def _messages(
-        self, x: Tensor, cls: Tensor, pc: Tensor, present: Tensor, ctx: Context, t_idx: int, feats: Tensor
-    ) -> Tensor:
-        """Σ_j G_inter(i, j)^t · (G[c_i, c_j, l] ⊙ o_j^t), one sum per source class: [B, M, P, Cp·D] (A5)."""
+    def _messages(self, x: Tensor, pc: Tensor, present: Tensor, ctx: Context, t_idx: int, feats: Tensor) -> Tensor:
+        """Σ_j G_inter(i, j)^t · (G[c_i, c_j, l] ⊙ o_j^t), one sum per source class: [B, M, L, Cp·D] (A5)."""
         B, M, D = x.shape
         if not self.uses_step2 or M == 1:
-            return x.new_zeros(B, M, self.P, self.Cp * D)
+            return x.new_zeros(B, M, self.L, self.Cp * D)
         if not self.config.dynamic_interactions:
             edges = (present[:, :, None] & present[:, None, :]).to(x.dtype)
             edges = edges * (1 - torch.eye(M, device=x.device))
@@ -339,9 +340,8 @@ class DAFTWorldModel(WorldModel):
         src = F.one_hot(pc, self.Cp).to(x.dtype)  # [B, M, Cp]
         S = torch.einsum("bij,bjc,bjd->bicd", edges, src, x)  # [B, M, Cp, D] Σ over neighbours by class
         G = self.patterns.G.sample(self.config.tau)  # [Cp(target), Cp(source), L, L]
-        mask = torch.einsum("tslj,sjd->tlsd", G, self.slot_member).clamp(max=1)  # [Cp_t, L, Cp_s, D]
-        mask = mask.reshape(self.P, self.Cp, D)  # predictor p = (target class, slot)
-        return (S[:, :, None] * mask).reshape(B, M, self.P, self.Cp * D)
+        mask = torch.einsum("tslj,sjd->tlsd", G, self.slot_member).clamp(max=1)[pc]  # [B, M, L, Cp, D]
+        return (S[:, :, None] * mask).reshape(B, M, self.L, self.Cp * D)
 
     # --------------------------------------------------------------- reading
     def parameter_groups(self) -> dict[str, list[nn.Parameter]]:

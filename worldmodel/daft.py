@@ -276,7 +276,7 @@ class DAFTWorldModel(WorldModel):
 
     # ------------------------------------------------------------------- step
     def step(self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, ctx: Context) -> StepOutput:
-        B, M, D = x.shape
+        B, M, _ = x.shape
         L, N = self.L, B * M
         t_idx = ctx.extras.get("t", 0)
         pc = self.pclass(cls)  # [B, M]

@@ -123,6 +123,63 @@ def test_binding_picks_the_object_the_action_moves():
     assert float(torch.stack(hits).mean()) > 0.9
 
 
+def test_latent_refinement_lowers_the_prediction_loss_from_a_wrong_start():
+    """θ enters through G_θs: a toy whose velocity decays at a per-object rate θ, refined at test time."""
+    torch.manual_seed(3)
+    gen = torch.Generator().manual_seed(3)
+    attrs = ("p", "v")
+    t = template(
+        attrs,
+        ("k",),
+        ss={"p": ["p", "v"], "v": ["v"]},
+        action=["v"],
+        latent={"v": ["k"]},
+        reward=["p"],
+        action_reward=False,
+    )
+    spec = EnvSpec(
+        "decay",
+        (ObjectClass("obj", (Attribute("p", 1), Attribute("v", 1)), ("k",), t),),
+        action_size=1,
+        agent_size=1,
+        max_objects=1,
+    )
+
+    def batch(B: int) -> ObjectBatch:
+        k = torch.rand(B, generator=gen) * 0.8 + 0.1  # the latent: a decay rate per object
+        T = 8
+        p, v = torch.zeros(B, T), torch.zeros(B, T)
+        v[:, 0] = torch.randn(B, generator=gen)
+        a = torch.rand(B, T, generator=gen) * 2 - 1
+        for s in range(T - 1):
+            p[:, s + 1] = p[:, s] + 0.1 * v[:, s]
+            v[:, s + 1] = (1 - k) * v[:, s] + 0.3 * a[:, s]
+        return ObjectBatch(
+            torch.stack([p, v], -1)[:, :, None],
+            torch.zeros(B, 1, dtype=torch.long),
+            torch.ones(B, 1, dtype=torch.bool),
+            a[..., None],
+            torch.zeros(B, T, 1),
+            torch.zeros(B, T, 1),
+            extras={"latents": k[:, None, None]},
+        )
+
+    model = DAFTWorldModel(spec, SMALL)
+    model.norm.fit([batch(256)], model.tensors)
+    train(model, "2.2", lambda s: batch(64), steps=300, gamma_sparse=0.0)
+    b = batch(32)
+    model.eval()
+    wrong = torch.full((32, 1, 1), 3.0)  # far from anything the encoder produces
+    ctx = model.infer(b)
+    ctx.latents = wrong
+    before = float(model.loss(b, ctx)["pred"])
+    theta = model.refine_latents(b, steps=60, lr=0.1, start=wrong)
+    ctx.latents = theta
+    after = float(model.loss(b, ctx)["pred"])
+    assert after < 0.7 * before, (before, after)
+    assert all(p.requires_grad for p in model.latent_encoder.parameters())  # unfrozen again
+
+
 def test_checkpoint_round_trip_predicts_the_same(tmp_path):
     gen = torch.Generator().manual_seed(2)
     spec = toy_spec(max_objects=2)

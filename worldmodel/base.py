@@ -176,9 +176,12 @@ class WorldModel(nn.Module, ABC):
         return {}
 
     # ------------------------------------------------------------------ training
-    def loss(self, batch: ObjectBatch) -> dict[str, Tensor]:
-        """Teacher-forced one-step losses over the window: per-attribute prediction, reward, agent."""
-        ctx = self.infer(batch)
+    def loss(self, batch: ObjectBatch, ctx: Context | None = None) -> dict[str, Tensor]:
+        """Teacher-forced one-step losses over the window: per-attribute prediction, reward, agent.
+
+        ``ctx`` (latents, interactions) is inferred from the window unless given.
+        """
+        ctx = self.infer(batch) if ctx is None else ctx
         cls, present = batch.cls.long(), batch.present.bool()
         x = self.norm.states(batch.attrs, cls[:, None])  # [B, T, M, D]
         ag = self.norm.agent(batch.agent)  # [B, T, G]

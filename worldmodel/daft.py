@@ -258,6 +258,35 @@ class DAFTWorldModel(WorldModel):
         u = torch.cat([batch.actions, self.norm.agent(batch.agent)], -1)
         return self.latent_encoder(feats, u, present)
 
+    def refine_latents(
+        self, batch: ObjectBatch, steps: int = 50, lr: float = 0.05, start: Tensor | None = None
+    ) -> Tensor:
+        """Test-time refinement of θ: gradient steps on the prediction loss with everything else frozen.
+
+        Starts from the amortised estimate (or ``start``); returns θ [B, M, K]. Used at adaptation
+        (Step 4), where a few real trajectories of a new env are all there is.
+        """
+        was_training = self.training
+        self.eval()
+        ctx = self.infer(batch)
+        theta = (ctx.latents if start is None else start).detach().clone().requires_grad_(True)
+        opt = torch.optim.Adam([theta], lr=lr)
+        frozen = [p for p in self.parameters() if p.requires_grad]
+        for p in frozen:
+            p.requires_grad_(False)
+        try:
+            for _ in range(steps):
+                ctx.latents = theta
+                loss = self.loss(batch, ctx)["pred"]
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+        finally:
+            for p in frozen:
+                p.requires_grad_(True)
+            self.train(was_training)
+        return theta.detach()
+
     def regularizer(self, ctx: Context) -> dict[str, Tensor]:
         terms: dict[str, Tensor] = {}
         if self.gamma_sparse:

@@ -141,5 +141,8 @@ def load_model(path: Path, spec: EnvSpec | None = None) -> tuple[WorldModel, dic
         from worldmodel.baselines import make_baseline
 
         model = make_baseline(kind, file_spec, **blob["config"])
-    model.load_state_dict(blob["state"])
+    try:
+        model.load_state_dict(blob["state"])
+    except RuntimeError as e:
+        raise CheckpointError(f"{path} does not fit this version of the {kind} model: {e}") from e
     return model, blob.get("meta", {})

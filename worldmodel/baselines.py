@@ -13,6 +13,7 @@ cannot influence present ones; their own outputs are left arbitrary (the base cl
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import replace
 from typing import Literal
 
@@ -31,14 +32,15 @@ def mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
     )
 
 
-class Interaction(nn.Module):
+class Interaction(nn.Module, ABC):
     """How objects exchange information: per-object encodings ``h [B, M, H]`` → messages ``[B, M, H]``.
 
     ``h`` is zero for absent objects; an interaction must also keep them out of what it aggregates.
     """
 
+    @abstractmethod
     def forward(self, h: Tensor, present: Tensor) -> Tensor:
-        raise NotImplementedError
+        """Messages for every object from the others."""
 
 
 class MessagePassing(Interaction):

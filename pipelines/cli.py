@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", action="store_true", help="replace existing datasets")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    from pipelines.model import STAGES, VARIANTS
+    from pipelines.config import MODEL_STAGES, VARIANTS
 
     m = SUBPARSERS["model"] = sub.add_parser(
         "model",
@@ -104,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(m)
     m.add_argument(
         "--stage",
-        choices=STAGES,
+        choices=MODEL_STAGES,
         default="all",
         help="1, 2.1, 2.2 (each after the one before), all (DAFT + baselines), e2e, baselines",
     )

@@ -24,9 +24,21 @@ from typing import Any, Literal
 import yaml
 
 from envs.errors import DaftError
-from worldmodel.daft import DAFTConfig
+from worldmodel.config import DAFTConfig
 
 PROFILES = ("tiny", "cpu", "paper")
+#: what `daft-rl model --stage` accepts: one DAFT step, all of them (+ baselines), end to end, baselines
+MODEL_STAGES = ("1", "2.1", "2.2", "all", "e2e", "baselines")
+#: ablations of Fig. A3 by name → the DAFTConfig switch they flip
+VARIANTS: dict[str, dict[str, bool]] = {
+    "no_latents": {"latents": False},  # I
+    "unfactored_template": {"factored_template": False},  # II
+    "no_interaction_graph": {"dynamic_interactions": False},  # III
+    "unfactored_interactions": {"factored_interactions": False},  # IV
+    "single_class": {"single_class": True},  # V
+    "no_binding": {"action_binding": False},  # VI
+    "hard_binding": {"hard_binding": True},  # VII
+}
 
 
 class ConfigError(DaftError, ValueError):

@@ -25,25 +25,14 @@ from envs.datamodule import TrajectoryDataModule
 from envs.datasets import file_spec
 from envs.errors import DaftError
 from pipelines.collect import dataset_path, run_collect
-from pipelines.config import Config, ConfigError, ModelConfig, StageConfig
+from pipelines.config import MODEL_STAGES, VARIANTS, Config, ConfigError, ModelConfig, StageConfig
 from worldmodel.base import WorldModel
 from worldmodel.baselines import make_baseline
-from worldmodel.daft import DAFTConfig, DAFTWorldModel
+from worldmodel.config import DAFTConfig
+from worldmodel.daft import DAFTWorldModel
 from worldmodel.graphs import heatmaps, true_patterns, true_template
 from worldmodel.metrics import binding_accuracy, edge_accuracy, graph_scores, latent_r2, learned_graphs, one_step_error
 from worldmodel.training import CheckpointError, WorldModelModule, load_model, save_model
-
-#: ablations of Fig. A3 by name → the DAFTConfig switch they flip
-VARIANTS: dict[str, dict[str, bool]] = {
-    "no_latents": {"latents": False},  # I
-    "unfactored_template": {"factored_template": False},  # II
-    "no_interaction_graph": {"dynamic_interactions": False},  # III
-    "unfactored_interactions": {"factored_interactions": False},  # IV
-    "single_class": {"single_class": True},  # V
-    "no_binding": {"action_binding": False},  # VI
-    "hard_binding": {"hard_binding": True},  # VII
-}
-STAGES = ("1", "2.1", "2.2", "all", "e2e", "baselines")
 
 
 def daft_config(mc: ModelConfig, variant: str | None) -> DAFTConfig:
@@ -135,8 +124,8 @@ def run_model(
     """Train what ``stage`` asks for (skipping complete steps), then measure and write the metrics."""
     if cfg.model is None:
         raise ConfigError("the config has no 'model' section")
-    if stage not in STAGES:
-        raise ConfigError(f"unknown stage {stage!r}; stages are {STAGES}")
+    if stage not in MODEL_STAGES:
+        raise ConfigError(f"unknown stage {stage!r}; stages are {MODEL_STAGES}")
     mc = cfg.model
     dcfg = daft_config(mc, variant)
     run_dir = Path(run_dir)

@@ -9,7 +9,8 @@ import torch
 
 from envs.spec import Attribute, EnvSpec, ObjectBatch, ObjectClass, template
 from worldmodel.base import State
-from worldmodel.daft import DAFTConfig, DAFTWorldModel
+from worldmodel.config import DAFTConfig
+from worldmodel.daft import DAFTWorldModel
 from worldmodel.graphs import gumbel_sigmoid
 from worldmodel.metrics import learned_graphs
 from worldmodel.training import CheckpointError, WorldModelModule, load_model, save_model

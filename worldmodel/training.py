@@ -23,7 +23,8 @@ from torch import Tensor
 from envs.errors import DaftError
 from envs.spec import EnvSpec, ObjectBatch
 from worldmodel.base import WorldModel
-from worldmodel.daft import DAFTConfig, DAFTWorldModel
+from worldmodel.config import DAFTConfig
+from worldmodel.daft import DAFTWorldModel
 
 STAGE_GROUPS = {
     "1": ("template", "predictors"),

@@ -1,0 +1,39 @@
+"""Sizes and switches of the DAFT world model, kept free of torch so configs load fast."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass
+class DAFTConfig:
+    """Sizes and switches of the DAFT world model."""
+
+    mlp: int = 64
+    """width of the MLPs before and after each predictor's GRU (D.2.3)"""
+    gru: int = 128
+    """hidden size of each predictor's GRU (D.2.3)"""
+    binding_hidden: int = 128
+    """hidden width of the key, query and value networks (D.2.3)"""
+    latent_hidden: int = 64
+    """width of the amortised θ encoder"""
+    interaction_hidden: int = 64
+    """width of the dNRI encoder"""
+    tau: float = 1.0
+    """temperature of the graphs' Gumbel-sigmoid samples"""
+    edge_tau: float = 0.5
+    """temperature of the dynamic interaction graph's Gumbel-softmax (Step 2.2)"""
+    latents: bool = True
+    """ablation I off: no latent parameters θ"""
+    factored_template: bool = True
+    """ablation II off: every class template edge on"""
+    dynamic_interactions: bool = True
+    """ablation III off: every pair of objects interacts at every step"""
+    factored_interactions: bool = True
+    """ablation IV off: every interaction pattern edge on"""
+    single_class: bool = False
+    """ablation V on: one class (one set of predictors and graphs) for all objects"""
+    action_binding: bool = True
+    """ablation VI off: the action reaches every object"""
+    hard_binding: bool = False
+    """ablation VII on: one-hot (straight-through) attention instead of soft"""

@@ -9,10 +9,13 @@ defaults:
   collect:
     datasets:
       # D_single (C.1.1, D.2.3): 400 single-object trajectories of 100 steps, boxes and switches
-      single: {env: daft/PushSwitch-Single-v0, episodes: 400, seed: 0}
+      # (episodes run their full length: success does not end them)
+      single: {env: daft/PushSwitch-Single-v0, episodes: 400, seed: 0, env_kwargs: {terminate_on_success: false}}
       # D_multi: 500 trajectories of 50 steps, from the two training tasks 2-Push and 2-Switch
-      multi_push: {env: daft/PushSwitch-2P-v0, episodes: 250, max_steps: 50, seed: 100000}
-      multi_switch: {env: daft/PushSwitch-2S-v0, episodes: 250, max_steps: 50, seed: 200000}
+      multi_push: {env: daft/PushSwitch-2P-v0, episodes: 250, max_steps: 50, seed: 100000,
+                   env_kwargs: {terminate_on_success: false}}
+      multi_switch: {env: daft/PushSwitch-2S-v0, episodes: 250, max_steps: 50, seed: 200000,
+                     env_kwargs: {terminate_on_success: false}}
   model:
     single: single
     multi: [multi_push, multi_switch]
@@ -26,7 +29,8 @@ defaults:
     baseline: {steps: 20000, lr: 2.5e-5, batch_size: 100, window: 10}
   # The appendix collects with a uniform random policy. Here a uniform random gripper touches an
   # object in ~1 % of steps, too rarely for action binding and interactions to be learned, so every
-  # profile uses `noisy` (the scripted expert with 30 % random actions and noise) instead.
+  # profile uses `noisy`: the scripted expert with 5 % random actions and noise, pushing one box into
+  # another object instead of to its goal in half the episodes.
 
 profiles:
   tiny:
@@ -49,8 +53,9 @@ profiles:
   cpu:
     model:
       step1: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
-      step2_1: {steps: 500, lr: 1.0e-3}
-      step2_2: {steps: 500, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003}
+      step2_1: {steps: 800, lr: 1.0e-3}
+      # 20-step windows: θ is read off the first half, which then holds a few pushes
+      step2_2: {steps: 500, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003}
       e2e: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003}
       baseline: {steps: 500, lr: 1.0e-3}
   paper: {}

@@ -46,6 +46,7 @@ class DatasetSummary:
     success_rate: float
     mean_return: float
     contact_rate: float  # fraction of steps in which the gripper touched some object
+    object_contact_rate: float  # fraction of steps in which two objects touched
     obs_mode: str
     bytes: int
     seconds: float = 0.0
@@ -53,7 +54,10 @@ class DatasetSummary:
 
 #: noisy: the expert, but each step with this probability a uniform random action instead, and
 #: Gaussian noise of this scale on the rest, so the data covers contacts *and* varied states
-NOISY_RANDOM, NOISY_SIGMA = 0.3, 0.3
+NOISY_RANDOM, NOISY_SIGMA = 0.05, 0.05
+#: noisy, where a box has another object to hit: in this share of episodes the expert pushes one box
+#: straight into another object instead of to its goal, so object–object contacts are in the data
+NOISY_COLLIDE = 0.5
 
 
 def _policy_fn(policy: str, action_size: int, rng: np.random.Generator) -> Callable[[dict], np.ndarray]:
@@ -69,13 +73,39 @@ def _policy_fn(policy: str, action_size: int, rng: np.random.Generator) -> Calla
     def scripted(state: dict) -> np.ndarray:
         return scripted_action(state["objects"], state["cls"], state["agent"])
 
+    collide: list[int] = []  # [box, target] once drawn for the episode
+
+    def collision(state: dict) -> np.ndarray | None:
+        """The expert pushing one box at another object: the box alone, its goal beyond the target."""
+        objects, cls = state["objects"], state["cls"]
+        boxes = np.flatnonzero(cls == 0)
+        if not collide:
+            if len(objects) < 2 or not len(boxes) or rng.random() >= NOISY_COLLIDE:
+                collide.append(-1)
+            else:
+                i = int(rng.choice(boxes))
+                collide.extend([i, int(rng.choice([j for j in range(len(objects)) if j != i]))])
+        if collide[0] < 0:
+            return None
+        i, j = collide
+        from envs.push_switch.scripted import K
+
+        row = objects[i].copy()
+        pos, target = row[K : K + 2], objects[j, K : K + 2]
+        row[K + 6 : K + 8] = target + (target - pos) / max(float(np.linalg.norm(target - pos)), 1e-6) * 0.1
+        return scripted_action(row[None], cls[i : i + 1], state["agent"])
+
     if policy == "scripted":
         return scripted
 
     def noisy(state: dict) -> np.ndarray:
         if rng.random() < NOISY_RANDOM:
             return random(state)
-        a = scripted(state) + rng.normal(0.0, NOISY_SIGMA, action_size)
+        push = collision(state)
+        a = scripted(state) if push is None else push
+        if not np.any(a[:3]):  # the expert is done: wander (and disturb) until it has work again
+            return random(state)
+        a = a + rng.normal(0.0, NOISY_SIGMA, action_size)
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
     if policy == "noisy":
@@ -346,7 +376,10 @@ def summarize(path: str | os.PathLike) -> DatasetSummary:
     with open_dataset(path) as f:
         a = f.attrs
         length = f["length"][:]
-        touches = sum(int(f["contacts_gripper"][e, : length[e]].any(-1).sum()) for e in range(len(length)))
+        cg, co = f["contacts_gripper"][:], f["contacts_objects"][:]
+        touches = sum(int(cg[e, : length[e]].any(-1).sum()) for e in range(len(length)))
+        bumps = sum(int(co[e, : length[e]].any((-1, -2)).sum()) for e in range(len(length)))
+        steps = max(int(length.sum()), 1)
         return DatasetSummary(
             Path(path),
             a["env_id"],
@@ -355,8 +388,9 @@ def summarize(path: str | os.PathLike) -> DatasetSummary:
             int(a["n_steps"]),
             f["attrs"].shape[2],
             float(f["success"][:].mean()),
-            float(f["rewards"][:].sum(axis=(1, 2)).mean()),
-            touches / max(int(length.sum()), 1),
+            float(f["returns"][:].mean()),
+            touches / steps,
+            bumps / steps,
             a["obs_mode"],
             Path(path).stat().st_size,
         )

@@ -188,6 +188,7 @@ def print_summaries(summaries: Sequence, title: str) -> None:
         "success rate": lambda s: f"{s.success_rate:.2f}",
         "mean return": lambda s: f"{s.mean_return:.2f}",
         "steps with gripper contact": lambda s: f"{s.contact_rate:.1%}",
+        "steps with object contact": lambda s: f"{s.object_contact_rate:.1%}",
         "size": lambda s: f"{s.bytes / 1e6:.2f} MB",
         "time": lambda s: f"{s.seconds:.1f} s" if s.seconds else "complete, skipped",
     }

@@ -139,6 +139,21 @@ def test_scripted_expert_solves_training_tasks(env_id):
     assert wins >= 5
 
 
+def test_success_ends_the_episode_unless_told_otherwise():
+    for terminate in (True, False):
+        env = PushSwitchEnv(single_object=True, terminate_on_success=terminate)
+        obs, _ = env.reset(seed=0)
+        steps, succeeded = 0, False
+        while True:
+            obs, _, terminated, truncated, info = env.step(scripted_action(obs["objects"], obs["cls"], obs["agent"]))
+            steps += 1
+            succeeded |= info["is_success"]
+            if terminated or truncated:
+                break
+        assert succeeded
+        assert (steps < 100) if terminate else (steps == 100 and truncated and not terminated)
+
+
 def test_pushing_records_gripper_contacts():
     env = make("daft/PushSwitch-2P-v0").unwrapped
     obs, info = env.reset(seed=0)

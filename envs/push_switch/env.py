@@ -40,6 +40,7 @@ class PushSwitchEnv(gym.Env):
         image_size: int = 64,
         render_mode: str | None = None,
         max_steps: int | None = None,
+        terminate_on_success: bool = True,
     ):
         if obs_mode not in OBS_MODES:
             raise LayoutError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
@@ -48,6 +49,8 @@ class PushSwitchEnv(gym.Env):
         if render_mode not in (None, "rgb_array"):
             raise LayoutError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.task = PushSwitchTask(n_boxes, n_switches, latents, single_object, max_steps)
+        # world-model datasets keep going after success, so every trajectory has its full length
+        self.terminate_on_success = bool(terminate_on_success)
         self.spec_ = self.task.spec
         self.obs_mode, self.image_size, self.render_mode = obs_mode, image_size, render_mode
         self.sim = Simulation()
@@ -112,8 +115,9 @@ class PushSwitchEnv(gym.Env):
         success = self.task.is_success(self._states)
         obs = self._observe()
         info = self._info(touch_gripper, touch_objects)
-        truncated = self._t >= self.task.max_steps and not success
-        return obs, float(rewards.sum()), success, truncated, info
+        terminated = success and self.terminate_on_success
+        truncated = self._t >= self.task.max_steps and not terminated
+        return obs, float(rewards.sum()), terminated, truncated, info
 
     def render(self):
         if self.render_mode == "rgb_array":

@@ -216,6 +216,14 @@ def test_impossible_layouts_are_clear_errors(kwargs, message):
         PushSwitchEnv(**kwargs)
 
 
+def test_bad_actions_are_refused():
+    env = PushSwitchEnv(n_boxes=1)
+    env.reset(seed=0)
+    for bad in ([0, 0, np.nan, 0], [0, 0, 0], [[0, 0, 0, 0]]):
+        with pytest.raises(ValueError, match="action must be 4 finite numbers"):
+            env.step(bad)
+
+
 def test_unknown_env_id_and_argument():
     with pytest.raises(LayoutError, match="unknown env id 'daft/Nope-v0'"):
         make("daft/Nope-v0")

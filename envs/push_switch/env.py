@@ -104,7 +104,10 @@ class PushSwitchEnv(gym.Env):
     def step(self, action):
         if self._states is None:
             raise RuntimeError("call reset() before step()")
-        a = np.clip(np.asarray(action, np.float64).reshape(4), -1.0, 1.0)
+        a = np.asarray(action, np.float64)
+        if a.shape != (4,) or not np.isfinite(a).all():
+            raise ValueError(f"action must be 4 finite numbers (dx, dy, dz, fingers), got {action!r}")
+        a = np.clip(a, -1.0, 1.0)
         self._target = np.clip(self._target + a[:3] * ACTION_SCALE, WORKSPACE_LOW, WORKSPACE_HIGH)
         self.sim.move_gripper(self._target)
         self.sim.set_fingers((a[3] + 1.0) / 2.0 * GRIPPER_MAX_OPEN)

@@ -176,6 +176,12 @@ def test_noisy_policy_touches_objects_more_than_random(tmp_path):
     noisy = collect("daft/PushSwitch-2P-v0", episodes=3, out=tmp_path / "n.h5", policy="noisy", progress=False)
     assert noisy.contact_rate > 5 * max(rand.contact_rate, 0.01)
     # half the noisy episodes push one box into another: objects touch each other too
-    bumps = collect("daft/PushSwitch-2P-v0", episodes=6, out=tmp_path / "b.h5", policy="noisy", progress=False,
-                    env_kwargs={"max_steps": 50, "terminate_on_success": False})
+    bumps = collect(
+        "daft/PushSwitch-2P-v0",
+        episodes=6,
+        out=tmp_path / "b.h5",
+        policy="noisy",
+        progress=False,
+        env_kwargs={"max_steps": 50, "terminate_on_success": False},
+    )
     assert bumps.object_contact_rate > 0.02 and bumps.steps == 300

@@ -216,6 +216,12 @@ class DAFTWorldModel(WorldModel):
             ctx.extras["edge_prob"] = inter.edge_prob
         return ctx
 
+    def rollout(self, state, actions: Tensor, ctx: Context) -> tuple[Tensor, Tensor, Tensor]:
+        """Imagine from ``state`` on: θ from ``ctx``; interactions from the learned prior, stepped online
+        (the posterior edges of a context window describe that window, not the future)."""
+        fresh = Context(latents=ctx.latents, hidden=ctx.hidden, extras={"t": 0})
+        return super().rollout(state, actions, fresh)
+
     def infer_latents(self, batch: ObjectBatch) -> Tensor:
         """θ [B, M, K] from a whole context of real steps (adaptation, probes)."""
         cls, present = batch.cls.long(), batch.present.bool()

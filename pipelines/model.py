@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -252,7 +252,3 @@ def _figure(model: DAFTWorldModel, run_dir: Path, variant: str | None) -> Path:
         labels[key] = (box.attribute_names(), box.attribute_names())
     name = "graphs" + (f"-{variant}" if variant else "") + ".png"
     return heatmaps(figs_l, figs_t, labels, run_dir / "figures" / name, f"learned vs true graphs ({model.stage})")
-
-
-def config_dict(cfg: Config) -> dict[str, Any]:
-    return asdict(cfg)

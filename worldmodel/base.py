@@ -17,7 +17,6 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -262,7 +261,3 @@ def onehot_argmax(logits: Tensor, member: Tensor) -> Tensor:
     idx = masked.argmax(-1, keepdim=True)
     hot = torch.zeros_like(masked).scatter_(-1, idx, 1.0) * (member.sum(-1, keepdim=True) > 0)
     return hot.sum(-2)
-
-
-def to_numpy(x: Tensor) -> np.ndarray:
-    return x.detach().cpu().numpy()

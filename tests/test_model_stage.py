@@ -6,13 +6,14 @@ from pathlib import Path
 
 import h5py
 import lightning as L
+import numpy as np
 import pytest
 import torch
 
 from envs.errors import DaftError
 from pipelines.cli import main
 from pipelines.collect import dataset_path
-from pipelines.config import load_config
+from pipelines.config import VARIANTS, load_config
 from pipelines.model import run_model
 from worldmodel.training import CheckpointError
 
@@ -133,3 +134,18 @@ def test_step_1_under_ddp_ends_with_the_same_weights_on_both_ranks(tiny_run, tmp
     for k in a:
         torch.testing.assert_close(a[k], b[k])
     assert any(not torch.equal(a[k], start[k]) for k in a if a[k].dtype.is_floating_point)
+
+
+@pytest.mark.parametrize("variant", [None, *sorted(VARIANTS)])
+def test_every_ablation_and_the_end_to_end_variant_train_in_the_tiny_profile(tmp_path, variant):
+    cfg = load_config(CONFIG, "tiny")
+    run = tmp_path / "run"
+    if variant is None:  # end to end: everything at once on D_multi (Table A8)
+        metrics = run_model(cfg, run, stage="e2e", progress=False)
+        assert metrics["daft_stage"] == "e2e" and (run / "models" / "daft" / "e2e.pt").exists()
+        return
+    for stage in ("1", "2.1", "2.2"):
+        metrics = run_model(cfg, run, stage=stage, variant=variant, progress=False)
+    assert metrics["variant"] == variant and metrics["daft_stage"] == "2.2"
+    assert (run / "models" / f"daft-{variant}" / "step2.2.pt").exists()
+    assert all(np.isfinite(v) for v in metrics["one_step_error"].values())

@@ -16,6 +16,8 @@ from worldmodel.graphs import nshd, true_patterns, true_template
 def learned_graphs(model: DAFTWorldModel) -> dict[str, np.ndarray]:
     t = model.template
     out = {name: g.read() for name, g in t.groups().items()}
+    if not model.K:  # ablation I: no latents, so no θ → s edges at all
+        out["G_θs"] = np.zeros((*out["G_θs"].shape[:2], len(model.spec.latent_names)), bool)
     out["patterns"] = model.patterns.G.read()
     return out
 

@@ -95,6 +95,8 @@ class StageConfig:
     """weight of KL(q ‖ uniform) on the edge posterior, annealed to 0 over the first 60 % of the stage"""
     sparse_warmup: float = 0.0
     """fraction of the stage trained without the sparsity term, so predictors learn to use their inputs"""
+    hold_patterns: bool = False
+    """Step 2.2: every interaction-pattern edge on during the warm-up, so dNRI edges become informative first"""
     decay_every: int = 100
     """epochs between halvings of the learning rate (D.2.3)"""
 

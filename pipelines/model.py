@@ -107,6 +107,7 @@ def _module(model: WorldModel, stage_name: str, s: StageConfig) -> WorldModelMod
         max_steps=s.steps,
         sparse_warmup=s.sparse_warmup,
         gamma_uniform=s.gamma_uniform,
+        hold_patterns=s.hold_patterns,
     )
 
 

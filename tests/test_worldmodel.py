@@ -92,6 +92,18 @@ def test_straight_through_samples_are_binary_and_pass_gradients():
     assert logits.grad is not None and logits.grad.abs().sum() > 0
 
 
+def test_held_edges_are_all_on_and_learning_resumes_after():
+    from worldmodel.graphs import EdgeGroup
+
+    exists = torch.tensor([[True, False], [True, True]])
+    g = EdgeGroup((2, 2), exists, init=-5.0)  # every edge firmly off
+    g.hold = True
+    assert torch.equal(g.sample(), exists.float())
+    g.hold = False
+    g.eval()
+    assert not g.sample().any()
+
+
 def test_sparsity_recovers_a_known_sparse_graph():
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)

@@ -47,6 +47,7 @@ class EdgeGroup(nn.Module):
         on = torch.zeros(shape, dtype=torch.bool) if fixed_on is None else fixed_on.to(torch.bool).expand(shape)
         self.register_buffer("fixed_on", on.clone() & self.exists)
         self.learnable = learnable
+        self.hold = False  # while True, every existing edge is on (a warm-up before the edges are learned)
 
     @property
     def free(self) -> Tensor:
@@ -55,6 +56,8 @@ class EdgeGroup(nn.Module):
 
     def sample(self, tau: float = 1.0) -> Tensor:
         """Edges for one training step (straight-through samples) or, in eval mode / frozen, the read graph."""
+        if self.hold:
+            return self.exists.to(self.logits.dtype)
         if self.training and self.learnable and self.logits.requires_grad:
             g = gumbel_sigmoid(self.logits, tau)
         else:

@@ -53,12 +53,14 @@ class WorldModelModule(L.LightningModule):
         max_steps: int = 0,
         sparse_warmup: float = 0.0,
         gamma_uniform: float = 0.0,
+        hold_patterns: bool = False,
     ):
         super().__init__()
         self.model, self.stage, self.lr, self.decay_every = model, stage, lr, decay_every
         self.graph_lr = graph_lr or lr
         self.max_steps, self.sparse_warmup = max_steps, sparse_warmup
         self.gamma_sparse, self.gamma_uniform = gamma_sparse, gamma_uniform
+        self.hold_patterns = hold_patterns
         if isinstance(model, DAFTWorldModel):
             model.set_stage(stage)
             model.gamma_sparse, model.gamma_kl = gamma_sparse, gamma_kl
@@ -79,6 +81,13 @@ class WorldModelModule(L.LightningModule):
             frac = self.global_step / self.max_steps
             m.gamma_sparse = self.gamma_sparse if frac >= self.sparse_warmup else 0.0
             m.gamma_uniform = self.gamma_uniform * max(0.0, 1.0 - frac / 0.6)
+            # interaction patterns held on through the warm-up, so the dNRI edges become informative
+            # before sparsity can prune the patterns that carry them
+            m.patterns.G.hold = self.hold_patterns and frac < self.sparse_warmup
+
+    def on_train_end(self) -> None:
+        if isinstance(self.model, DAFTWorldModel):
+            self.model.patterns.G.hold = False
 
     def training_step(self, batch: ObjectBatch, batch_idx: int) -> Tensor:
         out = self.model.loss(batch)

@@ -155,9 +155,9 @@ def run_model(
             model, _ = load_model(path[prev], spec)
             dm = _datamodule(cfg, run_dir, data, s, spec)
         t0 = time.perf_counter()
-        _fit(_module(model, "e2e" if step == "e2e" else step, s), dm, s, mc, mdir / "lightning" / step, progress)
+        _fit(_module(model, step, s), dm, s, mc, mdir / "lightning" / step, progress)
         timings[step] = time.perf_counter() - t0
-        model.set_stage("e2e" if step == "e2e" else step)
+        model.set_stage(step)
         save_model(model, path[step], "daft", {"seconds": timings[step], "steps": s.steps})
 
     # a single step needs the one before it to exist; "all" runs whatever is missing, in order

@@ -174,6 +174,11 @@ class WorldModel(nn.Module, ABC):
         """Extra weighted loss terms (sparsity A2/A7, KL A6) added to the prediction loss; none by default."""
         return {}
 
+    def inputs(self, batch: ObjectBatch) -> tuple[Tensor, Tensor]:
+        """Normalised states ``x [B, T, M, D]`` and action inputs ``u [B, T, A + G]`` of a window."""
+        x = self.norm.states(batch.attrs, batch.cls.long()[:, None])
+        return x, torch.cat([batch.actions, self.norm.agent(batch.agent)], -1)
+
     # ------------------------------------------------------------------ training
     def loss(self, batch: ObjectBatch, ctx: Context | None = None) -> dict[str, Tensor]:
         """Teacher-forced one-step losses over the window: per-attribute prediction, reward, agent.
@@ -182,13 +187,11 @@ class WorldModel(nn.Module, ABC):
         """
         ctx = self.infer(batch) if ctx is None else ctx
         cls, present = batch.cls.long(), batch.present.bool()
-        x = self.norm.states(batch.attrs, cls[:, None])  # [B, T, M, D]
-        ag = self.norm.agent(batch.agent)  # [B, T, G]
+        x, u = self.inputs(batch)  # [B, T, M, D], [B, T, A + G]
         T = x.shape[1]
         outs, rewards, agents = [], [], []
         for t in range(T - 1):
-            u = torch.cat([batch.actions[:, t], ag[:, t]], -1)
-            o = self.step(x[:, t], cls, present, u, ctx)
+            o = self.step(x[:, t], cls, present, u[:, t], ctx)
             ctx = o.ctx
             outs.append(o.out)
             rewards.append(o.reward)

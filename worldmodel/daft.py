@@ -201,10 +201,8 @@ class DAFTWorldModel(WorldModel):
         ctx = Context(extras={"t": 0})
         if not self.uses_step2:
             return ctx
-        cls, present = batch.cls.long(), batch.present.bool()
-        x = self.norm.states(batch.attrs, cls[:, None])
-        feats = self.features(x, cls[:, None].expand(-1, x.shape[1], -1))
-        u = torch.cat([batch.actions, self.norm.agent(batch.agent)], -1)
+        present = batch.present.bool()
+        x, u, feats = self._window(batch)
         if self.K:
             half = max(2, x.shape[1] // 2)
             ctx.latents = self.latent_encoder(feats[:, :half], u[:, :half], present)
@@ -224,11 +222,14 @@ class DAFTWorldModel(WorldModel):
 
     def infer_latents(self, batch: ObjectBatch) -> Tensor:
         """θ [B, M, K] from a whole context of real steps (adaptation, probes)."""
-        cls, present = batch.cls.long(), batch.present.bool()
-        x = self.norm.states(batch.attrs, cls[:, None])
-        feats = self.features(x, cls[:, None].expand(-1, x.shape[1], -1))
-        u = torch.cat([batch.actions, self.norm.agent(batch.agent)], -1)
-        return self.latent_encoder(feats, u, present)
+        _, u, feats = self._window(batch)
+        return self.latent_encoder(feats, u, batch.present.bool())
+
+    def _window(self, batch: ObjectBatch) -> tuple[Tensor, Tensor, Tensor]:
+        """x [B, T, M, D], u [B, T, A + G] and object features [B, T, M, D + C] of a window."""
+        x, u = self.inputs(batch)
+        cls = batch.cls.long()[:, None].expand(-1, x.shape[1], -1)
+        return x, u, self.features(x, cls)
 
     def refine_latents(
         self, batch: ObjectBatch, steps: int = 50, lr: float = 0.05, start: Tensor | None = None

@@ -39,14 +39,12 @@ class EdgeGroup(nn.Module):
         exists: Tensor,
         fixed_on: Tensor | None = None,
         init: float = 2.0,
-        learnable: bool = True,
     ):
         super().__init__()
-        self.logits = nn.Parameter(torch.full(shape, init), requires_grad=learnable)
+        self.logits = nn.Parameter(torch.full(shape, init))
         self.register_buffer("exists", exists.to(torch.bool).expand(shape).clone())
         on = torch.zeros(shape, dtype=torch.bool) if fixed_on is None else fixed_on.to(torch.bool).expand(shape)
         self.register_buffer("fixed_on", on.clone() & self.exists)
-        self.learnable = learnable
         self.hold = False  # while True, every existing edge is on (a warm-up before the edges are learned)
 
     @property
@@ -58,7 +56,7 @@ class EdgeGroup(nn.Module):
         """Edges for one training step (straight-through samples) or, in eval mode / frozen, the read graph."""
         if self.hold:
             return self.exists.to(self.logits.dtype)
-        if self.training and self.learnable and self.logits.requires_grad:
+        if self.training and self.logits.requires_grad:
             g = gumbel_sigmoid(self.logits, tau)
         else:
             g = (self.logits > 0).to(self.logits.dtype)

@@ -61,8 +61,7 @@ def binding_accuracy(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> f
     hits = total = 0
     for b in batches:
         cls, present = b.cls.long(), b.present.bool()
-        x = model.norm.states(b.attrs, cls[:, None])
-        u = torch.cat([b.actions, model.norm.agent(b.agent)], -1)
+        x, u = model.inputs(b)
         touch = b.extras["contacts_gripper"].bool()  # [B, T, M]
         for t in range(x.shape[1]):
             one = touch[:, t].sum(-1) == 1

@@ -27,6 +27,21 @@ defaults:
     step2_2: {steps: 10000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.2, gamma_uniform: 1.0, sparse_warmup: 0.3}
     e2e: {steps: 20000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.015, gamma_uniform: 1.0, sparse_warmup: 0.3}
     baseline: {steps: 20000, lr: 2.5e-5, batch_size: 100, window: 10}
+  # Policies (D.2.4): PPO on trajectories imagined by each learned world model from real D_multi
+  # states, lr 0.005, entropy 0.05, MLP 256-128; one policy per method and seed.
+  policy:
+    methods: [daft, gnn, self_attention, deep_sets]
+    seeds: [0, 1, 2]
+    iterations: 300
+    envs: 256
+    horizon: 20
+    context: 10
+    ppo: {lr: 0.005, entropy: 0.05, hidden: [256, 128]}
+  # Step 4 and the tables of D.3: every split of Table A3 (training latents) and Table A8
+  evaluate:
+    episodes: 20
+    adapt_episodes: 2
+    adapt_steps: 40
   # The appendix collects with a uniform random policy. Here a uniform random gripper touches an
   # object in ~1 % of steps, too rarely for action binding and interactions to be learned, so every
   # profile uses `noisy`: the scripted expert with 5 % random actions and noise, pushing one box into
@@ -48,6 +63,16 @@ profiles:
       baseline_hidden: 32
       eval_batches: 2
       daft: {mlp: 16, gru: 16, binding_hidden: 16, latent_hidden: 16, interaction_hidden: 16}
+    policy:
+      seeds: [0]
+      iterations: 2
+      envs: 8
+      horizon: 4
+      context: 3
+      checkpoint_every: 1
+      curve_episodes: 1
+      ppo: {hidden: [16, 16], embed: 16, minibatch: 16, epochs: 2}
+    evaluate: {episodes: 1, adapt_episodes: 1, adapt_steps: 6}
   # cpu: a larger learning rate than the paper's 2.5e-5 (1e-3 for the networks, 1e-2 for the graph
   # logits), so each step converges in minutes on this machine instead of hours
   cpu:

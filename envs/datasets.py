@@ -60,7 +60,7 @@ NOISY_RANDOM, NOISY_SIGMA = 0.05, 0.05
 NOISY_COLLIDE = 0.5
 
 
-def _policy_fn(policy: str, action_size: int, rng: np.random.Generator) -> Callable[[dict], np.ndarray]:
+def behaviour_policy(policy: str, action_size: int, rng: np.random.Generator) -> Callable[[dict], np.ndarray]:
     """Build a data-collection policy; ``rng`` is the episode's own, so an episode replays alone."""
 
     def random(state: dict) -> np.ndarray:
@@ -240,7 +240,7 @@ def _write_episode(
     f: h5py.File, e: int, env, seed: int, policy: str, spec: EnvSpec, S: int, M: int, D: int, pixels: bool
 ) -> None:
     base = env.unwrapped
-    act = _policy_fn(policy, spec.action_size, np.random.default_rng([seed, e]))
+    act = behaviour_policy(policy, spec.action_size, np.random.default_rng([seed, e]))
     obs, info = env.reset(seed=seed + e)
     state = info["objects"] if pixels else obs
     ep = _Episode(S, M, D, spec, pixels, base.image_size)

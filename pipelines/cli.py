@@ -111,6 +111,22 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--variant", choices=sorted(VARIANTS), help="an ablation of Fig. A3")
     m.add_argument("--no-progress", action="store_true", help="no progress bars")
 
+    stages = {
+        "policy": "learn a policy per method and seed in imagination (PPO) — or nothing to learn for MPC",
+        "adapt": "Step 4: in every test split, infer θ and the interaction graph from a few trajectories",
+        "evaluate": "success rates of every method in every split, after adaptation",
+        "report": "the results table (markdown, CSV) and figures from the evaluation",
+        "run": "the whole pipeline: collect → model → policy → adapt → evaluate → report",
+    }
+    from pipelines.run import RUN_STAGES
+
+    for name, text in stages.items():
+        p = SUBPARSERS[name] = sub.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".")
+        _add_run_options(p)
+        p.add_argument("--no-progress", action="store_true", help="no progress bars")
+        if name == "run":
+            p.add_argument("--until", choices=RUN_STAGES, default="report", help="stop after this stage")
+
     SUBPARSERS["envs"] = sub.add_parser("envs", help="list the registered env ids and their splits")
     return parser
 
@@ -257,7 +273,58 @@ def print_model_metrics(metrics: dict) -> None:
     Console().print(table)
 
 
-COMMANDS = {"collect": _collect, "model": _model, "envs": _envs}
+def _stage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    """policy, adapt, evaluate, report, run: each on a run directory, skipping what is complete."""
+    from rich.console import Console
+
+    from pipelines.config import save_config
+
+    if args.config is None:
+        parser.error("--config FILE is required")
+    cfg, run_dir = _load(args)
+    progress = not args.no_progress
+    console = Console()
+    if args.command == "run":
+        from pipelines.report import print_report
+        from pipelines.run import run_all
+
+        out = run_all(cfg, run_dir, until=args.until, progress=progress)
+        if "report" in out:
+            print_report(out["report"])
+        times = ", ".join(f"{k} {v:.0f} s" for k, v in out["seconds"].items())
+        console.print(f"run directory: {run_dir}  ({times})")
+        return
+    from pipelines.run import check_run
+
+    check_run(cfg, run_dir)
+    save_config(cfg, run_dir / "config.yaml")
+    if args.command == "policy":
+        from pipelines.policy import run_policy
+
+        out = run_policy(cfg, run_dir, progress)
+        console.print(f"policies in {run_dir / 'policies'}: {', '.join(out) or out}")
+    elif args.command == "adapt":
+        from pipelines.evaluate import run_adapt
+
+        out = run_adapt(cfg, run_dir, progress)
+        console.print(f"adapted {len(out)} new environments; results in {run_dir / 'adapt'}")
+    elif args.command == "evaluate":
+        from pipelines.evaluate import run_evaluate
+
+        run_evaluate(cfg, run_dir, progress)
+        console.print(f"success rates in {run_dir / 'metrics' / 'evaluate.json'}; `daft-rl report` prints the table")
+    else:
+        from pipelines.report import print_report, run_report
+
+        print_report(run_report(cfg, run_dir))
+
+
+COMMANDS = {
+    "collect": _collect,
+    "model": _model,
+    "envs": _envs,
+    **dict.fromkeys(("policy", "adapt", "evaluate", "report", "run"), _stage),
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

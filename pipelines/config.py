@@ -137,6 +137,99 @@ class ModelConfig:
 
 
 @dataclass
+class PPOConfig:
+    """PPO hyperparameters (D.2.4: lr 0.005, entropy 0.05, MLP 256-128 for Push & Switch)."""
+
+    lr: float = 0.005
+    entropy: float = 0.05
+    hidden: list[int] = field(default_factory=lambda: [256, 128])
+    """actor and critic MLP widths"""
+    embed: int = 64
+    """width of the per-object encoder"""
+    gamma: float = 0.97
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    epochs: int = 4
+    minibatch: int = 512
+    value_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    init_log_std: float = -0.5
+
+
+@dataclass
+class CEMConfig:
+    """CEM-MPC settings (OP3-style: 5 iterations, 200 samples, top 10 %)."""
+
+    horizon: int = 10
+    iterations: int = 5
+    samples: int = 200
+    elite_fraction: float = 0.1
+
+
+@dataclass
+class PolicyConfig:
+    """The policy stage: one policy per method and seed, learned in imagination (or on real steps)."""
+
+    methods: list[str] = field(default_factory=lambda: ["daft", "gnn", "self_attention", "deep_sets"])
+    """world models to learn with: daft, daft-VARIANT (an ablation of Fig. A3), or a baseline name"""
+    learner: Literal["ppo", "mpc"] = "ppo"
+    """ppo: a policy learned in imagination; mpc: CEM planning through the model at every step"""
+    imagination: bool = True
+    """false: PPO on real env steps only (Table A9's "no imagination")"""
+    seeds: list[int] = field(default_factory=lambda: [0])
+    """policy seeds; the evaluation reports mean ± std over them"""
+    iterations: int = 100
+    envs: int = 256
+    """parallel episodes per iteration (imagined, or real envs without imagination)"""
+    horizon: int = 20
+    """imagined steps per rollout (steps per env per iteration without imagination)"""
+    context: int = 10
+    """real steps before each imagined start, from which θ is inferred"""
+    starts: list[str] = field(default_factory=lambda: ["multi_push", "multi_switch"])
+    """datasets whose states start the imagined rollouts"""
+    real_envs: list[str] = field(default_factory=lambda: ["daft/PushSwitch-2P-v0", "daft/PushSwitch-2S-v0"])
+    """training envs of the no-imagination option, used in turn"""
+    checkpoint_every: int = 10
+    """iterations between checkpoints of the learner (and points of the learning curve in the real env)"""
+    curve_episodes: int = 4
+    """real-env episodes per learning-curve point (0: none)"""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    cem: CEMConfig = field(default_factory=CEMConfig)
+
+
+@dataclass
+class EvaluateConfig:
+    """Adaptation (Step 4) and evaluation: success over episodes per split, method and seed."""
+
+    splits: list[str] = field(
+        default_factory=lambda: [
+            "daft/PushSwitch-2P-v0",
+            "daft/PushSwitch-2S-v0",
+            "daft/PushSwitch-3P-v0",
+            "daft/PushSwitch-3S-v0",
+            "daft/PushSwitch-2P2S-v0",
+            "daft/PushSwitch-3P3S-v0",
+            "daft/PushSwitch-2P-L-v0",
+            "daft/PushSwitch-2S-L-v0",
+            "daft/PushSwitch-3P-L-v0",
+            "daft/PushSwitch-3S-L-v0",
+            "daft/PushSwitch-2P2S-L-v0",
+            "daft/PushSwitch-3P3S-L-v0",
+        ]
+    )
+    """env ids; each is one column of the report"""
+    episodes: int = 10
+    """evaluation episodes per split, method and seed"""
+    adapt_episodes: int = 2
+    """context trajectories collected in the new env"""
+    adapt_steps: int = 40
+    adapt_policy: Literal["random", "scripted", "noisy"] = "noisy"
+    refine_steps: int = 0
+    """gradient steps refining θ at adaptation (0: the amortised estimate alone)"""
+    refine_lr: float = 0.05
+
+
+@dataclass
 class Config:
     """A whole run; each stage reads its own section."""
 
@@ -146,6 +239,8 @@ class Config:
     seed: int = 0
     """global seed of the run"""
     model: ModelConfig | None = None
+    policy: PolicyConfig | None = None
+    evaluate: EvaluateConfig | None = None
 
 
 # ------------------------------------------------------------------------------ loading
@@ -222,7 +317,10 @@ def _value(tp: Any, v: Any, key: str) -> Any:
     if origin in (typing.Union, types.UnionType):
         if v is None and type(None) in args:
             return None
-        for a in (a for a in args if a is not type(None)):
+        options = [a for a in args if a is not type(None)]
+        if len(options) == 1:  # X | None: X's own error names the key that is wrong
+            return _value(options[0], v, key)
+        for a in options:
             try:
                 return _value(a, v, key)
             except ConfigError:

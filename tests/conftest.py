@@ -5,10 +5,14 @@ from __future__ import annotations
 import warnings
 
 import pytest
+import torch
 
 import envs  # noqa: F401  (registers the env grid)
 from envs.datasets import collect
 
+# the suite's models are small: one thread is as fast, and two oversubscribe a 2-core machine that
+# also runs a training in the background
+torch.set_num_threads(1)
 warnings.filterwarnings("ignore", message=".*observation space (minimum|maximum) value is.*")
 
 

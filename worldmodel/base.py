@@ -170,6 +170,46 @@ class WorldModel(nn.Module, ABC):
         """Context from real steps; models without latents or interactions need none."""
         return Context()
 
+    def context_latents(self, batch: ObjectBatch) -> Tensor | None:
+        """θ [B, M, K] of each object from a context of real steps; None for a model without latents."""
+        return None
+
+    def start_context(self, latents: Tensor | None) -> Context:
+        """The context an imagined rollout starts from, given the θ read off real steps."""
+        return Context(latents=latents)
+
+    def refine_latents(
+        self, batch: ObjectBatch, steps: int = 50, lr: float = 0.05, start: Tensor | None = None
+    ) -> Tensor:
+        """Test-time refinement of θ: gradient steps on the prediction loss with everything else frozen.
+
+        Starts from the amortised estimate (or ``start``); returns θ [B, M, K]. Used at adaptation
+        (Step 4), where a few real trajectories of a new env are all there is.
+        """
+        was_training = self.training
+        self.eval()
+        ctx = self.infer(batch)
+        first = ctx.latents if start is None else start
+        if first is None:
+            raise ValueError(f"{type(self).__name__} has no latents θ to refine")
+        theta = first.detach().clone().requires_grad_(True)
+        opt = torch.optim.Adam([theta], lr=lr)
+        frozen = [p for p in self.parameters() if p.requires_grad]
+        for p in frozen:
+            p.requires_grad_(False)
+        try:
+            for _ in range(steps):
+                ctx.latents = theta
+                loss = self.loss(batch, ctx)["pred"]
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+        finally:
+            for p in frozen:
+                p.requires_grad_(True)
+            self.train(was_training)
+        return theta.detach()
+
     def regularizer(self, ctx: Context) -> dict[str, Tensor]:
         """Extra weighted loss terms (sparsity A2/A7, KL A6) added to the prediction loss; none by default."""
         return {}

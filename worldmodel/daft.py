@@ -217,8 +217,15 @@ class DAFTWorldModel(WorldModel):
     def rollout(self, state, actions: Tensor, ctx: Context) -> tuple[Tensor, Tensor, Tensor]:
         """Imagine from ``state`` on: θ from ``ctx``; interactions from the learned prior, stepped online
         (the posterior edges of a context window describe that window, not the future)."""
-        fresh = Context(latents=ctx.latents, hidden=ctx.hidden, extras={"t": 0})
+        fresh = self.start_context(ctx.latents)
+        fresh.hidden = ctx.hidden
         return super().rollout(state, actions, fresh)
+
+    def context_latents(self, batch: ObjectBatch) -> Tensor | None:
+        return self.infer_latents(batch) if self.uses_step2 and self.K else None
+
+    def start_context(self, latents: Tensor | None) -> Context:
+        return Context(latents=latents, extras={"t": 0})
 
     def infer_latents(self, batch: ObjectBatch) -> Tensor:
         """θ [B, M, K] from a whole context of real steps (adaptation, probes)."""
@@ -230,35 +237,6 @@ class DAFTWorldModel(WorldModel):
         x, u = self.inputs(batch)
         cls = batch.cls.long()[:, None].expand(-1, x.shape[1], -1)
         return x, u, self.features(x, cls)
-
-    def refine_latents(
-        self, batch: ObjectBatch, steps: int = 50, lr: float = 0.05, start: Tensor | None = None
-    ) -> Tensor:
-        """Test-time refinement of θ: gradient steps on the prediction loss with everything else frozen.
-
-        Starts from the amortised estimate (or ``start``); returns θ [B, M, K]. Used at adaptation
-        (Step 4), where a few real trajectories of a new env are all there is.
-        """
-        was_training = self.training
-        self.eval()
-        ctx = self.infer(batch)
-        theta = (ctx.latents if start is None else start).detach().clone().requires_grad_(True)
-        opt = torch.optim.Adam([theta], lr=lr)
-        frozen = [p for p in self.parameters() if p.requires_grad]
-        for p in frozen:
-            p.requires_grad_(False)
-        try:
-            for _ in range(steps):
-                ctx.latents = theta
-                loss = self.loss(batch, ctx)["pred"]
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-        finally:
-            for p in frozen:
-                p.requires_grad_(True)
-            self.train(was_training)
-        return theta.detach()
 
     def regularizer(self, ctx: Context) -> dict[str, Tensor]:
         terms: dict[str, Tensor] = {}

@@ -1,0 +1,140 @@
+"""The adapt and evaluate stages: Step 4 in every test split, then success rates in the real env.
+
+    RUN_DIR/adapt/METHOD/SPLIT-seedK.json      the new env's true θ, the adapted θ̂, the edge rate
+    RUN_DIR/evaluate/METHOD/SPLIT-seedK.json   success rate, return, length over the episodes
+    RUN_DIR/metrics/evaluate.json              all of them, and mean ± std over seeds per method × split
+
+Each (method, split, seed) is written when done, so an interrupted stage resumes where it stopped.
+A "new environment" of a split and seed is that split with its objects' mass and friction drawn
+once (seeded) from the split's latent set; adaptation and evaluation episodes both run in it.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from envs.registry import make
+from pipelines.config import Config, ConfigError
+from pipelines.policy import ensure_models, load_method, load_policy, new_env_latents, run_policy
+from policy.deploy import adapt, context_trajectories, run_episodes
+from policy.mpc import CEMSettings, MPCAgent
+from worldmodel.base import State
+
+
+def slug(env_id: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "-", env_id.removeprefix("daft/")).strip("-")
+
+
+def _check(cfg: Config) -> None:
+    if cfg.policy is None or cfg.evaluate is None or cfg.model is None:
+        raise ConfigError("adapt and evaluate need the config's 'model', 'policy' and 'evaluate' sections")
+    for env_id in cfg.evaluate.splits:
+        make(env_id).close()  # an unknown id fails here, before any work
+
+
+def _write(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=float))
+    tmp.replace(path)
+
+
+def run_adapt(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, Any]:
+    """θ̂ of every object of every new env, per method (the world model is what adapts)."""
+    _check(cfg)
+    run_dir = Path(run_dir)
+    ev, pc = cfg.evaluate, cfg.policy
+    ensure_models(cfg, run_dir, pc.methods, progress)
+    torch.set_num_threads(cfg.model.trainer.threads)
+    out: dict[str, Any] = {}
+    for method in pc.methods:
+        model = None
+        for env_id in ev.splits:
+            for seed in pc.seeds:
+                path = run_dir / "adapt" / method / f"{slug(env_id)}-seed{seed}.json"
+                if not path.exists():
+                    model = model or load_method(cfg, run_dir, method)
+                    env = make(env_id)
+                    t0 = time.perf_counter()
+                    latents = new_env_latents(env, seed)
+                    batch = context_trajectories(env, latents, ev.adapt_episodes, ev.adapt_steps, seed, ev.adapt_policy)
+                    env.close()
+                    theta, edge_rate = adapt(model, batch, refine_steps=ev.refine_steps, lr=ev.refine_lr)
+                    _write(
+                        path,
+                        {
+                            "env": env_id,
+                            "seed": seed,
+                            "true_latents": latents.tolist(),
+                            "theta": None if theta is None else theta[0].tolist(),
+                            "edge_rate": edge_rate,
+                            "seconds": time.perf_counter() - t0,
+                        },
+                    )
+                out[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
+    return out
+
+
+def run_evaluate(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, Any]:
+    """Success of every (method, seed) policy in every adapted new env; aggregates to metrics/evaluate.json."""
+    _check(cfg)
+    run_dir = Path(run_dir)
+    ev, pc = cfg.evaluate, cfg.policy
+    run_policy(cfg, run_dir, progress)
+    adapted = run_adapt(cfg, run_dir, progress)
+    from rich.progress import Progress
+
+    todo = [(m, e, s) for m in pc.methods for e in ev.splits for s in pc.seeds]
+    results: dict[str, Any] = {}
+    with Progress(disable=not progress, transient=True) as bar:
+        task = bar.add_task("evaluate", total=len(todo))
+        for method, env_id, seed in todo:
+            path = run_dir / "evaluate" / method / f"{slug(env_id)}-seed{seed}.json"
+            if not path.exists():
+                a = adapted[f"{method}/{slug(env_id)}/seed{seed}"]
+                theta = None if a["theta"] is None else torch.tensor(a["theta"], dtype=torch.float32)[None]
+                latents = np.asarray(a["true_latents"])
+                model = load_method(cfg, run_dir, method)
+                env = make(env_id)
+                t0 = time.perf_counter()
+                if pc.learner == "mpc":
+                    agent = MPCAgent(model, CEMSettings(**vars(pc.cem)), seed=seed)
+
+                    def act(obs, agent=agent):
+                        return agent.act(State(obs.attrs, obs.cls, obs.present, obs.agent), obs.latents)[None]
+
+                    r = run_episodes(env, act, ev.episodes, seed, latents, theta, on_reset=agent.reset)
+                else:
+                    net = load_policy(run_dir / "policies" / method / f"seed{seed}" / "policy.pt", model)
+                    if net.n_latents == 0:
+                        theta = None
+                    r = run_episodes(env, net.act, ev.episodes, seed, latents, theta)
+                split = env.unwrapped.task.split
+                env.close()
+                record = {"method": method, "env": env_id, "split": split, "seed": seed, **r}
+                _write(path, {**record, "seconds": time.perf_counter() - t0})
+            results[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
+            bar.advance(task)
+    table = aggregate(cfg, results)
+    _write(run_dir / "metrics" / "evaluate.json", {"runs": results, "table": table})
+    return {"runs": results, "table": table}
+
+
+def aggregate(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:
+    """Mean ± std of success over seeds, per method and split (the appendix's tables)."""
+    table: dict[str, Any] = {}
+    for method in cfg.policy.methods:
+        row = {}
+        for env_id in cfg.evaluate.splits:
+            runs = [results[f"{method}/{slug(env_id)}/seed{s}"] for s in cfg.policy.seeds]
+            sr = np.array([r["success"] for r in runs])
+            row[runs[0]["split"]] = {"mean": float(sr.mean()), "std": float(sr.std()), "seeds": len(sr)}
+        table[method] = row
+    return table

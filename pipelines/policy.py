@@ -1,0 +1,268 @@
+"""The policy stage: for every method (a world model) and seed, a policy learned in imagination.
+
+    RUN_DIR/policies/METHOD/seedK/policy.pt      the trained actor-critic (its presence = complete)
+    RUN_DIR/policies/METHOD/seedK/learner.pt     the learner's checkpoint, to resume an interrupted stage
+    RUN_DIR/policies/METHOD/seedK/curve.json     learning curve: imagined reward, real-env success
+    RUN_DIR/policies/METHOD/tensorboard/seedK/   TensorBoard scalars
+
+A method is ``daft`` (the last DAFT step trained), ``daft-VARIANT`` (an ablation of Fig. A3),
+``daft-e2e`` (the end-to-end model, Table A8) or a baseline world model (``gnn``, ``self_attention``,
+``deep_sets``). Models that are missing are trained first (and their datasets collected).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from envs.datasets import TrajectoryWindows, collate
+from envs.registry import make
+from pipelines.collect import dataset_path
+from pipelines.config import VARIANTS, Config, ConfigError, PolicyConfig
+from policy.deploy import adapt, context_trajectories, run_episodes
+from policy.imagination import ImaginedEnv, RealEnv, StartPool
+from policy.networks import SetActorCritic
+from policy.ppo import PPO, PPOSettings
+from worldmodel.base import WorldModel
+from worldmodel.training import CheckpointError, load_model
+
+
+# ------------------------------------------------------------------------------ methods
+def method_model(run_dir: Path, method: str) -> Path:
+    """Where a method's world model lives (whether or not it exists yet)."""
+    models = Path(run_dir) / "models"
+    if method == "daft-e2e":
+        return models / "daft" / "e2e.pt"
+    if method == "daft" or method.startswith("daft-"):
+        d = models / method
+        for step in ("2.2", "2.1", "1"):
+            if (d / f"step{step}.pt").exists():
+                return d / f"step{step}.pt"
+        return d / "step2.2.pt"
+    return models / f"baseline-{method}.pt"
+
+
+def check_methods(cfg: Config, methods: list[str]) -> None:
+    baselines = cfg.model.baselines if cfg.model else []
+    for m in methods:
+        ok = m in ("daft", "daft-e2e") or m in baselines or (m.startswith("daft-") and m[5:] in VARIANTS)
+        if not ok:
+            raise ConfigError(
+                f"unknown method {m!r}; methods are daft, daft-e2e, daft-VARIANT ({', '.join(sorted(VARIANTS))}) "
+                f"or a baseline of model.baselines ({', '.join(baselines)})"
+            )
+
+
+def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool = True) -> None:
+    """Train (and collect for) every method's world model that is missing."""
+    from pipelines.model import run_model
+
+    check_methods(cfg, methods)
+    need_all = any(not method_model(run_dir, m).exists() for m in methods if m == "daft" or m in cfg.model.baselines)
+    if need_all:
+        run_model(cfg, run_dir, "all", progress=progress)
+    for m in methods:
+        if m.startswith("daft-") and not method_model(run_dir, m).exists():
+            if m == "daft-e2e":
+                run_model(cfg, run_dir, "e2e", progress=progress)
+            else:
+                run_model(cfg, run_dir, "all", variant=m[5:], progress=progress)
+
+
+def load_method(cfg: Config, run_dir: Path, method: str) -> WorldModel:
+    path = method_model(run_dir, method)
+    if not path.exists():
+        raise CheckpointError(f"method {method!r} has no world model at {path}; run `daft-rl model` first")
+    model, _ = load_model(path)
+    return model.eval()
+
+
+# ------------------------------------------------------------------------------ pieces
+def start_pool(cfg: Config, run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
+    """Real start states from the ``starts`` datasets, every few steps, with θ read off the steps before."""
+    windows = []
+    for name in pc.starts:
+        ds = TrajectoryWindows(dataset_path(run_dir, name), window=pc.context + 1)
+        picks = list(range(0, len(ds), 3))  # neighbouring windows are nearly the same start
+        for k in range(0, len(picks), 512):
+            windows.append(collate([ds[i] for i in picks[k : k + 512]]))
+    return StartPool(model, windows, pc.context)
+
+
+def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCritic:
+    n = model.norm
+    return SetActorCritic(
+        model.spec,
+        n_latents,
+        hidden=tuple(pc.ppo.hidden),
+        embed=pc.ppo.embed,
+        init_log_std=pc.ppo.init_log_std,
+        mean=n.mean,
+        std=n.std,
+        agent_mean=n.agent_mean,
+        agent_std=n.agent_std,
+    )
+
+
+def ppo_settings(pc: PolicyConfig) -> PPOSettings:
+    p = pc.ppo
+    return PPOSettings(
+        lr=p.lr,
+        entropy=p.entropy,
+        gamma=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clip=p.clip,
+        epochs=p.epochs,
+        minibatch=p.minibatch,
+        value_coef=p.value_coef,
+        max_grad_norm=p.max_grad_norm,
+        horizon=pc.horizon,
+    )
+
+
+def new_env_latents(env, seed: int) -> np.ndarray:
+    """One new environment of a split: its objects' (mass, friction), drawn from the split's latent set."""
+    return env.unwrapped.task.sample(np.random.default_rng([seed, 7])).latents
+
+
+class CurveProbe:
+    """Real-env success of the policy on the training envs, each adapted once (for learning curves)."""
+
+    def __init__(self, cfg: Config, model: WorldModel, seed: int, n_latents: int):
+        ev, pc = cfg.evaluate, cfg.policy
+        self.items = []
+        for env_id in pc.real_envs:
+            env = make(env_id)
+            latents = new_env_latents(env, seed)
+            theta = None
+            if ev is not None and n_latents:
+                batch = context_trajectories(env, latents, ev.adapt_episodes, ev.adapt_steps, seed, ev.adapt_policy)
+                theta, _ = adapt(model, batch)
+            self.items.append((env_id, env, latents, theta))
+        self.episodes, self.seed = pc.curve_episodes, seed
+
+    def __call__(self, net: SetActorCritic) -> dict[str, float]:
+        out = {}
+        for env_id, env, latents, theta in self.items:
+            out[env_id] = run_episodes(env, lambda o: net.act(o), self.episodes, self.seed, latents, theta)["success"]
+        return out
+
+    def close(self) -> None:
+        for _, env, _, _ in self.items:
+            env.close()
+
+
+# ------------------------------------------------------------------------------ stage
+def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: int | None = None) -> dict[str, Any]:
+    """Train every (method, seed) policy that is missing; resume interrupted ones from ``learner.pt``.
+
+    ``stop_after`` interrupts the stage after that many iterations of one policy (for resume tests).
+    """
+    pc = cfg.policy
+    if pc is None:
+        raise ConfigError("the config has no 'policy' section")
+    if cfg.model is None:
+        raise ConfigError("the policy stage needs the config's 'model' section")
+    run_dir = Path(run_dir)
+    ensure_models(cfg, run_dir, pc.methods, progress)
+    torch.set_num_threads(cfg.model.trainer.threads)
+    summary: dict[str, Any] = {}
+    if pc.learner == "mpc":
+        return {"learner": "mpc", "note": "MPC plans at evaluation time; nothing to train"}
+    for method in pc.methods:
+        for seed in pc.seeds:
+            out = run_dir / "policies" / method / f"seed{seed}"
+            if not (out / "policy.pt").exists():
+                _train_one(cfg, run_dir, method, seed, out, progress, stop_after)
+            summary[f"{method}/seed{seed}"] = json.loads((out / "curve.json").read_text())
+    return summary
+
+
+def _train_one(
+    cfg: Config, run_dir: Path, method: str, seed: int, out: Path, progress: bool, stop_after: int | None
+) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    pc = cfg.policy
+    model = load_method(cfg, run_dir, method)
+    torch.manual_seed(seed)
+    if pc.imagination:
+        pool = start_pool(cfg, run_dir, model, pc)
+        source: Any = ImaginedEnv(model, pool, pc.envs, pc.horizon, seed=seed)
+        n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
+    else:
+        ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(pc.envs)]
+        source = RealEnv([lambda i=i: make(i) for i in ids], seed=seed)
+        n_latents = 0  # no model in the loop, no θ
+    net = make_net(model, pc, n_latents)
+    learner = PPO(net, ppo_settings(pc), seed=seed)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = out / "learner.pt"
+    curve: list[dict[str, Any]] = []
+    if ckpt.exists():
+        try:
+            state = torch.load(ckpt, weights_only=False)
+            learner.load_state_dict(state["learner"])
+            source.load_state_dict(state["source"])
+            curve = state["curve"]
+        except Exception as e:
+            raise CheckpointError(f"{ckpt} cannot be resumed ({e}); delete it to start this policy again") from e
+    probe = CurveProbe(cfg, model, seed, n_latents) if pc.curve_episodes else None
+    writer = SummaryWriter(str(run_dir / "policies" / method / "tensorboard" / f"seed{seed}"))
+    t0 = time.perf_counter()
+    done_here = 0
+    try:
+        from rich.progress import Progress
+
+        with Progress(disable=not progress, transient=True) as bar:
+            task = bar.add_task(f"policy {method} seed {seed}", total=pc.iterations, completed=learner.iterations)
+            while learner.iterations < pc.iterations:
+                stats = learner.iteration(source)
+                it = learner.iterations
+                for k, v in stats.items():
+                    if k != "iteration":
+                        writer.add_scalar(k, v, it)
+                if it % pc.checkpoint_every == 0 or it == pc.iterations:
+                    point: dict[str, Any] = {"iteration": it, "reward": stats["reward"]}
+                    if probe is not None:
+                        point["success"] = probe(learner.net)
+                        for env_id, sr in point["success"].items():
+                            writer.add_scalar(f"success/{env_id}", sr, it)
+                    curve.append(point)
+                    tmp = ckpt.with_suffix(".tmp")
+                    torch.save({"learner": learner.state_dict(), "source": source.state_dict(), "curve": curve}, tmp)
+                    tmp.replace(ckpt)
+                bar.advance(task)
+                done_here += 1
+                if stop_after is not None and done_here >= stop_after:
+                    raise KeyboardInterrupt(f"stopped after {done_here} iterations")
+    finally:
+        writer.close()
+        if probe is not None:
+            probe.close()
+    meta = {"method": method, "seed": seed, "n_latents": n_latents, "seconds": time.perf_counter() - t0}
+    (out / "curve.json").write_text(json.dumps({"meta": meta, "curve": curve}, indent=2))
+    torch.save({"net": learner.net.state_dict(), "config": _net_config(pc, n_latents), "meta": meta}, out / "policy.pt")
+
+
+def _net_config(pc: PolicyConfig, n_latents: int) -> dict[str, Any]:
+    return {"n_latents": n_latents, "hidden": list(pc.ppo.hidden), "embed": pc.ppo.embed}
+
+
+def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
+    """A trained policy; its normalisation buffers come from the checkpoint."""
+    if not path.exists():
+        raise CheckpointError(f"no trained policy at {path}; run `daft-rl policy` first")
+    try:
+        d = torch.load(path, weights_only=False)
+        c = d["config"]
+        net = SetActorCritic(model.spec, c["n_latents"], hidden=tuple(c["hidden"]), embed=c["embed"])
+        net.load_state_dict(d["net"])
+    except (KeyError, RuntimeError, EOFError) as e:
+        raise CheckpointError(f"{path} is not a readable policy checkpoint ({e})") from e
+    return net.eval()

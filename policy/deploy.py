@@ -1,0 +1,120 @@
+"""Step 4: carry a learned model and policy to a new environment, and measure success there.
+
+A new environment is a test split with its objects' latent parameters fixed (mass, friction per
+object slot). Adaptation collects a few real trajectories there with the behaviour policy, reads each
+object's θ off them with the model's latent encoder (optionally refined by gradient on the prediction
+loss, everything else frozen), and keeps the mean posterior interaction-edge rate as a record; the
+class template and interaction pattern graphs are reused as learned. The policy is then deployed as
+is, with the adapted θ as its latent input.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from envs.datasets import behaviour_policy
+from envs.spec import ObjectBatch
+from policy.imagination import observation
+from policy.networks import Observation
+from worldmodel.base import WorldModel
+
+
+@dataclass
+class Adaptation:
+    """What adaptation learned about one new environment."""
+
+    latents: Tensor | None  # θ̂ [1, M, K] per object slot, or None for a model without latents
+    true_latents: np.ndarray  # [M, 2] the env's mass and friction per object slot
+    edge_rate: float | None  # mean posterior probability of an interaction edge over the context
+
+
+def context_trajectories(
+    env, latents: np.ndarray, episodes: int, steps: int, seed: int, policy: str = "noisy"
+) -> ObjectBatch:
+    """``episodes`` real trajectories of ``steps`` steps in ``env`` with the objects' θ fixed to ``latents``."""
+    A = env.action_space.shape[0]
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("attrs", "agent", "actions", "rewards")}
+    cls = present = None
+    for e in range(episodes):
+        act = behaviour_policy(policy, A, np.random.default_rng([seed, e]))
+        obs, info = env.reset(seed=seed * 1_000 + e, options={"latents": latents})
+        ep: dict[str, list[np.ndarray]] = {k: [] for k in cols}
+        for _ in range(steps):
+            a = act(obs)
+            ep["attrs"].append(obs["objects"])
+            ep["agent"].append(obs["agent"])
+            ep["actions"].append(np.asarray(a, np.float32))
+            obs, _, _, _, info = env.step(a)
+            ep["rewards"].append(info["rewards"])
+        cls, present = obs["cls"], obs["present"]
+        for k in cols:
+            cols[k].append(np.stack(ep[k]))
+    t = {k: torch.from_numpy(np.stack(v)).float() for k, v in cols.items()}
+    E = episodes
+    return ObjectBatch(
+        t["attrs"],
+        torch.from_numpy(np.asarray(cls))[None].expand(E, -1).long(),
+        torch.from_numpy(np.asarray(present))[None].expand(E, -1).bool(),
+        t["actions"],
+        t["rewards"],
+        t["agent"],
+    )
+
+
+def adapt(
+    model: WorldModel, batch: ObjectBatch, refine_steps: int = 0, lr: float = 0.05, start: Tensor | None = None
+) -> tuple[Tensor | None, float | None]:
+    """θ̂ [1, M, K] from context trajectories (the mean over them) and the posterior edge rate.
+
+    ``refine_steps`` > 0 refines θ by gradient on the prediction loss from the amortised estimate
+    (or ``start``), every other weight frozen.
+    """
+    model.eval()
+    with torch.no_grad():
+        theta = model.context_latents(batch)
+        ctx = model.infer(batch)
+    if refine_steps:
+        first = theta if start is None else start.expand(batch.attrs.shape[0], -1, -1)
+        theta = model.refine_latents(batch, steps=refine_steps, lr=lr, start=first)
+    elif start is not None and theta is None:
+        theta = start.expand(batch.attrs.shape[0], -1, -1)
+    edge_rate = None
+    if "edge_prob" in ctx.extras:
+        p = ctx.extras["edge_prob"]
+        M = p.shape[-1]
+        off = ~torch.eye(M, dtype=torch.bool)
+        edge_rate = float(p[..., off].mean()) if M > 1 else None
+    return (None if theta is None else theta.mean(0, keepdim=True)), edge_rate
+
+
+def run_episodes(
+    env,
+    act: Callable[[Observation], Tensor],
+    episodes: int,
+    seed: int,
+    latents: np.ndarray,
+    theta: Tensor | None,
+    on_reset: Callable[[], None] | None = None,
+) -> dict[str, float]:
+    """Success rate and mean return of ``act`` over ``episodes`` episodes, the objects' θ fixed."""
+    successes, returns, lengths = [], [], []
+    for e in range(episodes):
+        obs, info = env.reset(seed=seed * 1_000 + 500 + e, options={"latents": latents})
+        if on_reset is not None:
+            on_reset()
+        total, done, n = 0.0, False, 0
+        while not done:
+            a = act(observation(obs, theta))[0].numpy()
+            obs, r, te, tr, info = env.step(a)
+            total += r
+            n += 1
+            done = te or tr
+        successes.append(float(info["is_success"]))
+        returns.append(total)
+        lengths.append(n)
+    return {"success": float(np.mean(successes)), "return": float(np.mean(returns)), "length": float(np.mean(lengths))}

@@ -1,0 +1,164 @@
+"""Where PPO's experience comes from: a learned world model imagining from real states, or the real env.
+
+Both sources are batched over ``n`` episodes and speak :class:`~policy.networks.Observation`:
+
+* :class:`ImaginedEnv` -- every rollout starts from real states drawn from a pool of D_multi windows,
+  with θ inferred from the real steps before them (so the policy sees the latents it will see at
+  deployment), and steps the world model's ``predict``: dynamics and per-object rewards (D.2.4);
+* :class:`RealEnv` -- gymnasium envs stepped one by one, for the "no imagination" option (Table A9).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from envs.spec import ObjectBatch
+from policy.networks import Observation
+from worldmodel.base import Context, State, WorldModel
+
+
+class Source(Protocol):
+    """A batch of ``n`` episodes the learner can reset and step."""
+
+    n: int
+
+    def reset(self) -> Observation: ...
+
+    def step(self, action: Tensor) -> tuple[Observation, Tensor, Tensor, Tensor]:
+        """Next observations, rewards [n], terminated [n] (no bootstrap), truncated [n] (bootstrap)."""
+        ...
+
+
+class StartPool:
+    """Real start states and the θ a model infers from the ``context`` real steps that precede each."""
+
+    def __init__(self, model: WorldModel, windows: list[ObjectBatch], context: int):
+        states, latents = [], []
+        model.eval()
+        with torch.no_grad():
+            for w in windows:
+                if w.attrs.shape[1] <= context:
+                    raise ValueError(f"start windows need more than {context} steps, got {w.attrs.shape[1]}")
+                head = ObjectBatch(
+                    w.attrs[:, :context],
+                    w.cls,
+                    w.present,
+                    w.actions[:, :context],
+                    w.rewards[:, :context],
+                    w.agent[:, :context],
+                )
+                states.append(State.at(w, context))
+                latents.append(model.context_latents(head) if context else None)
+        obs = Observation.cat(
+            [Observation(s.attrs, s.cls, s.present, s.agent, th) for s, th in zip(states, latents, strict=True)]
+        )
+        self.obs = obs
+        self.size = obs.attrs.shape[0]
+
+    def sample(self, n: int, generator: torch.Generator) -> Observation:
+        return self.obs.index(torch.randint(self.size, (n,), generator=generator))
+
+
+class ImaginedEnv:
+    """``n`` imagined episodes of ``horizon`` steps, all restarted together from the start pool.
+
+    ``episodic``: the learner resets it at the start of every iteration, so an iteration is exactly
+    one imagined episode per start and a resumed run replays the same starts.
+
+    The reward is the sum of the model's per-object rewards over present objects (r = Σ r_i, A1);
+    an imagined episode is truncated at the horizon, so the learner bootstraps from its value there.
+    """
+
+    episodic = True
+
+    def __init__(self, model: WorldModel, pool: StartPool, n: int, horizon: int, seed: int = 0):
+        self.model, self.pool, self.n, self.horizon = model.eval(), pool, n, horizon
+        self.generator = torch.Generator().manual_seed(seed)
+        self._state: State | None = None
+        self._latents: Tensor | None = None
+        self._ctx: Context | None = None
+        self._t = 0
+
+    def reset(self) -> Observation:
+        obs = self.pool.sample(self.n, self.generator)
+        self._state = State(obs.attrs, obs.cls, obs.present, obs.agent)
+        self._latents = obs.latents
+        self._ctx = self.model.start_context(obs.latents)
+        self._t = 0
+        return obs
+
+    @torch.no_grad()
+    def step(self, action: Tensor) -> tuple[Observation, Tensor, Tensor, Tensor]:
+        assert self._state is not None and self._ctx is not None, "reset() first"
+        state, rewards, self._ctx = self.model.predict(self._state, action.clamp(-1, 1), self._ctx)
+        self._state = state
+        self._t += 1
+        reward = (rewards * state.present).sum(-1)
+        done = torch.full((self.n,), self._t >= self.horizon)
+        obs = Observation(state.attrs, state.cls, state.present, state.agent, self._latents)
+        self.final = obs
+        return obs, reward, torch.zeros(self.n, dtype=torch.bool), done
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"generator": self.generator.get_state()}
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        self.generator.set_state(d["generator"])
+
+
+def observation(sym: dict[str, np.ndarray], latents: Tensor | None = None) -> Observation:
+    """One env's symbolic observation as a batch of one."""
+    return Observation(
+        torch.from_numpy(sym["objects"])[None],
+        torch.from_numpy(sym["cls"]).long()[None],
+        torch.from_numpy(sym["present"]).bool()[None],
+        torch.from_numpy(sym["agent"])[None],
+        latents,
+    )
+
+
+class RealEnv:
+    """``n`` real envs stepped in turn, reset when an episode ends (no imagination, Table A9)."""
+
+    def __init__(self, make_env: list[Any], seed: int = 0):
+        self.envs = [m() for m in make_env]
+        self.n = len(self.envs)
+        self.seed = seed
+        self.episodes = 0
+        self._obs: list[Observation] = []
+
+    def _reset(self, k: int) -> Observation:
+        obs, _ = self.envs[k].reset(seed=self.seed * 100_003 + self.episodes)
+        self.episodes += 1
+        return observation(obs)
+
+    def reset(self) -> Observation:
+        self._obs = [self._reset(k) for k in range(self.n)]
+        return Observation.cat(self._obs)
+
+    def step(self, action: Tensor) -> tuple[Observation, Tensor, Tensor, Tensor]:
+        rewards, term, trunc, finals = [], [], [], []
+        for k, env in enumerate(self.envs):
+            obs, r, te, tr, _ = env.step(action[k].numpy())
+            finals.append(observation(obs))
+            rewards.append(r)
+            term.append(te)
+            trunc.append(tr)
+            self._obs[k] = self._reset(k) if te or tr else finals[-1]
+        self.final = Observation.cat(finals)
+        return (
+            Observation.cat(self._obs),
+            torch.tensor(rewards, dtype=torch.float32),
+            torch.tensor(term),
+            torch.tensor(trunc),
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"episodes": self.episodes}
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        self.episodes = d["episodes"]

@@ -1,0 +1,86 @@
+"""CEM model-predictive control through any world model of the common interface.
+
+The cross-entropy method (OP3-style settings: 5 iterations, 200 samples, top 10 %) searches action
+sequences of a horizon; each candidate is scored by the world model's imagined return, all candidates
+in one batched ``rollout``. The first action of the final mean is executed and the plan is shifted
+one step to warm-start the next search.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import torch
+from torch import Tensor
+
+from worldmodel.base import Context, State, WorldModel
+
+
+@dataclass
+class CEMSettings:
+    horizon: int = 10
+    iterations: int = 5
+    samples: int = 200
+    elite_fraction: float = 0.1
+    init_std: float = 0.6
+    min_std: float = 0.05
+
+
+def cem(
+    score: Callable[[Tensor], Tensor],
+    horizon: int,
+    action_size: int,
+    settings: CEMSettings,
+    generator: torch.Generator,
+    mean: Tensor | None = None,
+    low: float = -1.0,
+    high: float = 1.0,
+) -> Tensor:
+    """Maximise ``score(actions [N, H, A]) -> [N]`` over action sequences in [low, high]; returns the mean [H, A]."""
+    mu = torch.zeros(horizon, action_size) if mean is None else mean.clone()
+    std = torch.full((horizon, action_size), settings.init_std)
+    n_elite = max(1, round(settings.samples * settings.elite_fraction))
+    for _ in range(settings.iterations):
+        eps = torch.randn(settings.samples, horizon, action_size, generator=generator)
+        cand = (mu + std * eps).clamp(low, high)
+        cand[0] = mu.clamp(low, high)  # the current mean always competes
+        values = score(cand)
+        elite = cand[values.topk(n_elite).indices]
+        mu = elite.mean(0)
+        std = elite.std(0, unbiased=False).clamp(min=settings.min_std) if n_elite > 1 else std
+    return mu
+
+
+class MPCAgent:
+    """Plan with a world model at every real step; ``reset`` at each new episode."""
+
+    def __init__(self, model: WorldModel, settings: CEMSettings, seed: int = 0, gamma: float = 1.0):
+        self.model, self.s, self.gamma = model.eval(), settings, gamma
+        self.generator = torch.Generator().manual_seed(seed)
+        self.plan: Tensor | None = None
+
+    def reset(self) -> None:
+        self.plan = None
+
+    @torch.no_grad()
+    def act(self, state: State, latents: Tensor | None = None) -> Tensor:
+        """One action [A] for a batch-of-one ``state``, with θ [1, M, K] where the model uses it."""
+        H, A, N = self.s.horizon, self.model.spec.action_size, self.s.samples
+        tiled = State(
+            state.attrs.expand(N, -1, -1),
+            state.cls.expand(N, -1),
+            state.present.expand(N, -1),
+            state.agent.expand(N, -1),
+        )
+        lat = None if latents is None else latents.expand(N, -1, -1)
+        discount = self.gamma ** torch.arange(H, dtype=torch.float32)
+
+        def score(actions: Tensor) -> Tensor:
+            ctx: Context = self.model.start_context(lat)
+            _, rewards, _ = self.model.rollout(replace(tiled), actions, ctx)
+            return ((rewards * tiled.present[:, None]).sum(-1) * discount).sum(-1)
+
+        warm = None if self.plan is None else torch.cat([self.plan[1:], torch.zeros(1, A)])
+        self.plan = cem(score, H, A, self.s, self.generator, warm)
+        return self.plan[0]

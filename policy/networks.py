@@ -1,0 +1,125 @@
+"""A set-structured actor-critic: one policy for any number of objects.
+
+Each object row (its attributes, class one-hot and learned θ, next to the agent's state, so relative
+positions are one layer away) goes through a shared encoder; an attention readout queried by the
+agent state, plus a masked mean, pools the set; MLP heads (256-128 in the paper, D.2.4) give a
+Gaussian over the continuous action and the value.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.distributions import Normal
+
+from envs.spec import EnvSpec
+
+
+@dataclass
+class Observation:
+    """What the policy sees at one step of a batch of episodes (env units; the policy normalises)."""
+
+    attrs: Tensor  # [B, M, D]
+    cls: Tensor  # [B, M] long
+    present: Tensor  # [B, M] bool
+    agent: Tensor  # [B, G]
+    latents: Tensor | None = None  # θ [B, M, K]
+
+    def index(self, idx: Tensor) -> Observation:
+        lat = None if self.latents is None else self.latents[idx]
+        return Observation(self.attrs[idx], self.cls[idx], self.present[idx], self.agent[idx], lat)
+
+    @staticmethod
+    def cat(obs: list[Observation]) -> Observation:
+        """Concatenate along the batch, padding object slots to the largest M."""
+        M = max(o.attrs.shape[1] for o in obs)
+
+        def pad(x: Tensor, value: float = 0) -> Tensor:
+            return F.pad(x, [0, 0] * (x.dim() - 2) + [0, M - x.shape[1]], value=value)
+
+        lat = None
+        if obs[0].latents is not None:
+            lat = torch.cat([pad(o.latents) for o in obs])
+        return Observation(
+            torch.cat([pad(o.attrs) for o in obs]),
+            torch.cat([pad(o.cls) for o in obs]),
+            torch.cat([pad(o.present) for o in obs]),
+            torch.cat([o.agent for o in obs]),
+            lat,
+        )
+
+
+def mlp(sizes: list[int], out: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for a, b in itertools.pairwise(sizes):
+        layers += [nn.Linear(a, b), nn.Tanh()]
+    layers.append(nn.Linear(sizes[-1], out))
+    return nn.Sequential(*layers)
+
+
+class SetActorCritic(nn.Module):
+    """Gaussian actor and critic over an object set (masked, permutation invariant)."""
+
+    def __init__(
+        self,
+        spec: EnvSpec,
+        n_latents: int,
+        hidden: tuple[int, ...] = (256, 128),
+        embed: int = 64,
+        init_log_std: float = -0.5,
+        mean: Tensor | None = None,
+        std: Tensor | None = None,
+        agent_mean: Tensor | None = None,
+        agent_std: Tensor | None = None,
+    ):
+        super().__init__()
+        C, D, G, A = spec.n_classes, spec.D, spec.agent_size, spec.action_size
+        self.n_classes, self.n_latents = C, n_latents
+        # normalisation statistics, taken from the world model the policy is trained with
+        self.register_buffer("mean", torch.zeros(C, D) if mean is None else mean.clone())
+        self.register_buffer("std", torch.ones(C, D) if std is None else std.clone())
+        self.register_buffer("agent_mean", torch.zeros(G) if agent_mean is None else agent_mean.clone())
+        self.register_buffer("agent_std", torch.ones(G) if agent_std is None else agent_std.clone())
+        d_obj = D + C + n_latents + G
+        self.encoder = nn.Sequential(nn.Linear(d_obj, embed), nn.Tanh(), nn.Linear(embed, embed), nn.Tanh())
+        self.query = nn.Linear(G, embed)
+        self.key = nn.Linear(embed, embed)
+        d_head = 2 * embed + G
+        self.actor = mlp([d_head, *hidden], A)
+        self.critic = mlp([d_head, *hidden], 1)
+        self.log_std = nn.Parameter(torch.full((A,), float(init_log_std)))
+
+    def features(self, obs: Observation) -> Tensor:
+        cls = obs.cls.long()
+        x = (obs.attrs - self.mean[cls]) / self.std[cls]
+        g = (obs.agent - self.agent_mean) / self.agent_std
+        M = x.shape[1]
+        parts = [x, F.one_hot(cls, self.n_classes).to(x.dtype)]
+        if self.n_latents:
+            if obs.latents is None:
+                raise ValueError("this policy reads θ: the observation needs latents [B, M, K]")
+            parts.append(obs.latents)
+        parts.append(g[:, None].expand(-1, M, -1))
+        h = self.encoder(torch.cat(parts, -1))  # [B, M, E]
+        present = obs.present.bool()
+        score = (self.key(h) * self.query(g)[:, None]).sum(-1) / h.shape[-1] ** 0.5
+        alpha = score.masked_fill(~present, -1e9).softmax(-1) * present
+        attended = (alpha[..., None] * h).sum(1)
+        pooled = (h * present[..., None]).sum(1) / present.sum(1, keepdim=True).clamp(min=1)
+        return torch.cat([attended, pooled, g], -1)
+
+    def forward(self, obs: Observation) -> tuple[Normal, Tensor]:
+        f = self.features(obs)
+        mean = self.actor(f)
+        return Normal(mean, self.log_std.exp().expand_as(mean)), self.critic(f).squeeze(-1)
+
+    @torch.no_grad()
+    def act(self, obs: Observation, deterministic: bool = True) -> Tensor:
+        """Actions in [-1, 1] for deployment: the mean, or a sample."""
+        dist, _ = self(obs)
+        a = dist.mean if deterministic else dist.sample()
+        return a.clamp(-1.0, 1.0)

@@ -1,0 +1,169 @@
+"""Policy learning, planning and adaptation on problems whose answer is known."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from envs.push_switch.task import SPEC
+from envs.spec import ObjectBatch
+from policy.deploy import adapt
+from policy.imagination import ImaginedEnv, StartPool
+from policy.mpc import CEMSettings, MPCAgent, cem
+from policy.networks import Observation, SetActorCritic
+from policy.ppo import PPO, PPOSettings
+from worldmodel.base import Context, State, StepOutput, WorldModel
+
+K = SPEC.classes[0].slices()["goal"].start  # the box's goal dims
+STEP = 0.05
+
+
+class ReachModel(WorldModel):
+    """A perfect model of reaching: the gripper moves by 0.05·action; each box pays −‖gripper − goal‖ (x, y)."""
+
+    def step(self, x, cls, present, u, ctx) -> StepOutput:  # pragma: no cover - predict is overridden
+        raise NotImplementedError
+
+    def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
+        agent = state.agent.clone()
+        agent[:, :3] = agent[:, :3] + STEP * action[:, :3].clamp(-1, 1)
+        dist = (agent[:, None, :2] - state.attrs[:, :, K : K + 2]).norm(dim=-1)
+        return replace(state, agent=agent), -dist * state.present, ctx
+
+
+def reach_starts(n: int, seed: int) -> ObjectBatch:
+    g = torch.Generator().manual_seed(seed)
+    attrs = torch.zeros(n, 2, 1, SPEC.D)
+    attrs[..., K : K + 2] = torch.rand(n, 1, 1, 2, generator=g) * 0.4 - 0.2
+    agent = torch.zeros(n, 2, SPEC.agent_size)
+    agent[..., :2] = torch.rand(n, 1, 2, generator=g) * 0.4 - 0.2
+    return ObjectBatch(
+        attrs,
+        torch.zeros(n, 1, dtype=torch.long),
+        torch.ones(n, 1, dtype=torch.bool),
+        torch.zeros(n, 2, 4),
+        torch.zeros(n, 2, 1),
+        agent,
+    )
+
+
+def mean_final_distance(net: SetActorCritic, env: ImaginedEnv, steps: int) -> float:
+    obs = env.reset()
+    for _ in range(steps):
+        obs, *_ = env.step(net.act(obs))
+    return float((obs.agent[:, :2] - obs.attrs[:, 0, K : K + 2]).norm(dim=-1).mean())
+
+
+def test_ppo_in_imagination_solves_reach_with_a_perfect_model():
+    torch.manual_seed(0)
+    model = ReachModel(SPEC)
+    pool = StartPool(model, [reach_starts(512, 0)], context=1)
+    env = ImaginedEnv(model, pool, n=128, horizon=12, seed=0)
+    net = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32)
+    before = mean_final_distance(net, ImaginedEnv(model, pool, 256, 12, seed=1), 12)
+    learner = PPO(net, PPOSettings(lr=3e-3, entropy=0.0, horizon=12, minibatch=256, epochs=4), seed=0)
+    for _ in range(60):
+        learner.iteration(env)
+    after = mean_final_distance(net, ImaginedEnv(model, pool, 256, 12, seed=1), 12)
+    assert before > 0.12
+    assert after < 0.04, (before, after)  # within a step of the goal: 12 steps reach 0.6 m
+
+
+def test_cem_finds_the_optimum_of_a_known_cost():
+    target = torch.tensor([[0.3, -0.5], [0.8, 0.1], [-0.2, 0.0]])
+
+    def score(a: Tensor) -> Tensor:
+        return -((a - target) ** 2).sum((-1, -2))
+
+    g = torch.Generator().manual_seed(0)
+    best = cem(score, 3, 2, CEMSettings(iterations=8, samples=200), g)
+    assert torch.allclose(best, target, atol=0.05)
+
+
+def test_cem_never_leaves_the_action_bounds():
+    g = torch.Generator().manual_seed(0)
+    best = cem(lambda a: a.sum((-1, -2)), 4, 3, CEMSettings(), g)
+    assert best.max() <= 1.0 and best.min() > 0.5  # pushed to the upper bound, never past it
+
+
+def test_mpc_plans_a_reach_through_the_model():
+    model = ReachModel(SPEC)
+    start = reach_starts(1, 3)
+    state = State.at(start, 0)
+    agent = MPCAgent(model, CEMSettings(horizon=5), seed=0)
+    d0 = float((state.agent[0, :2] - state.attrs[0, 0, K : K + 2]).norm())
+    for _ in range(10):
+        a = agent.act(state)
+        state, _, _ = model.predict(state, a[None], Context())
+    d1 = float((state.agent[0, :2] - state.attrs[0, 0, K : K + 2]).norm())
+    assert d1 < 0.3 * d0
+
+
+class DragModel(WorldModel):
+    """x-velocity changes by θ·action: θ (a mass-like latent) is identifiable from pushes."""
+
+    V = SPEC.classes[0].slices()["velocity"].start
+
+    def step(self, x, cls, present, u, ctx) -> StepOutput:
+        out = torch.zeros_like(x)
+        out[:, :, self.V] = ctx.latents[:, :, 0] * u[:, None, 0]
+        return StepOutput(out, torch.zeros(x.shape[:2]), torch.zeros(x.shape[0], SPEC.agent_size), ctx)
+
+
+def test_adaptation_moves_theta_toward_the_truth_from_a_wrong_start():
+    rng = np.random.default_rng(0)
+    true_theta = torch.tensor([[[1.5, 0.0], [0.4, 0.0]]])  # two objects: [1, M, K]
+    E, T, M = 3, 12, 2
+    actions = torch.from_numpy(rng.uniform(-1, 1, (E, T, 4))).float()
+    attrs = torch.zeros(E, T, M, SPEC.D)
+    for t in range(1, T):
+        attrs[:, t] = attrs[:, t - 1]
+        attrs[:, t, :, DragModel.V] += true_theta[..., 0] * actions[:, t - 1, None, 0]
+    batch = ObjectBatch(
+        attrs,
+        torch.zeros(E, M, dtype=torch.long),
+        torch.ones(E, M, dtype=torch.bool),
+        actions,
+        torch.zeros(E, T, M),
+        torch.zeros(E, T, SPEC.agent_size),
+    )
+    model = DragModel(SPEC)
+    wrong = torch.tensor([[[0.5, 0.0], [1.2, 0.0]]])
+    theta, _ = adapt(model, batch, refine_steps=150, lr=0.05, start=wrong)
+    err_before = (wrong - true_theta)[..., 0].abs()
+    err_after = (theta - true_theta)[..., 0].abs()
+    assert (err_after < 0.25 * err_before).all(), (theta, true_theta)
+
+
+def test_the_set_policy_runs_with_any_object_count_and_ignores_padding():
+    torch.manual_seed(0)
+    net = SetActorCritic(SPEC, 2, hidden=(16,), embed=8)
+    obs = Observation(
+        torch.randn(1, 3, SPEC.D),
+        torch.tensor([[0, 1, 0]]),
+        torch.ones(1, 3, dtype=torch.bool),
+        torch.randn(1, SPEC.agent_size),
+        torch.randn(1, 3, 2),
+    )
+    padded = Observation.cat(
+        [
+            obs,
+            Observation(
+                torch.randn(1, 5, SPEC.D),
+                torch.zeros(1, 5, dtype=torch.long),
+                torch.ones(1, 5, dtype=torch.bool),
+                torch.randn(1, SPEC.agent_size),
+                torch.randn(1, 5, 2),
+            ),
+        ]
+    )
+    assert padded.attrs.shape[1] == 5 and not padded.present[0, 3:].any()
+    a_alone = net.act(obs)
+    a_padded = net.act(padded)[:1]
+    assert torch.allclose(a_alone, a_padded, atol=1e-6)
+    perm = torch.tensor([2, 0, 1])
+    shuffled = Observation(obs.attrs[:, perm], obs.cls[:, perm], obs.present[:, perm], obs.agent, obs.latents[:, perm])
+    assert torch.allclose(net.act(shuffled), a_alone, atol=1e-6)

@@ -1,0 +1,113 @@
+"""`daft-rl run` end to end in the tiny profile: every stage, resume after an interruption, bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from pipelines.cli import main
+from pipelines.config import ConfigError, load_config
+from pipelines.policy import run_policy
+from pipelines.run import run_all
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "configs" / "push_switch.yaml"
+
+
+@pytest.fixture(scope="module")
+def modelled(tmp_path_factory):
+    """A tiny run directory up to the model stage (shared; tests copy it)."""
+    run = tmp_path_factory.mktemp("modelled")
+    run_all(load_config(CONFIG, "tiny"), run, until="model", progress=False)
+    return run
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_tiny_run_writes_every_stage_and_the_table(modelled, tmp_path):
+    run = _copy(modelled, tmp_path / "run")
+    cfg = load_config(CONFIG, "tiny")
+    out = run_all(cfg, run, progress=False)
+    table = json.loads((run / "metrics" / "evaluate.json").read_text())["table"]
+    assert set(table) == set(cfg.policy.methods)
+    splits = set(next(iter(table.values())))
+    assert {"2-P", "2-S", "3-P (O)", "2-P+2-S (L+S)", "3-P+3-S (L+O+S)"} <= splits
+    for method in cfg.policy.methods:
+        assert (run / "policies" / method / "seed0" / "policy.pt").exists()
+        assert list((run / "policies" / method / "tensorboard").rglob("events.*"))
+    md = (run / "report.md").read_text()
+    assert "| 3-S (L+O) |" in md and "deep_sets" in md
+    assert (run / "report.csv").read_text().count("\n") == 1 + len(splits) * len(cfg.policy.methods)
+    for fig in out["report"]["figures"]:
+        assert Path(fig).stat().st_size > 1000
+    a = json.loads(next((run / "adapt" / "daft").glob("PushSwitch-2P-L-v0-seed0.json")).read_text())
+    assert len(a["theta"]) == 2 and len(a["true_latents"]) == 2  # θ̂ per object of the new env
+    # a complete run is skipped stage by stage
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("*.pt")}
+    run_all(cfg, run, progress=False)
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("*.pt")} == before
+
+
+def test_an_interrupted_policy_stage_resumes_to_the_same_metrics(modelled, tmp_path):
+    cfg = load_config(CONFIG, "tiny", ["policy.methods=[daft, gnn]", "policy.iterations=3"])
+    clean = _copy(modelled, tmp_path / "clean")
+    cut = _copy(modelled, tmp_path / "cut")
+    run_all(cfg, clean, progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        run_policy(cfg, cut, progress=False, stop_after=2)
+    assert (cut / "policies" / "daft" / "seed0" / "learner.pt").exists()
+    assert not (cut / "policies" / "daft" / "seed0" / "policy.pt").exists()
+    run_all(cfg, cut, progress=False)
+    for method in ("daft", "gnn"):
+        a = json.loads((clean / "policies" / method / "seed0" / "curve.json").read_text())["curve"]
+        b = json.loads((cut / "policies" / method / "seed0" / "curve.json").read_text())["curve"]
+        assert a == b
+    ta = json.loads((clean / "metrics" / "evaluate.json").read_text())["runs"]
+    tb = json.loads((cut / "metrics" / "evaluate.json").read_text())["runs"]
+    strip = lambda runs: {k: {f: v for f, v in r.items() if f != "seconds"} for k, r in runs.items()}  # noqa: E731
+    assert strip(ta) == strip(tb)
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("policy.learning_rate=0.1", "unknown key 'policy.learning_rate'"),
+        ("policy.iterations=many", "policy.iterations: expected int"),
+        ("policy.starts=[nowhere]", "policy.starts: no dataset 'nowhere'"),
+        ("policy.methods=[daft, transformer]", "unknown method 'transformer'"),
+        ("evaluate.splits=[daft/PushSwitch-9P-v0]", "unknown env id 'daft/PushSwitch-9P-v0'"),
+    ],
+)
+def test_bad_config_fails_before_any_work(tmp_path, capsys, override, message):
+    run = tmp_path / "run"
+    code = main(["run", "--config", str(CONFIG), "--profile", "tiny", "--run-dir", str(run), "--set", override])
+    assert code == 2
+    assert message in capsys.readouterr().err
+    assert not run.exists()
+
+
+def test_every_shipped_config_runs_its_tiny_profile(modelled, tmp_path):
+    for path in sorted((ROOT / "configs").glob("*.yaml")):
+        cfg = load_config(path, "tiny")
+        run = _copy(modelled, tmp_path / path.stem) if path == CONFIG else tmp_path / path.stem
+        run_all(cfg, run, progress=False)
+        assert (run / "report.md").exists(), path
+
+
+def test_report_without_an_evaluation_is_a_clear_error(tmp_path, capsys):
+    code = main(["report", "--config", str(CONFIG), "--profile", "tiny", "--run-dir", str(tmp_path / "none")])
+    assert code == 2
+    assert "run `daft-rl evaluate` first" in capsys.readouterr().err
+
+
+def test_a_missing_method_model_is_named():
+    with pytest.raises(ConfigError, match="unknown method 'daft-wings'"):
+        from pipelines.policy import check_methods
+
+        check_methods(load_config(CONFIG, "tiny"), ["daft-wings"])

@@ -47,29 +47,43 @@ def _mismatch(path: Path, d: DatasetConfig) -> str | None:
     return None
 
 
-def run_collect(cfg: Config, run_dir: Path, overwrite: bool = False, progress: bool = True) -> list[DatasetSummary]:
-    """Collect (or skip, or resume) every dataset of ``cfg``; return their summaries."""
-    out = []
-    for name, d in cfg.collect.datasets.items():
-        path = dataset_path(run_dir, name)
-        if path.exists() and not overwrite:
-            why = _mismatch(path, d)
-            if why is not None:
-                raise DatasetError(
-                    f"{path} was collected with other settings ({why}); pass --overwrite or use another --run-dir"
-                )
-            out.append(summarize(path))
-            continue
-        out.append(
-            collect(
-                d.env,
-                d.episodes,
-                path,
-                policy=d.policy,
-                seed=d.seed,
-                overwrite=overwrite,
-                env_kwargs=env_kwargs(d),
-                progress=progress,
+def run_collect(
+    cfg: Config, run_dir: Path, overwrite: bool = False, progress: bool = True, workers: int | None = None
+) -> list[DatasetSummary]:
+    """Collect (or skip, or resume) every dataset of ``cfg``; return their summaries.
+
+    With several workers (``cfg.workers`` unless given) the datasets are collected side by side.
+    """
+    from pipelines.parallel import run_jobs
+
+    workers = cfg.workers if workers is None else workers
+    names = list(cfg.collect.datasets)
+    missing = [n for n in names if overwrite or not dataset_path(run_dir, n).exists()]
+    done: list[str] = []
+    if workers > 1 and len(missing) > 1:
+        run_jobs([(collect_one, (cfg, run_dir, n, overwrite, False)) for n in missing], workers)
+        done = missing
+    return [collect_one(cfg, run_dir, n, overwrite and n not in done, progress) for n in names]
+
+
+def collect_one(cfg: Config, run_dir: Path, name: str, overwrite: bool, progress: bool) -> DatasetSummary:
+    """One dataset of the config: skipped when complete with the same settings, else collected or resumed."""
+    d = cfg.collect.datasets[name]
+    path = dataset_path(run_dir, name)
+    if path.exists() and not overwrite:
+        why = _mismatch(path, d)
+        if why is not None:
+            raise DatasetError(
+                f"{path} was collected with other settings ({why}); pass --overwrite or use another --run-dir"
             )
-        )
-    return out
+        return summarize(path)
+    return collect(
+        d.env,
+        d.episodes,
+        path,
+        policy=d.policy,
+        seed=d.seed,
+        overwrite=overwrite,
+        env_kwargs=env_kwargs(d),
+        progress=progress,
+    )

@@ -238,6 +238,8 @@ class Config:
     collect: CollectConfig
     seed: int = 0
     """global seed of the run"""
+    workers: int = 1
+    """processes that run a stage's independent jobs (datasets, models, policies) side by side"""
     model: ModelConfig | None = None
     policy: PolicyConfig | None = None
     evaluate: EvaluateConfig | None = None

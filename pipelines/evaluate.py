@@ -22,6 +22,7 @@ import torch
 
 from envs.registry import make
 from pipelines.config import Config, ConfigError
+from pipelines.parallel import run_jobs
 from pipelines.policy import ensure_models, load_method, load_policy, new_env_latents, run_policy
 from policy.deploy import adapt, context_trajectories, run_episodes
 from policy.mpc import CEMSettings, MPCAgent
@@ -50,35 +51,38 @@ def run_adapt(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, An
     """θ̂ of every object of every new env, per method (the world model is what adapts)."""
     _check(cfg)
     run_dir = Path(run_dir)
-    ev, pc = cfg.evaluate, cfg.policy
-    ensure_models(cfg, run_dir, pc.methods, progress)
-    torch.set_num_threads(cfg.model.trainer.threads)
+    ensure_models(cfg, run_dir, cfg.policy.methods, progress)
     out: dict[str, Any] = {}
-    for method in pc.methods:
-        model = None
-        for env_id in ev.splits:
-            for seed in pc.seeds:
-                path = run_dir / "adapt" / method / f"{slug(env_id)}-seed{seed}.json"
-                if not path.exists():
-                    model = model or load_method(cfg, run_dir, method)
-                    env = make(env_id)
-                    t0 = time.perf_counter()
-                    latents = new_env_latents(env, seed)
-                    batch = context_trajectories(env, latents, ev.adapt_episodes, ev.adapt_steps, seed, ev.adapt_policy)
-                    env.close()
-                    theta, edge_rate = adapt(model, batch, refine_steps=ev.refine_steps, lr=ev.refine_lr)
-                    _write(
-                        path,
-                        {
-                            "env": env_id,
-                            "seed": seed,
-                            "true_latents": latents.tolist(),
-                            "theta": None if theta is None else theta[0].tolist(),
-                            "edge_rate": edge_rate,
-                            "seconds": time.perf_counter() - t0,
-                        },
-                    )
-                out[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
+    for part in run_jobs([(_adapt_method, (cfg, run_dir, m)) for m in cfg.policy.methods], cfg.workers):
+        out.update(part)
+    return out
+
+
+def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
+    ev, pc = cfg.evaluate, cfg.policy
+    torch.set_num_threads(cfg.model.trainer.threads)
+    model = None
+    out: dict[str, Any] = {}
+    for env_id in ev.splits:
+        for seed in pc.seeds:
+            path = run_dir / "adapt" / method / f"{slug(env_id)}-seed{seed}.json"
+            if not path.exists():
+                model = model or load_method(cfg, run_dir, method)
+                env = make(env_id)
+                t0 = time.perf_counter()
+                latents = new_env_latents(env, seed)
+                batch = context_trajectories(env, latents, ev.adapt_episodes, ev.adapt_steps, seed, ev.adapt_policy)
+                env.close()
+                theta, edge_rate = adapt(model, batch, refine_steps=ev.refine_steps, lr=ev.refine_lr)
+                record = {
+                    "env": env_id,
+                    "seed": seed,
+                    "true_latents": latents.tolist(),
+                    "theta": None if theta is None else theta[0].tolist(),
+                    "edge_rate": edge_rate,
+                }
+                _write(path, {**record, "seconds": time.perf_counter() - t0})
+            out[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
     return out
 
 
@@ -86,16 +90,29 @@ def run_evaluate(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str,
     """Success of every (method, seed) policy in every adapted new env; aggregates to metrics/evaluate.json."""
     _check(cfg)
     run_dir = Path(run_dir)
-    ev, pc = cfg.evaluate, cfg.policy
     run_policy(cfg, run_dir, progress)
     adapted = run_adapt(cfg, run_dir, progress)
+    jobs = [(_evaluate_method, (cfg, run_dir, m, adapted, progress and cfg.workers <= 1)) for m in cfg.policy.methods]
+    results: dict[str, Any] = {}
+    for part in run_jobs(jobs, cfg.workers):
+        results.update(part)
+    table = aggregate(cfg, results)
+    _write(run_dir / "metrics" / "evaluate.json", {"runs": results, "table": table})
+    return {"runs": results, "table": table}
+
+
+def _evaluate_method(
+    cfg: Config, run_dir: Path, method: str, adapted: dict[str, Any], progress: bool
+) -> dict[str, Any]:
     from rich.progress import Progress
 
-    todo = [(m, e, s) for m in pc.methods for e in ev.splits for s in pc.seeds]
+    ev, pc = cfg.evaluate, cfg.policy
+    torch.set_num_threads(cfg.model.trainer.threads)
     results: dict[str, Any] = {}
+    todo = [(e, s) for e in ev.splits for s in pc.seeds]
     with Progress(disable=not progress, transient=True) as bar:
-        task = bar.add_task("evaluate", total=len(todo))
-        for method, env_id, seed in todo:
+        task = bar.add_task(f"evaluate {method}", total=len(todo))
+        for env_id, seed in todo:
             path = run_dir / "evaluate" / method / f"{slug(env_id)}-seed{seed}.json"
             if not path.exists():
                 a = adapted[f"{method}/{slug(env_id)}/seed{seed}"]
@@ -113,18 +130,14 @@ def run_evaluate(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str,
                     r = run_episodes(env, act, ev.episodes, seed, latents, theta, on_reset=agent.reset)
                 else:
                     net = load_policy(run_dir / "policies" / method / f"seed{seed}" / "policy.pt", model)
-                    if net.n_latents == 0:
-                        theta = None
-                    r = run_episodes(env, net.act, ev.episodes, seed, latents, theta)
+                    r = run_episodes(env, net.act, ev.episodes, seed, latents, theta if net.n_latents else None)
                 split = env.unwrapped.task.split
                 env.close()
                 record = {"method": method, "env": env_id, "split": split, "seed": seed, **r}
                 _write(path, {**record, "seconds": time.perf_counter() - t0})
             results[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
             bar.advance(task)
-    table = aggregate(cfg, results)
-    _write(run_dir / "metrics" / "evaluate.json", {"runs": results, "table": table})
-    return {"runs": results, "table": table}
+    return results
 
 
 def aggregate(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:

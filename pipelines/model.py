@@ -120,9 +120,19 @@ def _check_datasets(cfg: Config, run_dir: Path, names: list[str]):
 
 
 def run_model(
-    cfg: Config, run_dir: Path, stage: str = "all", variant: str | None = None, progress: bool = True
+    cfg: Config,
+    run_dir: Path,
+    stage: str = "all",
+    variant: str | None = None,
+    progress: bool = True,
+    measure: bool = True,
+    baselines: list[str] | None = None,
 ) -> dict[str, Any]:
-    """Train what ``stage`` asks for (skipping complete steps), then measure and write the metrics."""
+    """Train what ``stage`` asks for (skipping complete steps), then measure and write the metrics.
+
+    ``baselines`` restricts which baselines ``all`` / ``baselines`` train (default: the config's);
+    ``measure=False`` only trains (parallel workers leave the metrics to one final call).
+    """
     if cfg.model is None:
         raise ConfigError("the config has no 'model' section")
     if stage not in MODEL_STAGES:
@@ -138,11 +148,11 @@ def run_model(
     path = {s: mdir / f"step{s}.pt" for s in ("1", "2.1", "2.2")}
     path["e2e"] = mdir / "e2e.pt"
     timings: dict[str, float] = {}
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
 
     def train_daft(step: str, prev: str | None, data: list[str], s: StageConfig) -> None:
         if path[step].exists():
             return
+        L.seed_everything(cfg.seed, workers=True, verbose=False)
         if prev is None:
             model = DAFTWorldModel(spec, dcfg)
             _fit_normaliser(model, cfg, run_dir, s, spec)
@@ -169,29 +179,33 @@ def run_model(
         train_daft("2.2", "2.1", mc.multi, mc.step2_2)
     if stage == "e2e":
         train_daft("e2e", None, mc.multi, mc.e2e)
-    baselines: dict[str, WorldModel] = {}
+    trained: dict[str, WorldModel] = {}
     if stage in ("all", "baselines"):
-        for b in mc.baselines:
-            bpath = run_dir / "models" / f"baseline-{b}.pt"
-            if not bpath.exists():
-                model = make_baseline(b, spec, hidden=mc.baseline_hidden)
-                _fit_normaliser(model, cfg, run_dir, mc.baseline, spec)
-                dm = _datamodule(cfg, run_dir, [mc.single, *mc.multi], mc.baseline, spec)
-                t0 = time.perf_counter()
-                _fit(
-                    _module(model, "baseline", mc.baseline),
-                    dm,
-                    mc.baseline,
-                    mc,
-                    run_dir / "models" / "lightning" / f"baseline-{b}",
-                    progress,
-                )
-                save_model(model, bpath, b, {"seconds": time.perf_counter() - t0, "steps": mc.baseline.steps})
-            baselines[b], _ = load_model(bpath, spec)
+        for b in mc.baselines if baselines is None else baselines:
+            trained[b] = train_baseline(cfg, run_dir, spec, b, progress)
+    if not measure:
+        return {}
     final = next((path[s] for s in ("e2e", "2.2", "2.1", "1") if path[s].exists()), None)
-    if final is None and not baselines:
+    if final is None and not trained:
         raise CheckpointError(f"no trained model in {mdir}")
-    return evaluate(cfg, run_dir, spec, final, baselines, variant)
+    return evaluate(cfg, run_dir, spec, final, trained, variant)
+
+
+def train_baseline(cfg: Config, run_dir: Path, spec, b: str, progress: bool = True) -> WorldModel:
+    """One baseline world model on D_single and D_multi together (skipped when its file exists)."""
+    mc = cfg.model
+    bpath = Path(run_dir) / "models" / f"baseline-{b}.pt"
+    if not bpath.exists():
+        L.seed_everything(cfg.seed, workers=True, verbose=False)
+        model = make_baseline(b, spec, hidden=mc.baseline_hidden)
+        _fit_normaliser(model, cfg, run_dir, mc.baseline, spec)
+        dm = _datamodule(cfg, run_dir, [mc.single, *mc.multi], mc.baseline, spec)
+        t0 = time.perf_counter()
+        work = Path(run_dir) / "models" / "lightning" / f"baseline-{b}"
+        _fit(_module(model, "baseline", mc.baseline), dm, mc.baseline, mc, work, progress)
+        save_model(model, bpath, b, {"seconds": time.perf_counter() - t0, "steps": mc.baseline.steps})
+    model, _ = load_model(bpath, spec)
+    return model
 
 
 def evaluate(

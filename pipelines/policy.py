@@ -24,6 +24,7 @@ from envs.datasets import TrajectoryWindows, collate
 from envs.registry import make
 from pipelines.collect import dataset_path
 from pipelines.config import VARIANTS, Config, ConfigError, PolicyConfig
+from pipelines.parallel import Job, run_jobs
 from policy.deploy import adapt, context_trajectories, run_episodes
 from policy.imagination import ImaginedEnv, RealEnv, StartPool
 from policy.networks import SetActorCritic
@@ -59,19 +60,35 @@ def check_methods(cfg: Config, methods: list[str]) -> None:
 
 
 def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool = True) -> None:
-    """Train (and collect for) every method's world model that is missing."""
+    """Train (and collect for) every method's world model that is missing, ``cfg.workers`` at a time,
+    then measure them all (``metrics/model.json``)."""
+    from pipelines.collect import run_collect
     from pipelines.model import run_model
 
     check_methods(cfg, methods)
-    need_all = any(not method_model(run_dir, m).exists() for m in methods if m == "daft" or m in cfg.model.baselines)
-    if need_all:
-        run_model(cfg, run_dir, "all", progress=progress)
+    missing = [m for m in methods if not method_model(run_dir, m).exists()]
+    if not missing:
+        return
+    run_collect(cfg, run_dir, progress=progress)
+    shown = progress and cfg.workers <= 1
+    jobs: list[Job] = []
+    for m in missing:  # the DAFT chains are the longest jobs: they go first
+        if m == "daft":
+            jobs.append((run_model, (cfg, run_dir, "all", None, shown, False, [])))
+        elif m == "daft-e2e":
+            jobs.append((run_model, (cfg, run_dir, "e2e", None, shown, False, [])))
+        elif m.startswith("daft-"):
+            jobs.append((run_model, (cfg, run_dir, "all", m[5:], shown, False, [])))
+    jobs += [
+        (run_model, (cfg, run_dir, "baselines", None, shown, False, [m])) for m in missing if m in cfg.model.baselines
+    ]
+    run_jobs(jobs, cfg.workers)
+    measured = [m for m in methods if m in cfg.model.baselines]
+    if "daft" in methods or measured:
+        run_model(cfg, run_dir, "all" if "daft" in methods else "baselines", progress=progress, baselines=measured)
     for m in methods:
-        if m.startswith("daft-") and not method_model(run_dir, m).exists():
-            if m == "daft-e2e":
-                run_model(cfg, run_dir, "e2e", progress=progress)
-            else:
-                run_model(cfg, run_dir, "all", variant=m[5:], progress=progress)
+        if m.startswith("daft-") and m != "daft-e2e":
+            run_model(cfg, run_dir, "all", variant=m[5:], progress=progress, baselines=[])
 
 
 def load_method(cfg: Config, run_dir: Path, method: str) -> WorldModel:
@@ -174,12 +191,16 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     summary: dict[str, Any] = {}
     if pc.learner == "mpc":
         return {"learner": "mpc", "note": "MPC plans at evaluation time; nothing to train"}
-    for method in pc.methods:
-        for seed in pc.seeds:
-            out = run_dir / "policies" / method / f"seed{seed}"
-            if not (out / "policy.pt").exists():
-                _train_one(cfg, run_dir, method, seed, out, progress, stop_after)
-            summary[f"{method}/seed{seed}"] = json.loads((out / "curve.json").read_text())
+    todo = [(m, s) for m in pc.methods for s in pc.seeds]
+    out = {(m, s): run_dir / "policies" / m / f"seed{s}" for m, s in todo}
+    jobs: list[Job] = [
+        (_train_one, (cfg, run_dir, m, s, out[m, s], progress and cfg.workers <= 1, stop_after))
+        for m, s in todo
+        if not (out[m, s] / "policy.pt").exists()
+    ]
+    run_jobs(jobs, cfg.workers)
+    for m, s in todo:
+        summary[f"{m}/seed{s}"] = json.loads((out[m, s] / "curve.json").read_text())
     return summary
 
 

@@ -115,7 +115,8 @@ class SetActorCritic(nn.Module):
     def forward(self, obs: Observation) -> tuple[Normal, Tensor]:
         f = self.features(obs)
         mean = self.actor(f)
-        return Normal(mean, self.log_std.exp().expand_as(mean)), self.critic(f).squeeze(-1)
+        std = self.log_std.clamp(-3.0, 0.0).exp()  # never wider than the action range
+        return Normal(mean, std.expand_as(mean)), self.critic(f).squeeze(-1)
 
     @torch.no_grad()
     def act(self, obs: Observation, deterministic: bool = True) -> Tensor:

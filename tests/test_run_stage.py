@@ -111,3 +111,35 @@ def test_a_missing_method_model_is_named():
         from pipelines.policy import check_methods
 
         check_methods(load_config(CONFIG, "tiny"), ["daft-wings"])
+
+
+def test_two_workers_give_the_same_numbers_as_one(modelled, tmp_path):
+    base = ["policy.methods=[daft, gnn]", "evaluate.splits=[daft/PushSwitch-2P-v0, daft/PushSwitch-3S-L-v0]"]
+    one = _copy(modelled, tmp_path / "one")
+    two = _copy(modelled, tmp_path / "two")
+    run_all(load_config(CONFIG, "tiny", [*base, "workers=1"]), one, progress=False)
+    run_all(load_config(CONFIG, "tiny", [*base, "workers=2"]), two, progress=False)
+    for method in ("daft", "gnn"):
+        a = (one / "policies" / method / "seed0" / "curve.json").read_text()
+        b = (two / "policies" / method / "seed0" / "curve.json").read_text()
+        assert json.loads(a)["curve"] == json.loads(b)["curve"]
+    ta = json.loads((one / "metrics" / "evaluate.json").read_text())["table"]
+    tb = json.loads((two / "metrics" / "evaluate.json").read_text())["table"]
+    assert ta == tb
+
+
+def test_mpc_learner_plans_through_each_world_model(modelled, tmp_path):
+    run = _copy(modelled, tmp_path / "mpc")
+    cfg = load_config(
+        CONFIG,
+        "tiny",
+        [
+            "policy.learner=mpc",
+            "policy.methods=[daft, deep_sets]",
+            "policy.cem={horizon: 2, iterations: 1, samples: 8}",
+            "evaluate.splits=[daft/PushSwitch-2S-v0]",
+        ],
+    )
+    out = run_all(cfg, run, progress=False)
+    assert set(out["evaluate"]["table"]) == {"daft", "deep_sets"}
+    assert not (run / "policies").exists()

@@ -1,6 +1,7 @@
 # Push & Switch (Appendix D.2.2). Profiles overlay `defaults`:
 #   tiny  -- seconds, for the tests
-#   cpu   -- this project's 2-core CPU machine
+#   cpu   -- the whole pipeline on this project's 2-core CPU machine (≤ 15 minutes)
+#   cpu-long -- a longer CPU budget (the README's world-model figures)
 #   paper -- the appendix's data sizes (D.2.3) and, in later stages, its hyperparameters
 # Any field can be overridden on the command line: --set collect.datasets.single.episodes=40
 defaults:
@@ -35,7 +36,6 @@ defaults:
     iterations: 300
     envs: 256
     horizon: 20
-    context: 10
     ppo: {lr: 0.005, entropy: 0.05, hidden: [256, 128]}
   # Step 4 and the tables of D.3: every split of Table A3 (training latents) and Table A8
   evaluate:
@@ -68,19 +68,43 @@ profiles:
       iterations: 2
       envs: 8
       horizon: 4
-      context: 3
+      start_stride: 5
       checkpoint_every: 1
       curve_episodes: 1
       ppo: {hidden: [16, 16], embed: 16, minibatch: 16, epochs: 2}
     evaluate: {episodes: 1, adapt_episodes: 1, adapt_steps: 6}
-  # cpu: a larger learning rate than the paper's 2.5e-5 (1e-3 for the networks, 1e-2 for the graph
-  # logits), so each step converges in minutes on this machine instead of hours
+  # cpu: the whole pipeline on this project's 2-core CPU machine in under 15 minutes. Two workers
+  # train the DAFT steps beside the baselines, then two policies at a time. A larger learning rate
+  # than the paper's 2.5e-5 (1e-3 for the networks, 1e-2 for the graph logits), so each step
+  # converges in minutes; PPO at lr 1e-3 without the entropy bonus (at 0.05 the action noise grew
+  # to the whole action range within 30 iterations of this short budget).
   cpu:
+    workers: 2
+    model:
+      step1: {steps: 600, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
+      step2_1: {steps: 300, lr: 1.0e-3}
+      # 20-step windows: θ is read off the first half, which then holds a few pushes
+      step2_2: {steps: 150, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003}
+      e2e: {steps: 600, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003}
+      baseline: {steps: 500, lr: 1.0e-3}
+    policy:
+      seeds: [0]
+      iterations: 100
+      ppo: {lr: 1.0e-3, entropy: 0.0}
+    evaluate: {episodes: 10}
+  # cpu-long: the world-model budget the model figures in the README were measured with (about
+  # 19 minutes for the model stage alone), and three policy seeds
+  cpu-long:
+    workers: 2
     model:
       step1: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
       step2_1: {steps: 800, lr: 1.0e-3}
-      # 20-step windows: θ is read off the first half, which then holds a few pushes
       step2_2: {steps: 500, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003}
       e2e: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003}
       baseline: {steps: 500, lr: 1.0e-3}
+    policy:
+      seeds: [0, 1, 2]
+      iterations: 300
+      ppo: {lr: 1.0e-3, entropy: 0.0}
+    evaluate: {episodes: 20}
   paper: {}

@@ -26,7 +26,6 @@ import yaml
 from envs.errors import DaftError
 from worldmodel.config import DAFTConfig
 
-PROFILES = ("tiny", "cpu", "paper")
 #: what `daft-rl model --stage` accepts: one DAFT step, all of them (+ baselines), end to end, baselines
 MODEL_STAGES = ("1", "2.1", "2.2", "all", "e2e", "baselines")
 #: ablations of Fig. A3 by name → the DAFTConfig switch they flip
@@ -183,8 +182,8 @@ class PolicyConfig:
     """parallel episodes per iteration (imagined, or real envs without imagination)"""
     horizon: int = 20
     """imagined steps per rollout (steps per env per iteration without imagination)"""
-    context: int = 10
-    """real steps before each imagined start, from which θ is inferred"""
+    start_stride: int = 3
+    """imagined rollouts start every this many steps of the real episodes (θ from the whole episode)"""
     starts: list[str] = field(default_factory=lambda: ["multi_push", "multi_switch"])
     """datasets whose states start the imagined rollouts"""
     real_envs: list[str] = field(default_factory=lambda: ["daft/PushSwitch-2P-v0", "daft/PushSwitch-2S-v0"])

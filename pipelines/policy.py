@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from envs.datasets import TrajectoryWindows, collate
+from envs.datasets import TrajectoryWindows, collate, open_dataset
 from envs.registry import make
 from pipelines.collect import dataset_path
 from pipelines.config import VARIANTS, Config, ConfigError, PolicyConfig
@@ -101,14 +101,16 @@ def load_method(cfg: Config, run_dir: Path, method: str) -> WorldModel:
 
 # ------------------------------------------------------------------------------ pieces
 def start_pool(cfg: Config, run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
-    """Real start states from the ``starts`` datasets, every few steps, with θ read off the steps before."""
-    windows = []
+    """Real start states from the ``starts`` datasets' episodes, every ``start_stride`` steps."""
+    episodes = []
     for name in pc.starts:
-        ds = TrajectoryWindows(dataset_path(run_dir, name), window=pc.context + 1)
-        picks = list(range(0, len(ds), 3))  # neighbouring windows are nearly the same start
-        for k in range(0, len(picks), 512):
-            windows.append(collate([ds[i] for i in picks[k : k + 512]]))
-    return StartPool(model, windows, pc.context)
+        path = dataset_path(run_dir, name)
+        with open_dataset(path) as f:
+            shortest = int(f["length"][:].min())
+        ds = TrajectoryWindows(path, window=shortest)
+        for k in range(0, len(ds), 256):
+            episodes.append(collate([ds[i] for i in range(k, min(k + 256, len(ds)))]))
+    return StartPool(model, episodes, pc.start_stride)
 
 
 def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCritic:

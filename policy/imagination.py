@@ -2,9 +2,9 @@
 
 Both sources are batched over ``n`` episodes and speak :class:`~policy.networks.Observation`:
 
-* :class:`ImaginedEnv` -- every rollout starts from real states drawn from a pool of D_multi windows,
-  with θ inferred from the real steps before them (so the policy sees the latents it will see at
-  deployment), and steps the world model's ``predict``: dynamics and per-object rewards (D.2.4);
+* :class:`ImaginedEnv` -- every rollout starts from real states drawn from D_multi episodes, with θ
+  inferred from the episode (so the policy sees latents as it will at deployment), and steps the
+  world model's ``predict``: dynamics and per-object rewards (D.2.4);
 * :class:`RealEnv` -- gymnasium envs stepped one by one, for the "no imagination" option (Table A9).
 """
 
@@ -34,30 +34,28 @@ class Source(Protocol):
 
 
 class StartPool:
-    """Real start states and the θ a model infers from the ``context`` real steps that precede each."""
+    """Real start states, every ``stride`` steps of real episodes, with the θ a model reads off each episode.
 
-    def __init__(self, model: WorldModel, windows: list[ObjectBatch], context: int):
-        states, latents = [], []
+    θ is constant in an episode, so it is inferred from the whole real trajectory the start comes from,
+    as adaptation infers it from other trajectories of the same objects; starts at t = 0 are included,
+    so the policy learns to act from where a real episode begins.
+    """
+
+    def __init__(self, model: WorldModel, episodes: list[ObjectBatch], stride: int = 1):
+        parts = []
         model.eval()
         with torch.no_grad():
-            for w in windows:
-                if w.attrs.shape[1] <= context:
-                    raise ValueError(f"start windows need more than {context} steps, got {w.attrs.shape[1]}")
-                head = ObjectBatch(
-                    w.attrs[:, :context],
-                    w.cls,
-                    w.present,
-                    w.actions[:, :context],
-                    w.rewards[:, :context],
-                    w.agent[:, :context],
-                )
-                states.append(State.at(w, context))
-                latents.append(model.context_latents(head) if context else None)
-        obs = Observation.cat(
-            [Observation(s.attrs, s.cls, s.present, s.agent, th) for s, th in zip(states, latents, strict=True)]
-        )
-        self.obs = obs
-        self.size = obs.attrs.shape[0]
+            for ep in episodes:
+                theta = model.context_latents(ep)  # [E, M, K] or None
+                for t in range(0, ep.attrs.shape[1] - 1, stride):
+                    s = State.at(ep, t)
+                    parts.append(Observation(s.attrs, s.cls, s.present, s.agent, theta))
+        self.obs = Observation.cat(parts)
+        self.size = self.obs.attrs.shape[0]
+        # the real gripper is clipped to its workspace, which a learned model does not know: imagined
+        # agent states are held to the range the real episodes visited
+        agents = torch.cat([ep.agent.flatten(0, 1) for ep in episodes])
+        self.agent_low, self.agent_high = agents.min(0).values, agents.max(0).values
 
     def sample(self, n: int, generator: torch.Generator) -> Observation:
         return self.obs.index(torch.randint(self.size, (n,), generator=generator))
@@ -95,6 +93,7 @@ class ImaginedEnv:
     def step(self, action: Tensor) -> tuple[Observation, Tensor, Tensor, Tensor]:
         assert self._state is not None and self._ctx is not None, "reset() first"
         state, rewards, self._ctx = self.model.predict(self._state, action.clamp(-1, 1), self._ctx)
+        state.agent = torch.maximum(torch.minimum(state.agent, self.pool.agent_high), self.pool.agent_low)
         self._state = state
         self._t += 1
         reward = (rewards * state.present).sum(-1)

@@ -52,7 +52,8 @@ def test_loss_is_finite_with_its_parts(name, batch):
     o = model.step(x, cls, present, u, Context())
     B, M = cls.shape
     assert o.ctx.hidden.shape == (B, M, 128)
-    assert o.out.shape == (B, M, SPEC.D) and o.reward.shape == (B, M) and o.agent.shape == (B, SPEC.agent_size)
+    assert o.out.shape == (B, M, SPEC.D) and o.agent.shape == (B, SPEC.agent_size)
+    assert model.reward(x, cls, present).shape == (B, M)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -113,7 +114,8 @@ def test_absent_objects_do_not_influence_present_ones(name, mode, batch):
         b = model.step(other_x, other_cls, present, u, other_ctx)
         ctx, other_ctx = a.ctx, b.ctx
         torch.testing.assert_close(a.out[present], b.out[present])
-        torch.testing.assert_close(a.reward[present], b.reward[present])
+        ra, rb = model.reward(x, cls, present), model.reward(other_x, other_cls, present)
+        torch.testing.assert_close(ra[present], rb[present])
         torch.testing.assert_close(a.agent, b.agent)
         torch.testing.assert_close(a.ctx.hidden[present], b.ctx.hidden[present])
 
@@ -130,8 +132,9 @@ def test_extra_padding_slots_change_nothing(name, batch):
     with torch.no_grad():
         a = model.step(x, cls, present, u, Context())
         b = model.step(pad_x, pad_cls, pad_present, u, Context())
+        ra, rb = model.reward(x, cls, present), model.reward(pad_x, pad_cls, pad_present)
     torch.testing.assert_close(b.out[:, :M], a.out, atol=1e-5, rtol=1e-4)
-    torch.testing.assert_close(b.reward[:, :M], a.reward, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(rb[:, :M], ra, atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(b.agent, a.agent, atol=1e-5, rtol=1e-4)
 
 

@@ -27,6 +27,9 @@ class ReachModel(WorldModel):
     def step(self, x, cls, present, u, ctx) -> StepOutput:  # pragma: no cover - predict is overridden
         raise NotImplementedError
 
+    def reward(self, x_next, cls, present) -> Tensor:  # pragma: no cover - predict is overridden
+        raise NotImplementedError
+
     def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
         agent = state.agent.clone()
         agent[:, :3] = agent[:, :3] + STEP * action[:, :3].clamp(-1, 1)
@@ -60,7 +63,7 @@ def mean_final_distance(net: SetActorCritic, env: ImaginedEnv, steps: int) -> fl
 def test_ppo_in_imagination_solves_reach_with_a_perfect_model():
     torch.manual_seed(0)
     model = ReachModel(SPEC)
-    pool = StartPool(model, [reach_starts(512, 0)], context=1)
+    pool = StartPool(model, [reach_starts(512, 0)], stride=1)
     env = ImaginedEnv(model, pool, n=128, horizon=12, seed=0)
     net = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32)
     before = mean_final_distance(net, ImaginedEnv(model, pool, 256, 12, seed=1), 12)
@@ -110,7 +113,10 @@ class DragModel(WorldModel):
     def step(self, x, cls, present, u, ctx) -> StepOutput:
         out = torch.zeros_like(x)
         out[:, :, self.V] = ctx.latents[:, :, 0] * u[:, None, 0]
-        return StepOutput(out, torch.zeros(x.shape[:2]), torch.zeros(x.shape[0], SPEC.agent_size), ctx)
+        return StepOutput(out, torch.zeros(x.shape[0], SPEC.agent_size), ctx)
+
+    def reward(self, x_next, cls, present) -> Tensor:
+        return torch.zeros(x_next.shape[:2])
 
 
 def test_adaptation_moves_theta_toward_the_truth_from_a_wrong_start():

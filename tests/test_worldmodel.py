@@ -36,7 +36,7 @@ def toy_spec(max_objects: int = 1) -> EnvSpec:
         ss={"p": ["p", "v"], "v": ["v"], "g": ["g"]},
         action=["v"],
         latent={},
-        reward=["p", "v", "g"],
+        reward=["p", "g"],  # read off s^{t+1}: r = -|p' - g|
         action_reward=False,
     )
     c = ObjectClass("obj", (Attribute("p", 1), Attribute("v", 1), Attribute("g", 1)), ("m",), t)

@@ -153,7 +153,7 @@ class WorldModel(nn.Module, ABC):
     ``u [B, A + G]`` (action and normalised agent state: where the gripper is decides what a push
     does) and returns per dim of each object a prediction ``out [B, M, D]`` -- the normalised delta
     s^{t+1} - s^t for continuous dims, logits of the next category for one-hot ones -- the
-    normalised per-object reward ``[B, M]``, the normalised agent delta ``[B, G]`` and its state.
+    normalised agent delta ``[B, G]`` and its state; ``reward`` reads r^t off s^{t+1}.
     """
 
     def __init__(self, spec: EnvSpec):
@@ -165,6 +165,15 @@ class WorldModel(nn.Module, ABC):
     @abstractmethod
     def step(self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, ctx: Context) -> StepOutput:
         """One step in normalised space (see the class docstring)."""
+
+    @abstractmethod
+    def reward(self, x_next: Tensor, cls: Tensor, present: Tensor) -> Tensor:
+        """Normalised per-object reward r^t ``[B, M]`` of the step that led to ``x_next [B, M, D]``.
+
+        The env pays r^t = −distance(s^{t+1}, goal), so the reward is read off the state a step leads
+        to, never off the action or the gripper: a reward head that could see them was exploited by
+        policies learned in imagination (the predicted reward rose while predicted objects stood still).
+        """
 
     def infer(self, batch: ObjectBatch) -> Context:
         """Context from real steps; models without latents or interactions need none."""
@@ -229,14 +238,16 @@ class WorldModel(nn.Module, ABC):
         cls, present = batch.cls.long(), batch.present.bool()
         x, u = self.inputs(batch)  # [B, T, M, D], [B, T, A + G]
         T = x.shape[1]
-        outs, rewards, agents = [], [], []
+        outs, agents = [], []
         for t in range(T - 1):
             o = self.step(x[:, t], cls, present, u[:, t], ctx)
             ctx = o.ctx
             outs.append(o.out)
-            rewards.append(o.reward)
             agents.append(o.agent)
-        out, reward, agent = torch.stack(outs, 1), torch.stack(rewards, 1), torch.stack(agents, 1)
+        out, agent = torch.stack(outs, 1), torch.stack(agents, 1)
+        B = x.shape[0]
+        rep = lambda v: v[:, None].expand(-1, T - 1, *v.shape[1:]).flatten(0, 1)  # noqa: E731
+        reward = self.reward(x[:, 1:].flatten(0, 1), rep(cls), rep(present)).view(B, T - 1, -1)
         attr_loss = self.attribute_loss(out, batch.attrs, cls, present)  # [B, T-1, M, L]
         slots = (present[:, None, :, None] & self.tensors.valid[cls][:, None]).expand_as(attr_loss)
         r_target = (batch.rewards[:, :-1] - self.norm.reward_mean) / self.norm.reward_std
@@ -276,7 +287,8 @@ class WorldModel(nn.Module, ABC):
         hot = onehot_argmax(o.out, self.tensors.member[cls] * self.tensors.categorical[cls][..., None])
         attrs = torch.where(cont.bool(), moved, hot) * self.tensors.width[cls] * state.present[..., None]
         agent = state.agent + o.agent * self.norm.agent_delta_std
-        reward = (o.reward * self.norm.reward_std + self.norm.reward_mean) * state.present
+        r = self.reward(self.norm.states(attrs, cls), cls, state.present)
+        reward = (r * self.norm.reward_std + self.norm.reward_mean) * state.present
         return replace(state, attrs=attrs, agent=agent), reward, o.ctx
 
     def rollout(self, state: State, actions: Tensor, ctx: Context) -> tuple[Tensor, Tensor, Tensor]:
@@ -293,7 +305,6 @@ class WorldModel(nn.Module, ABC):
 @dataclass
 class StepOutput:
     out: Tensor  # [B, M, D] normalised deltas (continuous dims) / logits (one-hot dims)
-    reward: Tensor  # [B, M] normalised
     agent: Tensor  # [B, G] normalised agent delta
     ctx: Context
 

@@ -118,7 +118,7 @@ class InteractionWorldModel(WorldModel):
         self.update = mlp(2 * hidden, hidden, hidden)
         self.gru = nn.GRUCell(hidden, recurrent)
         self.out_head = mlp(recurrent, hidden, D)
-        self.reward_head = mlp(recurrent, hidden, 1)
+        self.reward_head = mlp(D + C, hidden, 1)
         self.agent_head = mlp(recurrent + U, hidden, G)
 
     def step(self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, ctx: Context) -> StepOutput:
@@ -133,12 +133,12 @@ class InteractionWorldModel(WorldModel):
         g = rearrange(g, "(b m) r -> b m r", b=B)
         g = torch.where(obj, g, 0.0)  # [B, M, R]; absent objects carry no state
         agent = self.agent_head(torch.cat([masked_pool(g, present), u], -1))  # [B, G]
-        return StepOutput(
-            out=self.out_head(g),  # [B, M, D]
-            reward=self.reward_head(g).squeeze(-1),  # [B, M]
-            agent=agent,
-            ctx=replace(ctx, hidden=g),
-        )
+        return StepOutput(out=self.out_head(g), agent=agent, ctx=replace(ctx, hidden=g))  # out [B, M, D]
+
+    def reward(self, x_next: Tensor, cls: Tensor, present: Tensor) -> Tensor:
+        onehot = nn.functional.one_hot(cls.clamp(0, self.spec.n_classes - 1), self.spec.n_classes).to(x_next.dtype)
+        r = self.reward_head(torch.cat([x_next, onehot], -1)).squeeze(-1)  # [B, M]
+        return torch.where(present, r, 0.0)
 
 
 class GNNWorldModel(InteractionWorldModel):

@@ -151,7 +151,7 @@ class DAFTWorldModel(WorldModel):
         self.gru = GroupedGRUCell(Cp, L, cfg.mlp, cfg.gru)
         self.out1 = GroupedLinear(Cp, L, cfg.gru, cfg.mlp)
         self.out2 = GroupedLinear(Cp, L, cfg.mlp, self.O)
-        self.reward1 = GroupedLinear(Cp, 1, D + self.d_u, cfg.mlp)
+        self.reward1 = GroupedLinear(Cp, 1, D, cfg.mlp)
         self.reward2 = GroupedLinear(Cp, 1, cfg.mlp, cfg.mlp)
         self.reward3 = GroupedLinear(Cp, 1, cfg.mlp, 1)
         self.agent_net = nn.Sequential(
@@ -266,8 +266,6 @@ class DAFTWorldModel(WorldModel):
         T = self.template
         G_ss = T.G_ss.sample(self.config.tau)  # [Cp, L, L]
         G_as = T.G_as.sample(self.config.tau)  # [Cp, L]
-        G_sr = T.G_sr.sample(self.config.tau)  # [Cp, L]
-        G_ar = T.G_ar.sample(self.config.tau)  # [Cp]
         member = self.slot_member  # [Cp, L, D]
         # dim-level masks: which of an object's dims the predictor of each of its slots may read
         own_mask = torch.einsum("clj,cjd->cld", G_ss, member).clamp(max=1)[pc]  # [B, M, L, D]
@@ -293,15 +291,21 @@ class DAFTWorldModel(WorldModel):
         ds, dp = self.dim_slot[pc], self.dim_pos[pc]  # [B, M, D]
         out = torch.gather(slot_out, 2, ds[..., None].expand(-1, -1, -1, self.O))  # [B, M, D, O]
         out = torch.gather(out, 3, dp[..., None]).squeeze(-1)  # [B, M, D]
-        # reward p_λr per object (A1): masked attributes and action input, per class
-        r_mask = torch.einsum("cl,cld->cd", G_sr, member).clamp(max=1)[pc]  # [B, M, D]
-        r_in = torch.cat([x * r_mask, alpha[..., None] * value[:, None, :] * G_ar[pc][..., None]], -1)
-        r = torch.relu(self.reward1(r_in.reshape(N, 1, -1), groups))
-        reward = self.reward3(torch.relu(self.reward2(r, groups)), groups).reshape(B, M)
         bound = (alpha[..., None] * x).sum(1)  # the bound object's state
         agent = self.agent_net(torch.cat([u, bound], -1))
         new_ctx = Context(latents=ctx.latents, hidden=hidden, extras={**ctx.extras, "t": t_idx + 1, "alpha": alpha})
-        return StepOutput(out, reward, agent, new_ctx)
+        return StepOutput(out, agent, new_ctx)
+
+    def reward(self, x_next: Tensor, cls: Tensor, present: Tensor) -> Tensor:
+        """p_λr per object (A1), per class, over the attributes of s^{t+1} that G_sr selects."""
+        B, M, _ = x_next.shape
+        pc = self.pclass(cls)
+        flat = pc.reshape(B * M)
+        groups = [(c, rows) for c in range(self.Cp) if (rows := (flat == c).nonzero().squeeze(1)).numel()]
+        G_sr = self.template.G_sr.sample(self.config.tau)  # [Cp, L]
+        r_mask = torch.einsum("cl,cld->cd", G_sr, self.slot_member).clamp(max=1)[pc]  # [B, M, D]
+        r = torch.relu(self.reward1((x_next * r_mask).reshape(B * M, 1, -1), groups))
+        return self.reward3(torch.relu(self.reward2(r, groups)), groups).reshape(B, M) * present
 
     def _messages(self, x: Tensor, pc: Tensor, present: Tensor, ctx: Context, t_idx: int, feats: Tensor) -> Tensor:
         """Σ_j G_inter(i, j)^t · (G[c_i, c_j, l] ⊙ o_j^t), one sum per source class: [B, M, L, Cp·D] (A5)."""

@@ -93,7 +93,9 @@ class ClassTemplateGraphs(nn.Module):
         self.G_as = EdgeGroup((C, L), valid, init=init)
         self.G_θs = EdgeGroup((C, L, n_latents), valid[:, :, None].expand(C, L, n_latents), init=init)
         self.G_sr = EdgeGroup((C, L), valid, init=init)
-        self.G_ar = EdgeGroup((C,), torch.ones(C, dtype=torch.bool), init=init)
+        # r^t is read off s^{t+1} (WorldModel.reward), which already holds the action's effect: no
+        # action → reward edge can exist, and the group reads back empty
+        self.G_ar = EdgeGroup((C,), torch.zeros(C, dtype=torch.bool), init=init)
 
     def groups(self, latents: bool = True) -> dict[str, EdgeGroup]:
         g = {"G_ss": self.G_ss, "G_as": self.G_as, "G_sr": self.G_sr, "G_ar": self.G_ar}

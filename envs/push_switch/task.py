@@ -74,9 +74,9 @@ def _build_spec(max_objects: int) -> EnvSpec:
             },
             action=["position", "velocity"],
             latent={"position": ["mass", "friction"], "velocity": ["mass", "friction"]},
-            # r^t = -|position^{t+1} - goal| is read after the step, so the step's motion counts too
-            reward=["position", "velocity", "goal"],
-            action_reward=True,
+            # r^t = -|position^{t+1} - goal|: a function of the state the step leads to
+            reward=["position", "goal"],
+            action_reward=False,
         ),
     )
     sw_attrs = ("colour", "shape", "position", "angle", "goal_angle")
@@ -105,7 +105,7 @@ def _build_spec(max_objects: int) -> EnvSpec:
             action=["angle"],
             latent={"angle": ["mass", "friction"]},
             reward=["angle", "goal_angle"],
-            action_reward=True,
+            action_reward=False,
         ),
     )
     interactions = (

@@ -24,6 +24,7 @@ from typing import Any, Literal
 import yaml
 
 from envs.errors import DaftError
+from policy.config import CEMSettings, PPOSettings
 from worldmodel.config import DAFTConfig
 
 #: what `daft-rl model --stage` accepts: one DAFT step, all of them (+ baselines), end to end, baselines
@@ -136,36 +137,6 @@ class ModelConfig:
 
 
 @dataclass
-class PPOConfig:
-    """PPO hyperparameters (D.2.4: lr 0.005, entropy 0.05, MLP 256-128 for Push & Switch)."""
-
-    lr: float = 0.005
-    entropy: float = 0.05
-    hidden: list[int] = field(default_factory=lambda: [256, 128])
-    """actor and critic MLP widths"""
-    embed: int = 64
-    """width of the per-object encoder"""
-    gamma: float = 0.97
-    gae_lambda: float = 0.95
-    clip: float = 0.2
-    epochs: int = 4
-    minibatch: int = 512
-    value_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    init_log_std: float = -0.5
-
-
-@dataclass
-class CEMConfig:
-    """CEM-MPC settings (OP3-style: 5 iterations, 200 samples, top 10 %)."""
-
-    horizon: int = 10
-    iterations: int = 5
-    samples: int = 200
-    elite_fraction: float = 0.1
-
-
-@dataclass
 class PolicyConfig:
     """The policy stage: one policy per method and seed, learned in imagination (or on real steps)."""
 
@@ -192,8 +163,8 @@ class PolicyConfig:
     """iterations between checkpoints of the learner (and points of the learning curve in the real env)"""
     curve_episodes: int = 4
     """real-env episodes per learning-curve point (0: none)"""
-    ppo: PPOConfig = field(default_factory=PPOConfig)
-    cem: CEMConfig = field(default_factory=CEMConfig)
+    ppo: PPOSettings = field(default_factory=PPOSettings)
+    cem: CEMSettings = field(default_factory=CEMSettings)
 
 
 @dataclass
@@ -226,6 +197,9 @@ class EvaluateConfig:
     refine_steps: int = 0
     """gradient steps refining θ at adaptation (0: the amortised estimate alone)"""
     refine_lr: float = 0.05
+    finetune_iterations: int = 0
+    """PPO iterations refining the policy in imagination in the new env, from its context trajectories
+    with the adapted θ (0: the policy is deployed as trained)"""
 
 
 @dataclass

@@ -25,8 +25,7 @@ from pipelines.config import Config, ConfigError
 from pipelines.parallel import run_jobs
 from pipelines.policy import ensure_models, load_method, load_policy, new_env_latents, run_policy
 from policy.deploy import adapt, context_trajectories, run_episodes
-from policy.mpc import CEMSettings, MPCAgent
-from worldmodel.base import State
+from policy.mpc import MPCAgent
 
 
 def slug(env_id: str) -> str:
@@ -122,14 +121,16 @@ def _evaluate_method(
                 env = make(env_id)
                 t0 = time.perf_counter()
                 if pc.learner == "mpc":
-                    agent = MPCAgent(model, CEMSettings(**vars(pc.cem)), seed=seed)
+                    agent = MPCAgent(model, pc.cem, seed=seed)
 
                     def act(obs, agent=agent):
-                        return agent.act(State(obs.attrs, obs.cls, obs.present, obs.agent), obs.latents)[None]
+                        return agent.act(obs, obs.latents)[None]
 
                     r = run_episodes(env, act, ev.episodes, seed, latents, theta, on_reset=agent.reset)
                 else:
                     net = load_policy(run_dir / "policies" / method / f"seed{seed}" / "policy.pt", model)
+                    if ev.finetune_iterations:
+                        net = finetune(cfg, model, net, env, latents, seed)
                     r = run_episodes(env, net.act, ev.episodes, seed, latents, theta if net.n_latents else None)
                 split = env.unwrapped.task.split
                 env.close()
@@ -138,6 +139,21 @@ def _evaluate_method(
             results[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
             bar.advance(task)
     return results
+
+
+def finetune(cfg: Config, model, net, env, latents: np.ndarray, seed: int):
+    """Refine a policy in imagination in the new env: PPO from the states of its context trajectories."""
+    from policy.imagination import ImaginedEnv, StartPool
+    from policy.ppo import PPO
+
+    ev, pc = cfg.evaluate, cfg.policy
+    batch = context_trajectories(env, latents, ev.adapt_episodes, ev.adapt_steps, seed, ev.adapt_policy)
+    pool = StartPool(model, [batch], stride=1)
+    learner = PPO(net.train(), pc.ppo, pc.horizon, seed=seed)
+    source = ImaginedEnv(model, pool, pc.envs, pc.horizon, seed=seed)
+    for _ in range(ev.finetune_iterations):
+        learner.iteration(source)
+    return net.eval()
 
 
 def aggregate(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:

@@ -15,10 +15,17 @@ from typing import Any
 Job = tuple[Callable[..., Any], tuple[Any, ...]]
 
 
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def run_jobs(jobs: list[Job], workers: int) -> list[Any]:
     """Run ``jobs`` (function, args) and return their results in order; longest jobs should come first."""
     if workers <= 1 or len(jobs) <= 1:
         return [f(*args) for f, args in jobs]
-    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx, initializer=_one_thread) as pool:
         futures = [pool.submit(f, *args) for f, args in jobs]
         return [f.result() for f in futures]

@@ -28,7 +28,7 @@ from pipelines.parallel import Job, run_jobs
 from policy.deploy import adapt, context_trajectories, run_episodes
 from policy.imagination import ImaginedEnv, RealEnv, StartPool
 from policy.networks import SetActorCritic
-from policy.ppo import PPO, PPOSettings
+from policy.ppo import PPO
 from worldmodel.base import WorldModel
 from worldmodel.training import CheckpointError, load_model
 
@@ -128,22 +128,6 @@ def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCri
     )
 
 
-def ppo_settings(pc: PolicyConfig) -> PPOSettings:
-    p = pc.ppo
-    return PPOSettings(
-        lr=p.lr,
-        entropy=p.entropy,
-        gamma=p.gamma,
-        gae_lambda=p.gae_lambda,
-        clip=p.clip,
-        epochs=p.epochs,
-        minibatch=p.minibatch,
-        value_coef=p.value_coef,
-        max_grad_norm=p.max_grad_norm,
-        horizon=pc.horizon,
-    )
-
-
 def new_env_latents(env, seed: int) -> np.ndarray:
     """One new environment of a split: its objects' (mass, friction), drawn from the split's latent set."""
     return env.unwrapped.task.sample(np.random.default_rng([seed, 7])).latents
@@ -212,6 +196,7 @@ def _train_one(
     from torch.utils.tensorboard import SummaryWriter
 
     pc = cfg.policy
+    torch.set_num_threads(cfg.model.trainer.threads)
     model = load_method(cfg, run_dir, method)
     torch.manual_seed(seed)
     if pc.imagination:
@@ -223,7 +208,7 @@ def _train_one(
         source = RealEnv([lambda i=i: make(i) for i in ids], seed=seed)
         n_latents = 0  # no model in the loop, no θ
     net = make_net(model, pc, n_latents)
-    learner = PPO(net, ppo_settings(pc), seed=seed)
+    learner = PPO(net, pc.ppo, pc.horizon, seed=seed)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "learner.pt"
     curve: list[dict[str, Any]] = []

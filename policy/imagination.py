@@ -83,7 +83,7 @@ class ImaginedEnv:
 
     def reset(self) -> Observation:
         obs = self.pool.sample(self.n, self.generator)
-        self._state = State(obs.attrs, obs.cls, obs.present, obs.agent)
+        self._state = State(obs.attrs, obs.cls, obs.present, obs.agent)  # the model steps plain states
         self._latents = obs.latents
         self._ctx = self.model.start_context(obs.latents)
         self._t = 0

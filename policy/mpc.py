@@ -9,22 +9,13 @@ one step to warm-start the next search.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import torch
 from torch import Tensor
 
+from policy.config import CEMSettings
 from worldmodel.base import Context, State, WorldModel
-
-
-@dataclass
-class CEMSettings:
-    horizon: int = 10
-    iterations: int = 5
-    samples: int = 200
-    elite_fraction: float = 0.1
-    init_std: float = 0.6
-    min_std: float = 0.05
 
 
 def cem(

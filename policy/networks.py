@@ -17,16 +17,14 @@ from torch import Tensor, nn
 from torch.distributions import Normal
 
 from envs.spec import EnvSpec
+from worldmodel.base import State
 
 
 @dataclass
-class Observation:
-    """What the policy sees at one step of a batch of episodes (env units; the policy normalises)."""
+class Observation(State):
+    """What the policy sees at one step of a batch of episodes: a state and each object's θ (env units;
+    the policy normalises)."""
 
-    attrs: Tensor  # [B, M, D]
-    cls: Tensor  # [B, M] long
-    present: Tensor  # [B, M] bool
-    agent: Tensor  # [B, G]
     latents: Tensor | None = None  # θ [B, M, K]
 
     def index(self, idx: Tensor) -> Observation:

@@ -9,35 +9,21 @@ imagined rollouts dominate the cost.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import Tensor
 
+from policy.config import PPOSettings
 from policy.imagination import Source
 from policy.networks import Observation, SetActorCritic
-
-
-@dataclass
-class PPOSettings:
-    lr: float = 0.005
-    entropy: float = 0.05
-    gamma: float = 0.97
-    gae_lambda: float = 0.95
-    clip: float = 0.2
-    epochs: int = 4
-    minibatch: int = 512
-    value_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    horizon: int = 20
 
 
 class PPO:
     """The learner: ``iteration(source)`` is one collect-and-update round; state is checkpointable."""
 
-    def __init__(self, net: SetActorCritic, settings: PPOSettings, seed: int = 0):
-        self.net, self.s = net, settings
+    def __init__(self, net: SetActorCritic, settings: PPOSettings, horizon: int, seed: int = 0):
+        self.net, self.s, self.horizon = net, settings, horizon
         self.opt = torch.optim.Adam(net.parameters(), lr=settings.lr)
         self.generator = torch.Generator().manual_seed(seed)
         self.iterations = 0
@@ -49,7 +35,7 @@ class PPO:
         if self._obs is None or getattr(source, "episodic", False):
             self._obs = source.reset()
         obs_list, actions, logps, values, rewards, term, trunc, final_values = [], [], [], [], [], [], [], []
-        for _ in range(self.s.horizon):
+        for _ in range(self.horizon):
             obs = self._obs
             dist, v = self.net(obs)
             noise = torch.randn(dist.mean.shape, generator=self.generator)

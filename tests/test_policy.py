@@ -10,11 +10,12 @@ from torch import Tensor
 
 from envs.push_switch.task import SPEC
 from envs.spec import ObjectBatch
+from policy.config import CEMSettings, PPOSettings
 from policy.deploy import adapt
 from policy.imagination import ImaginedEnv, StartPool
-from policy.mpc import CEMSettings, MPCAgent, cem
+from policy.mpc import MPCAgent, cem
 from policy.networks import Observation, SetActorCritic
-from policy.ppo import PPO, PPOSettings
+from policy.ppo import PPO
 from worldmodel.base import Context, State, StepOutput, WorldModel
 
 K = SPEC.classes[0].slices()["goal"].start  # the box's goal dims
@@ -67,7 +68,7 @@ def test_ppo_in_imagination_solves_reach_with_a_perfect_model():
     env = ImaginedEnv(model, pool, n=128, horizon=12, seed=0)
     net = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32)
     before = mean_final_distance(net, ImaginedEnv(model, pool, 256, 12, seed=1), 12)
-    learner = PPO(net, PPOSettings(lr=3e-3, entropy=0.0, horizon=12, minibatch=256, epochs=4), seed=0)
+    learner = PPO(net, PPOSettings(lr=3e-3, entropy=0.0, minibatch=256, epochs=4), horizon=12, seed=0)
     for _ in range(60):
         learner.iteration(env)
     after = mean_final_distance(net, ImaginedEnv(model, pool, 256, 12, seed=1), 12)

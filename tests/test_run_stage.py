@@ -143,3 +143,20 @@ def test_mpc_learner_plans_through_each_world_model(modelled, tmp_path):
     out = run_all(cfg, run, progress=False)
     assert set(out["evaluate"]["table"]) == {"daft", "deep_sets"}
     assert not (run / "policies").exists()
+
+
+def test_no_imagination_and_finetuning_options_run(modelled, tmp_path):
+    run = _copy(modelled, tmp_path / "real")
+    cfg = load_config(
+        CONFIG,
+        "tiny",
+        [
+            "policy.imagination=false",
+            "policy.methods=[daft]",
+            "evaluate.finetune_iterations=1",
+            "evaluate.splits=[daft/PushSwitch-3P-L-v0]",
+        ],
+    )
+    out = run_all(cfg, run, progress=False)
+    assert json.loads((run / "policies" / "daft" / "seed0" / "curve.json").read_text())["meta"]["n_latents"] == 0
+    assert out["evaluate"]["table"]["daft"]["3-P (L+O)"]["seeds"] == 1

@@ -1,0 +1,37 @@
+"""Settings of the policy learners, torch-free so configs can be read and checked without torch."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class PPOSettings:
+    """PPO hyperparameters (D.2.4: lr 0.005, entropy 0.05, MLP 256-128 for Push & Switch)."""
+
+    lr: float = 0.005
+    entropy: float = 0.05
+    hidden: list[int] = field(default_factory=lambda: [256, 128])
+    """actor and critic MLP widths"""
+    embed: int = 64
+    """width of the per-object encoder"""
+    gamma: float = 0.97
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    epochs: int = 4
+    minibatch: int = 512
+    value_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    init_log_std: float = -0.5
+
+
+@dataclass
+class CEMSettings:
+    """CEM-MPC settings (OP3-style: 5 iterations, 200 samples, top 10 %)."""
+
+    horizon: int = 10
+    iterations: int = 5
+    samples: int = 200
+    elite_fraction: float = 0.1
+    init_std: float = 0.6
+    min_std: float = 0.05

@@ -60,14 +60,44 @@ NOISY_RANDOM, NOISY_SIGMA = 0.05, 0.05
 NOISY_COLLIDE = 0.5
 
 
-def behaviour_policy(policy: str, action_size: int, rng: np.random.Generator) -> Callable[[dict], np.ndarray]:
-    """Build a data-collection policy; ``rng`` is the episode's own, so an episode replays alone."""
+def behaviour_policy(
+    policy: str,
+    action_size: int,
+    rng: np.random.Generator,
+    expert: Callable[[dict], np.ndarray] | None = None,
+    continuous: bool = True,
+) -> Callable[[dict], np.ndarray]:
+    """Build a data-collection policy; ``rng`` is the episode's own, so an episode replays alone.
+
+    Without ``expert`` the scripted policy is the Push & Switch one. An env with an expert of its own
+    (``env.unwrapped.expert_action``) passes it; with ``continuous=False`` actions are one-hot moves,
+    random ones uniform over the moves, and ``noisy`` swaps the expert's move for a random one at times.
+    """
 
     def random(state: dict) -> np.ndarray:
+        if not continuous:
+            a = np.zeros(action_size, np.float32)
+            a[rng.integers(action_size)] = 1.0
+            return a
         return rng.uniform(-1.0, 1.0, action_size).astype(np.float32)
 
     if policy == "random":
         return random
+    if expert is not None:
+        if policy == "scripted":
+            return expert
+
+        def noisy_expert(state: dict) -> np.ndarray:
+            if rng.random() < NOISY_RANDOM:
+                return random(state)
+            a = np.asarray(expert(state), np.float32)
+            if continuous:
+                a = np.clip(a + rng.normal(0.0, NOISY_SIGMA, action_size), -1.0, 1.0).astype(np.float32)
+            return a
+
+        if policy == "noisy":
+            return noisy_expert
+        raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
     from envs.push_switch.scripted import scripted_action
 
     def scripted(state: dict) -> np.ndarray:
@@ -214,6 +244,9 @@ def _open_partial(tmp: Path, request: str) -> h5py.File:
 
 def _create_arrays(f: h5py.File, E: int, S: int, M: int, D: int, spec: EnvSpec, image_size: int) -> None:
     def ds(name: str, shape: tuple[int, ...], dtype: Any) -> None:
+        if 0 in shape:  # e.g. latents of an env without any: HDF5 cannot chunk (or compress) an empty dim
+            f.create_dataset(name, shape=shape, dtype=dtype)
+            return
         chunks = (1, *shape[1:]) if len(shape) > 1 else None  # one episode a chunk
         f.create_dataset(
             name, shape=shape, dtype=dtype, chunks=chunks, compression="gzip", compression_opts=4, shuffle=True
@@ -240,7 +273,10 @@ def _write_episode(
     f: h5py.File, e: int, env, seed: int, policy: str, spec: EnvSpec, S: int, M: int, D: int, pixels: bool
 ) -> None:
     base = env.unwrapped
-    act = behaviour_policy(policy, spec.action_size, np.random.default_rng([seed, e]))
+    expert = getattr(base, "expert_action", None)  # an env with a scripted expert of its own
+    act = behaviour_policy(
+        policy, spec.action_size, np.random.default_rng([seed, e]), expert, continuous=spec.continuous_actions
+    )
     obs, info = env.reset(seed=seed + e)
     state = info["objects"] if pixels else obs
     ep = _Episode(S, M, D, spec, pixels, base.image_size)

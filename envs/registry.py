@@ -9,6 +9,7 @@ import gymnasium as gym
 from envs.errors import DaftError, LayoutError
 
 PUSH_SWITCH = "envs.push_switch.env:PushSwitchEnv"
+SPRITEWORLD = "envs.spriteworld.env:SpriteworldEnv"
 
 #: Push & Switch tasks of the appendix's tables: name → (boxes, switches)
 PUSH_SWITCH_TASKS: dict[str, tuple[int, int]] = {
@@ -21,6 +22,30 @@ PUSH_SWITCH_TASKS: dict[str, tuple[int, int]] = {
 }
 
 
+#: Spriteworld (OCRL) tasks and splits: id part → kwarg value
+SPRITEWORLD_TASKS: dict[str, str] = {
+    "ObjectGoal": "object_goal",
+    "ObjectInteraction": "object_interaction",
+    "ObjectComparison": "object_comparison",
+    "PropertyComparison": "property_comparison",
+}
+SPRITEWORLD_SPLITS: dict[str, str] = {
+    "Train": "train",
+    "UnseenCount": "unseen_count",
+    "UnseenColourShape": "unseen_colour_shape",
+}
+
+
+def _spriteworld_grid() -> dict[str, dict[str, Any]]:
+    grid: dict[str, dict[str, Any]] = {"daft/Spriteworld-v0": {}}
+    for name, task in SPRITEWORLD_TASKS.items():
+        for split_name, split in SPRITEWORLD_SPLITS.items():
+            grid[f"daft/Spriteworld-{name}-{split_name}-v0"] = {"task": task, "split": split}
+    # D_single: one sprite to push onto a goal, the object-interaction layout
+    grid["daft/Spriteworld-Single-v0"] = {"task": "object_interaction", "single_object": True}
+    return grid
+
+
 def _grid() -> dict[str, dict[str, Any]]:
     grid: dict[str, dict[str, Any]] = {"daft/PushSwitch-v0": {}}
     for name, (n, m) in PUSH_SWITCH_TASKS.items():
@@ -31,13 +56,16 @@ def _grid() -> dict[str, dict[str, Any]]:
     return grid
 
 
-ENV_IDS: dict[str, dict[str, Any]] = _grid()
+_SPRITEWORLD_IDS = _spriteworld_grid()
+ENV_IDS: dict[str, dict[str, Any]] = {**_grid(), **_SPRITEWORLD_IDS}
+#: env id → the gymnasium entry point of its env class
+ENTRY_POINTS: dict[str, str] = {i: SPRITEWORLD if i in _SPRITEWORLD_IDS else PUSH_SWITCH for i in ENV_IDS}
 
 
 def register_all() -> None:
     for env_id, kwargs in ENV_IDS.items():
         if env_id not in gym.registry:
-            gym.register(env_id, entry_point=PUSH_SWITCH, kwargs=kwargs, disable_env_checker=True)
+            gym.register(env_id, entry_point=ENTRY_POINTS[env_id], kwargs=kwargs, disable_env_checker=True)
 
 
 def make(env_id: str, **kwargs: Any) -> gym.Env:

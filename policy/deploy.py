@@ -37,7 +37,7 @@ def context_trajectories(
     env, latents: np.ndarray, episodes: int, steps: int, seed: int, policy: str = "noisy"
 ) -> ObjectBatch:
     """``episodes`` real trajectories of ``steps`` steps in ``env`` with the objects' θ fixed to ``latents``."""
-    A = env.action_space.shape[0]
+    A = env.unwrapped.object_spec.action_size
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("attrs", "agent", "actions", "rewards")}
     cls = present = None
     for e in range(episodes):

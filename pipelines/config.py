@@ -159,6 +159,9 @@ class PolicyConfig:
     """datasets whose states start the imagined rollouts"""
     real_envs: list[str] = field(default_factory=lambda: ["daft/PushSwitch-2P-v0", "daft/PushSwitch-2S-v0"])
     """training envs of the no-imagination option, used in turn"""
+    bc_steps: int = 0
+    """behaviour-cloning steps on the start states' logged actions before PPO (not in the paper; 0: off)"""
+    bc_lr: float = 1.0e-3
     checkpoint_every: int = 10
     """iterations between checkpoints of the learner (and points of the learning curve in the real env)"""
     curve_episodes: int = 4

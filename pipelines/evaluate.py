@@ -164,6 +164,13 @@ def aggregate(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:
         for env_id in cfg.evaluate.splits:
             runs = [results[f"{method}/{slug(env_id)}/seed{s}"] for s in cfg.policy.seeds]
             sr = np.array([r["success"] for r in runs])
-            row[runs[0]["split"]] = {"mean": float(sr.mean()), "std": float(sr.std()), "seeds": len(sr)}
+            ret = np.array([r["return"] for r in runs])
+            row[runs[0]["split"]] = {
+                "mean": float(sr.mean()),
+                "std": float(sr.std()),
+                "seeds": len(sr),
+                "return_mean": float(ret.mean()),
+                "return_std": float(ret.std()),
+            }
         table[method] = row
     return table

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ from pipelines.parallel import Job, run_jobs
 from policy.deploy import adapt, context_trajectories, run_episodes
 from policy.imagination import ImaginedEnv, RealEnv, StartPool
 from policy.networks import SetActorCritic
-from policy.ppo import PPO
+from policy.ppo import PPO, behaviour_cloning
 from worldmodel.base import WorldModel
 from worldmodel.training import CheckpointError, load_model
 
@@ -208,9 +209,14 @@ def _train_one(
         source = RealEnv([lambda i=i: make(i) for i in ids], seed=seed)
         n_latents = 0  # no model in the loop, no θ
     net = make_net(model, pc, n_latents)
-    learner = PPO(net, pc.ppo, pc.horizon, seed=seed)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "learner.pt"
+    bc_loss = None
+    if pc.bc_steps and not ckpt.exists():  # a checkpoint already holds the cloned start
+        bc_pool = pool if pc.imagination else start_pool(cfg, run_dir, model, pc)
+        obs = bc_pool.obs if n_latents else replace(bc_pool.obs, latents=None)
+        bc_loss = behaviour_cloning(net, obs, bc_pool.actions, pc.bc_steps, pc.bc_lr, pc.ppo.minibatch, seed)
+    learner = PPO(net, pc.ppo, pc.horizon, seed=seed)
     curve: list[dict[str, Any]] = []
     if ckpt.exists():
         try:
@@ -218,6 +224,7 @@ def _train_one(
             learner.load_state_dict(state["learner"])
             source.load_state_dict(state["source"])
             curve = state["curve"]
+            bc_loss = state.get("bc_loss")
         except Exception as e:
             raise CheckpointError(f"{ckpt} cannot be resumed ({e}); delete it to start this policy again") from e
     probe = CurveProbe(cfg, model, seed, n_latents) if pc.curve_episodes else None
@@ -243,7 +250,15 @@ def _train_one(
                             writer.add_scalar(f"success/{env_id}", sr, it)
                     curve.append(point)
                     tmp = ckpt.with_suffix(".tmp")
-                    torch.save({"learner": learner.state_dict(), "source": source.state_dict(), "curve": curve}, tmp)
+                    torch.save(
+                        {
+                            "learner": learner.state_dict(),
+                            "source": source.state_dict(),
+                            "curve": curve,
+                            "bc_loss": bc_loss,
+                        },
+                        tmp,
+                    )
                     tmp.replace(ckpt)
                 bar.advance(task)
                 done_here += 1
@@ -254,6 +269,8 @@ def _train_one(
         if probe is not None:
             probe.close()
     meta = {"method": method, "seed": seed, "n_latents": n_latents, "seconds": time.perf_counter() - t0}
+    if bc_loss is not None:
+        meta["bc_loss"] = bc_loss
     (out / "curve.json").write_text(json.dumps({"meta": meta, "curve": curve}, indent=2))
     torch.save({"net": learner.net.state_dict(), "config": _net_config(pc, n_latents), "meta": meta}, out / "policy.pt")
 

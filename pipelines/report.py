@@ -36,13 +36,30 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     lines = [f"# {title}", "", "| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
     for s in splits:
         lines.append(f"| {s} | " + " | ".join(_cell(table[m][s]) for m in methods) + " |")
+    # the return shows what success hides: whether a policy moves objects toward their goals at all
+    lines += ["", "Mean episode return (dense reward: minus the goal distances summed over steps)", ""]
+    lines += ["| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+    for s in splits:
+        cells = (f"{table[m][s]['return_mean']:.1f} ± {table[m][s]['return_std']:.1f}" for m in methods)
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
     (run_dir / "report.md").write_text("\n".join(lines) + "\n")
     with open(run_dir / "report.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["method", "split", "mean", "std", "seeds"])
+        w.writerow(["method", "split", "success_mean", "success_std", "return_mean", "return_std", "seeds"])
         for method, row in table.items():
             for s in splits:
-                w.writerow([method, s, f"{row[s]['mean']:.4f}", f"{row[s]['std']:.4f}", row[s]["seeds"]])
+                r = row[s]
+                w.writerow(
+                    [
+                        method,
+                        s,
+                        f"{r['mean']:.4f}",
+                        f"{r['std']:.4f}",
+                        f"{r['return_mean']:.2f}",
+                        f"{r['return_std']:.2f}",
+                        r["seeds"],
+                    ]
+                )
     figures = [_success_figure(table, splits, run_dir / "figures" / "success.png", title)]
     curves = _curves_figure(cfg, run_dir, run_dir / "figures" / "curves.png")
     if curves is not None:

@@ -42,7 +42,7 @@ class StartPool:
     """
 
     def __init__(self, model: WorldModel, episodes: list[ObjectBatch], stride: int = 1):
-        parts = []
+        parts, actions = [], []
         model.eval()
         with torch.no_grad():
             for ep in episodes:
@@ -50,7 +50,9 @@ class StartPool:
                 for t in range(0, ep.attrs.shape[1] - 1, stride):
                     s = State.at(ep, t)
                     parts.append(Observation(s.attrs, s.cls, s.present, s.agent, theta))
+                    actions.append(ep.actions[:, t])
         self.obs = Observation.cat(parts)
+        self.actions = torch.cat(actions)  # the behaviour policy's action in each start state
         self.size = self.obs.attrs.shape[0]
         # the real gripper is clipped to its workspace, which a learned model does not know: imagined
         # agent states are held to the range the real episodes visited

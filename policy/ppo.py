@@ -134,3 +134,25 @@ class PPO:
         self.generator.set_state(d["generator"])
         self.iterations = d["iterations"]
         self._obs = None  # episodes restart after a resume
+
+
+def behaviour_cloning(
+    net: SetActorCritic, obs: Observation, actions: Tensor, steps: int, lr: float, batch: int, seed: int = 0
+) -> float:
+    """Fit the actor's mean to logged actions (squared error); returns the last minibatch's loss.
+
+    Not part of DAFT-RL: an option that starts PPO from the data's behaviour policy, so the policy
+    touches objects from its first imagined rollouts instead of having to discover them.
+    """
+    g = torch.Generator().manual_seed(seed)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    target = actions.clamp(-1.0, 1.0)
+    loss = torch.zeros(())
+    for _ in range(steps):
+        idx = torch.randint(target.shape[0], (batch,), generator=g)
+        dist, _ = net(obs.index(idx))
+        loss = ((dist.mean - target[idx]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return loss.item()

@@ -174,3 +174,23 @@ def test_the_set_policy_runs_with_any_object_count_and_ignores_padding():
     perm = torch.tensor([2, 0, 1])
     shuffled = Observation(obs.attrs[:, perm], obs.cls[:, perm], obs.present[:, perm], obs.agent, obs.latents[:, perm])
     assert torch.allclose(net.act(shuffled), a_alone, atol=1e-6)
+
+
+def test_behaviour_cloning_fits_logged_actions():
+    from policy.ppo import behaviour_cloning
+
+    torch.manual_seed(0)
+    n = 512
+    obs = Observation(
+        torch.zeros(n, 1, SPEC.D),
+        torch.zeros(n, 1, dtype=torch.long),
+        torch.ones(n, 1, dtype=torch.bool),
+        torch.randn(n, SPEC.agent_size),
+        None,
+    )
+    actions = torch.tanh(obs.agent[:, :4])
+    net = SetActorCritic(SPEC, 0, hidden=(64,), embed=16)
+    before = float(((net(obs)[0].mean - actions) ** 2).mean())
+    behaviour_cloning(net, obs, actions, steps=300, lr=3e-3, batch=128)
+    after = float(((net(obs)[0].mean - actions) ** 2).mean())
+    assert after < 0.2 * before

@@ -154,6 +154,7 @@ def test_no_imagination_and_finetuning_options_run(modelled, tmp_path):
             "policy.imagination=false",
             "policy.methods=[daft]",
             "evaluate.finetune_iterations=1",
+            "policy.bc_steps=2",
             "evaluate.splits=[daft/PushSwitch-3P-L-v0]",
         ],
     )

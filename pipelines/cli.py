@@ -267,6 +267,8 @@ def print_model_metrics(metrics: dict) -> None:
         table.add_row(f"θ linear-probe R² ({k})", f"{v:.3f}")
     for k, v in metrics.get("one_step_error", {}).items():
         table.add_row(f"one-step error: {k}", f"{v:.4f}")
+    for k, v in metrics.get("rollout_error", {}).items():
+        table.add_row(f"open-loop error over a window: {k}", f"state {v['state']:.3f} σ, return {v['return']:.3f}")
     if "figure" in metrics:
         table.add_row("graph heatmaps", metrics["figure"])
     table.add_row("metrics", metrics["path"])

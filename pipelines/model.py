@@ -31,7 +31,15 @@ from worldmodel.baselines import make_baseline
 from worldmodel.config import DAFTConfig
 from worldmodel.daft import DAFTWorldModel
 from worldmodel.graphs import heatmaps, true_patterns, true_template
-from worldmodel.metrics import binding_accuracy, edge_accuracy, graph_scores, latent_r2, learned_graphs, one_step_error
+from worldmodel.metrics import (
+    binding_accuracy,
+    edge_accuracy,
+    graph_scores,
+    latent_r2,
+    learned_graphs,
+    one_step_error,
+    rollout_error,
+)
 from worldmodel.training import CheckpointError, WorldModelModule, load_model, save_model
 
 
@@ -217,11 +225,12 @@ def evaluate(
     dm = _datamodule(cfg, run_dir, mc.multi, s, spec)
     dm.setup()
     held_out = [b for _, b in zip(range(mc.eval_batches), dm.eval_dataloader())]
-    metrics: dict[str, Any] = {"variant": variant, "one_step_error": {}}
+    metrics: dict[str, Any] = {"variant": variant, "one_step_error": {}, "rollout_error": {}}
     if final is not None:
         model, _ = load_model(final, spec)
         metrics["daft_stage"] = model.stage
         metrics["one_step_error"]["daft"] = one_step_error(model, held_out)
+        metrics["rollout_error"]["daft"] = rollout_error(model, held_out)
         metrics["graphs"] = {k: {"nshd": v[0], "wrong": v[1], "edges": v[2]} for k, v in graph_scores(model).items()}
         if model.stage != "1":
             metrics["binding_accuracy"] = binding_accuracy(model, held_out)
@@ -233,6 +242,7 @@ def evaluate(
         metrics["figure"] = str(_figure(model, run_dir, variant))
     for name, b in baselines.items():
         metrics["one_step_error"][name] = one_step_error(b, held_out)
+        metrics["rollout_error"][name] = rollout_error(b, held_out)
     out = run_dir / "metrics" / ("model" + (f"-{variant}" if variant else "") + ".json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(metrics, indent=2, default=float))

@@ -33,6 +33,8 @@ def test_tiny_run_trains_every_step_and_writes_metrics(tiny_run):
     for step in ("1", "2.1", "2.2"):
         assert (run / "models" / "daft" / f"step{step}.pt").exists()
     assert set(metrics["one_step_error"]) == {"daft", "gnn", "self_attention", "deep_sets"}
+    assert set(metrics["rollout_error"]) == set(metrics["one_step_error"])
+    assert all(v["state"] >= 0 and v["return"] >= 0 for v in metrics["rollout_error"].values())
     assert {"template box", "template switch", "pattern box→box"} <= set(metrics["graphs"])
     assert "binding_accuracy" in metrics and "edge_accuracy" in metrics and "latent_r2" in metrics
     assert Path(metrics["figure"]).exists() and Path(metrics["path"]).exists()

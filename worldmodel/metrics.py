@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from envs.spec import ObjectBatch
-from worldmodel.base import WorldModel
+from worldmodel.base import State, WorldModel
 from worldmodel.daft import DAFTWorldModel
 from worldmodel.graphs import nshd, true_patterns, true_template
 
@@ -52,6 +52,29 @@ def one_step_error(model: WorldModel, batches: Iterable[ObjectBatch]) -> float:
     model.eval()
     vals = [float(model.loss(b)["pred"]) for b in batches]
     return float(np.mean(vals)) if vals else float("nan")
+
+
+@torch.no_grad()
+def rollout_error(model: WorldModel, batches: Iterable[ObjectBatch]) -> dict[str, float]:
+    """Open-loop error of imagining a whole window from its first state with the logged actions.
+
+    What planning and imagination rely on: ``state`` is the mean absolute error of the continuous
+    attributes at the window's last step, in units of each dim's spread (std) in the data;
+    ``return`` the mean absolute error of the window's summed reward. θ comes from the window.
+    """
+    model.eval()
+    state_err, return_err = [], []
+    for b in batches:
+        cls, present = b.cls.long(), b.present.bool()
+        ctx = model.start_context(model.context_latents(b))
+        H = b.attrs.shape[1] - 1
+        attrs, rewards, _ = model.rollout(State.at(b, 0), b.actions[:, :H], ctx)
+        cont = (model.tensors.continuous_dims * model.tensors.width)[cls].bool()  # [B, M, D]
+        err = (attrs[:, -1] - b.attrs[:, -1]).abs() / model.norm.std[cls]
+        state_err.append(float(err[cont & present[..., None]].mean()))
+        r_real = (b.rewards[:, :H] * present[:, None]).sum((1, 2))
+        return_err.append(float((rewards.sum((1, 2)) - r_real).abs().mean()))
+    return {"state": float(np.mean(state_err)), "return": float(np.mean(return_err))}
 
 
 @torch.no_grad()

@@ -92,9 +92,12 @@ def test_bad_config_fails_before_any_work(tmp_path, capsys, override, message):
     assert not run.exists()
 
 
-def test_every_shipped_config_runs_its_tiny_profile(modelled, tmp_path):
+def test_every_shipped_config_with_a_policy_runs_its_tiny_profile(modelled, tmp_path):
+    """Configs of the whole pipeline; perception-only configs are run by their own stage's tests."""
     for path in sorted((ROOT / "configs").glob("*.yaml")):
         cfg = load_config(path, "tiny")
+        if cfg.policy is None:
+            continue
         run = _copy(modelled, tmp_path / path.stem) if path == CONFIG else tmp_path / path.stem
         run_all(cfg, run, progress=False)
         assert (run / "report.md").exists(), path

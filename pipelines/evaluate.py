@@ -66,7 +66,7 @@ def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
         for seed in pc.seeds:
             path = run_dir / "adapt" / method / f"{slug(env_id)}-seed{seed}.json"
             if not path.exists():
-                model = model or load_method(cfg, run_dir, method)
+                model = model or load_method(run_dir, method)
                 env = make(env_id)
                 t0 = time.perf_counter()
                 latents = new_env_latents(env, seed)
@@ -108,6 +108,7 @@ def _evaluate_method(
     ev, pc = cfg.evaluate, cfg.policy
     torch.set_num_threads(cfg.model.trainer.threads)
     results: dict[str, Any] = {}
+    model = None
     todo = [(e, s) for e in ev.splits for s in pc.seeds]
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task(f"evaluate {method}", total=len(todo))
@@ -117,7 +118,7 @@ def _evaluate_method(
                 a = adapted[f"{method}/{slug(env_id)}/seed{seed}"]
                 theta = None if a["theta"] is None else torch.tensor(a["theta"], dtype=torch.float32)[None]
                 latents = np.asarray(a["true_latents"])
-                model = load_method(cfg, run_dir, method)
+                model = model or load_method(run_dir, method)
                 env = make(env_id)
                 t0 = time.perf_counter()
                 if pc.learner == "mpc":

@@ -92,7 +92,7 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
             run_model(cfg, run_dir, "all", variant=m[5:], progress=progress, baselines=[])
 
 
-def load_method(cfg: Config, run_dir: Path, method: str) -> WorldModel:
+def load_method(run_dir: Path, method: str) -> WorldModel:
     path = method_model(run_dir, method)
     if not path.exists():
         raise CheckpointError(f"method {method!r} has no world model at {path}; run `daft-rl model` first")
@@ -101,7 +101,7 @@ def load_method(cfg: Config, run_dir: Path, method: str) -> WorldModel:
 
 
 # ------------------------------------------------------------------------------ pieces
-def start_pool(cfg: Config, run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
+def start_pool(run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
     """Real start states from the ``starts`` datasets' episodes, every ``start_stride`` steps."""
     episodes = []
     for name in pc.starts:
@@ -153,7 +153,7 @@ class CurveProbe:
     def __call__(self, net: SetActorCritic) -> dict[str, float]:
         out = {}
         for env_id, env, latents, theta in self.items:
-            out[env_id] = run_episodes(env, lambda o: net.act(o), self.episodes, self.seed, latents, theta)["success"]
+            out[env_id] = run_episodes(env, net.act, self.episodes, self.seed, latents, theta)["success"]
         return out
 
     def close(self) -> None:
@@ -198,10 +198,10 @@ def _train_one(
 
     pc = cfg.policy
     torch.set_num_threads(cfg.model.trainer.threads)
-    model = load_method(cfg, run_dir, method)
+    model = load_method(run_dir, method)
     torch.manual_seed(seed)
     if pc.imagination:
-        pool = start_pool(cfg, run_dir, model, pc)
+        pool = start_pool(run_dir, model, pc)
         source: Any = ImaginedEnv(model, pool, pc.envs, pc.horizon, seed=seed)
         n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
     else:
@@ -213,7 +213,7 @@ def _train_one(
     ckpt = out / "learner.pt"
     bc_loss = None
     if pc.bc_steps and not ckpt.exists():  # a checkpoint already holds the cloned start
-        bc_pool = pool if pc.imagination else start_pool(cfg, run_dir, model, pc)
+        bc_pool = pool if pc.imagination else start_pool(run_dir, model, pc)
         obs = bc_pool.obs if n_latents else replace(bc_pool.obs, latents=None)
         bc_loss = behaviour_cloning(net, obs, bc_pool.actions, pc.bc_steps, pc.bc_lr, pc.ppo.minibatch, seed)
     learner = PPO(net, pc.ppo, pc.horizon, seed=seed)

@@ -1,1 +1,4 @@
-"""perception: built in a later issue (see DESIGN.md)."""
+"""perception: Slot Attention (``slot_attention``), its metrics (``metrics``) and frames → object batches (``extract``).
+
+AIR is not built yet (see DESIGN.md).
+"""

@@ -111,6 +111,17 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--variant", choices=sorted(VARIANTS), help="an ablation of Fig. A3")
     m.add_argument("--no-progress", action="store_true", help="no progress bars")
 
+    pre = SUBPARSERS["pretrain"] = sub.add_parser(
+        "pretrain",
+        help="pretrain the perception encoder (Slot Attention; AIR later) and measure FG-ARI, classes, tracks",
+        description="Trains the encoder on the run directory's pixel datasets (collecting missing ones), skipping a "
+        "complete training and resuming an interrupted one, then prints FG-ARI, class and count accuracy, track "
+        "consistency and reconstruction MSE on the test frames, and writes metrics JSON and figures.",
+    )
+    _add_run_options(pre)
+    pre.add_argument("--encoder", choices=("sa", "air"), default="sa", help="sa: Slot Attention; air: not built yet")
+    pre.add_argument("--no-progress", action="store_true", help="no progress bars")
+
     stages = {
         "policy": "learn a policy per method and seed in imagination (PPO) — or nothing to learn for MPC",
         "adapt": "Step 4: in every test split, infer θ and the interaction graph from a few trajectories",
@@ -275,6 +286,47 @@ def print_model_metrics(metrics: dict) -> None:
     Console().print(table)
 
 
+def _pretrain(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    from pipelines.config import save_config
+    from pipelines.pretrain import run_pretrain
+
+    if args.config is None:
+        parser.error("--config FILE is required")
+    cfg, run_dir = _load(args)
+    metrics = run_pretrain(cfg, run_dir, encoder=args.encoder, progress=not args.no_progress)
+    save_config(cfg, run_dir / "config.yaml")
+    print_pretrain_metrics(metrics)
+
+
+def print_pretrain_metrics(metrics: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    title = f"perception encoder {metrics.get('encoder', '')}" + (
+        " (complete, skipped)" if metrics.get("skipped") else ""
+    )
+    table = Table(title=title)
+    table.add_column("measure (test frames)")
+    table.add_column("value", justify="right")
+    rows = [
+        ("fg_ari", "FG-ARI"),
+        ("mse", "reconstruction MSE"),
+        ("class_accuracy", "class accuracy (every slot)"),
+        ("class_accuracy_matched", "class accuracy (slots matched to objects)"),
+        ("count_accuracy", "count accuracy"),
+        ("track_consistency", "track consistency (slots carried over)"),
+        ("track_consistency_without_carry", "track consistency (fresh slots every frame)"),
+    ]
+    for key, name in rows:
+        if key in metrics:
+            table.add_row(name, f"{metrics[key]:.4f}" if key == "mse" else f"{metrics[key]:.3f}")
+    table.add_row("frames measured", f"{metrics.get('frames')} ({metrics.get('episodes')} episodes)")
+    for p in metrics.get("figures", []):
+        table.add_row("figure", p)
+    table.add_row("metrics", metrics.get("path", ""))
+    Console().print(table)
+
+
 def _stage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     """policy, adapt, evaluate, report, run: each on a run directory, skipping what is complete."""
     from rich.console import Console
@@ -324,6 +376,7 @@ def _stage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
 COMMANDS = {
     "collect": _collect,
     "model": _model,
+    "pretrain": _pretrain,
     "envs": _envs,
     **dict.fromkeys(("policy", "adapt", "evaluate", "report", "run"), _stage),
 }

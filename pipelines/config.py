@@ -137,6 +137,59 @@ class ModelConfig:
 
 
 @dataclass
+class SlotAttentionSettings:
+    """Sizes of the Slot Attention auto-encoder (Locatello et al. 2020; the paper's are the defaults)."""
+
+    resolution: int = 64
+    """frames are resized to this (scikit-image) when the dataset's differ"""
+    slots: int = 10
+    """K; Spriteworld shows up to 7 sprites + the agent"""
+    slot_dim: int = 64
+    iterations: int = 3
+    mlp_hidden: int = 128
+    encoder_channels: int = 64
+    encoder_layers: int = 4
+    encoder_kernel: int = 5
+    decoder: Literal["cnn", "mlp"] = "cnn"
+    """cnn: broadcast on a small grid + transposed convs (SA's); mlp: full-resolution broadcast, 1×1 convs"""
+    decoder_channels: int = 64
+    decoder_kernel: int = 5
+    decoder_layers: int = 1
+    """stride-1 layers after the upsampling ones"""
+    broadcast: int = 8
+    """grid the cnn decoder broadcasts each slot on (resolution / a power of 2)"""
+
+
+@dataclass
+class PretrainConfig:
+    """The pretrain stage: an object-centric encoder learned on the frames of pixel datasets."""
+
+    steps: int
+    batch_size: int
+    frames: list[str] = field(default_factory=lambda: ["frames"])
+    """training datasets (keys of collect.datasets, collected with obs_mode: pixels)"""
+    test: str = "test_frames"
+    """dataset of the held-out metrics (FG-ARI, class accuracy, track consistency, MSE)"""
+    sa: SlotAttentionSettings = field(default_factory=SlotAttentionSettings)
+    lr: float = 4.0e-4
+    warmup_steps: int = 10000
+    decay_rate: float = 0.5
+    decay_steps: int = 100000
+    """the learning rate is lr · decay_rate^(step / decay_steps) after the linear warm-up"""
+    class_weight: float = 1.0
+    """weight of the class head's cross-entropy (the head sees detached slots)"""
+    attribute_groups: dict[str, int] = field(default_factory=dict)
+    """names and sizes splitting a slot into learned attribute groups (sum = slot_dim; empty: one group)"""
+    presence_threshold: float = 0.002
+    """a slot is present when its mask covers more than this fraction of the image"""
+    eval_episodes: int = 8
+    """test episodes the metrics are measured on"""
+    workers: int = 0
+    """data-loader worker processes"""
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+
+@dataclass
 class PolicyConfig:
     """The policy stage: one policy per method and seed, learned in imagination (or on real steps)."""
 
@@ -219,6 +272,7 @@ class Config:
     model: ModelConfig | None = None
     policy: PolicyConfig | None = None
     evaluate: EvaluateConfig | None = None
+    pretrain: PretrainConfig | None = None
 
 
 # ------------------------------------------------------------------------------ loading

@@ -1,0 +1,70 @@
+# Spriteworld (OCRL benchmark, Appendix D.2.2–D.2.3): for now the perception stage only —
+# `daft-rl pretrain --config configs/spriteworld.yaml [--profile tiny|cpu|paper] [--encoder sa]`.
+# (No model / policy / evaluate sections yet: `daft-rl run` has nothing to chain on this benchmark.)
+#   tiny  -- seconds, for the tests
+#   cpu   -- this project's 2-core CPU machine: 32×32 frames, a per-pixel (1×1 conv) broadcast decoder
+#   paper -- D.2.3's data (200 trajectories of 50 steps) and Slot Attention's published sizes and schedule
+# Any field can be overridden on the command line: --set pretrain.steps=2000
+defaults:
+  benchmark: spriteworld
+  seed: 0
+  collect:
+    datasets:
+      # D.2.3: 200 trajectories × 50 steps of the training split (green/red/yellow circles and boxes,
+      # 3/5/7 sprites); episodes run their full length so every frame counts
+      frames: {env: daft/Spriteworld-ObjectGoal-Train-v0, episodes: 200, max_steps: 50, policy: random,
+               obs_mode: pixels, image_size: 64, seed: 0,
+               env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
+      # held-out metrics on unseen colours and shapes (blue, triangles)
+      test_frames: {env: daft/Spriteworld-ObjectGoal-UnseenColourShape-v0, episodes: 20, max_steps: 50,
+                    policy: random, obs_mode: pixels, image_size: 64, seed: 500000,
+                    env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
+  pretrain:
+    frames: [frames]
+    test: test_frames
+    # Locatello et al. 2020: Adam 4e-4, 10k warm-up steps, ×0.5 every 100k steps, batch 64, 500k steps
+    steps: 500000
+    batch_size: 64
+    lr: 4.0e-4
+    warmup_steps: 10000
+    decay_rate: 0.5
+    decay_steps: 100000
+    # K = 10: up to 7 sprites + the agent + background
+    sa: {resolution: 64, slots: 10, slot_dim: 64, iterations: 3, mlp_hidden: 128,
+         encoder_channels: 64, encoder_layers: 4, encoder_kernel: 5,
+         decoder: cnn, decoder_channels: 64, decoder_kernel: 5, decoder_layers: 1, broadcast: 8}
+    attribute_groups: {}
+    presence_threshold: 0.002
+    eval_episodes: 8
+
+profiles:
+  tiny:
+    collect:
+      datasets:
+        frames: {episodes: 2, max_steps: 6, image_size: 16}
+        test_frames: {episodes: 1, max_steps: 4, image_size: 16}
+    pretrain:
+      steps: 3
+      batch_size: 4
+      warmup_steps: 2
+      sa: {resolution: 16, slots: 4, slot_dim: 16, mlp_hidden: 16, encoder_channels: 8, encoder_layers: 2,
+           encoder_kernel: 3, decoder: mlp, decoder_channels: 16, decoder_layers: 1}
+      attribute_groups: {a: 8, b: 8}
+      eval_episodes: 1
+  cpu:
+    # ~0.4 s a step at batch 16 on two cores: 1000 steps ≈ 7 minutes
+    collect:
+      datasets:
+        frames: {episodes: 60, max_steps: 50, image_size: 32}
+        test_frames: {episodes: 6, max_steps: 50, image_size: 32}
+    pretrain:
+      steps: 1000
+      batch_size: 16
+      lr: 4.0e-4
+      warmup_steps: 100
+      decay_steps: 10000
+      sa: {resolution: 32, slots: 10, slot_dim: 64, mlp_hidden: 128, encoder_channels: 32, encoder_layers: 4,
+           encoder_kernel: 5, decoder: mlp, decoder_channels: 64, decoder_layers: 2}
+      eval_episodes: 6
+      trainer: {threads: 2}
+  paper: {}

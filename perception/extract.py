@@ -1,0 +1,113 @@
+"""Frames → object batch with a trained SA encoder: slots carried over in time, so slot k is one track.
+
+The world model needs tracks, not bags (DESIGN.md): frame 0's slots start from SA's learned
+Gaussian, and every later frame's slots start from the previous frame's, so SA's few iterations
+refine each slot on the object it held (the propagation of SAVi, Kipf et al. 2022, without its
+learned predictor).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from envs.spec import ObjectBatch
+from perception.data import resize_frames
+from perception.slot_attention import SlotAttentionAE
+
+
+@torch.no_grad()
+def encode_episode(
+    module: SlotAttentionAE, frames: np.ndarray, carry: bool = True, seed: int = 0, chunk: int = 64
+) -> dict[str, np.ndarray]:
+    """Run SA over ``frames [T, H, W, 3]`` uint8; with ``carry`` the slots of frame t initialise frame t+1.
+
+    Returns slots ``[T, K, D]``, the decoder's masks ``[T, K, H, W]``, SA's last attention ``[T, K, H, W]``
+    (the encoder keeps the resolution), recon ``[T, H, W, 3]`` and each slot's RGB ``[T, K, H, W, 3]``
+    in [0, 1], and class logits ``[T, K, C]``.
+    ``seed`` fixes the initial slots' noise, so the same frames give the same tracks.
+    """
+    module.eval()
+    frames, _ = resize_frames(np.asarray(frames), None, module.resolution)
+    x = torch.from_numpy(frames).to(module.device)
+    g = torch.Generator(device=module.device).manual_seed(seed)
+    outs: list[dict[str, torch.Tensor]] = []
+    if carry:
+        slots = None
+        for t in range(len(x)):
+            o = module(x[t : t + 1], slots=slots, generator=g)
+            slots = o["slots"]
+            outs.append(o)
+    else:  # every frame from fresh noise: a bag of slots per frame (for comparison)
+        for s in range(0, len(x), chunk):
+            outs.append(module(x[s : s + chunk], generator=g))
+    cat = {k: torch.cat([o[k] for o in outs]) for k in ("slots", "masks", "rgb", "recon", "class_logits", "attn")}
+    side = module.resolution
+    return {
+        "attn": cat["attn"].reshape(len(x), -1, side, side).cpu().numpy(),
+        "slots": cat["slots"].cpu().numpy(),
+        "masks": cat["masks"].cpu().numpy(),
+        "recon": ((cat["recon"].permute(0, 2, 3, 1) + 1) / 2).clamp(0, 1).cpu().numpy(),
+        "rgb": ((cat["rgb"].permute(0, 1, 3, 4, 2) + 1) / 2).clamp(0, 1).cpu().numpy(),
+        "class_logits": cat["class_logits"].cpu().numpy(),
+    }
+
+
+def attribute_slices(groups: dict[str, int] | None, dim: int) -> dict[str, slice]:
+    """Split a slot vector into named attribute groups of the given sizes (all of it as ``slot`` when none)."""
+    if not groups:
+        return {"slot": slice(0, dim)}
+    if sum(groups.values()) != dim:
+        raise ValueError(f"attribute groups {groups} sum to {sum(groups.values())}, the slots have {dim} dimensions")
+    out, start = {}, 0
+    for name, size in groups.items():
+        out[name] = slice(start, start + size)
+        start += size
+    return out
+
+
+def extract(
+    module: SlotAttentionAE,
+    frames: np.ndarray,
+    groups: dict[str, int] | None = None,
+    presence_threshold: float = 0.002,
+    carry: bool = True,
+    seed: int = 0,
+) -> ObjectBatch:
+    """One episode's frames ``[T, H, W, 3]`` → an :class:`ObjectBatch` with ``B = 1`` and ``M = K`` slots.
+
+    * ``attrs [1, T, K, D]``: the slot vectors; ``extras["groups"]`` says which dimensions form which
+      learned attribute group (SA has no named attributes, unlike a symbolic env).
+    * ``present [1, K]``: the slot's mask covers more than ``presence_threshold`` of the image in
+      any frame (per frame in ``extras["present_t"]``).
+    * ``cls [1, K]``: the class head's vote over the episode (per frame in ``extras["cls_t"]``); ids
+      index ``module.class_names`` (0 background/empty, the spec's classes, the agent last). For
+      Spriteworld every sprite is one class, so the head tells sprite from agent and empty slots.
+    * ``actions`` / ``agent`` are empty (frames alone carry no actions), ``rewards`` zero.
+    """
+    enc = encode_episode(module, frames, carry=carry, seed=seed)
+    T, K, D = enc["slots"].shape
+    area = enc["masks"].reshape(T, K, -1).mean(-1)
+    present_t = area > presence_threshold
+    cls_t = enc["class_logits"].argmax(-1)
+    n_cls = enc["class_logits"].shape[-1]
+    votes = np.stack([(cls_t == c).sum(0) for c in range(n_cls)], -1)  # [K, C]
+    extras: dict[str, Any] = {
+        "groups": attribute_slices(groups, D),
+        "present_t": present_t[None],
+        "cls_t": cls_t[None],
+        "masks": enc["masks"][None],
+        "recon": enc["recon"][None],
+        "class_names": list(module.class_names),
+    }
+    return ObjectBatch(
+        attrs=enc["slots"][None].astype(np.float32),
+        cls=votes.argmax(-1)[None].astype(np.int64),
+        present=present_t.any(0)[None].astype(np.int8),
+        actions=np.zeros((1, T, 0), np.float32),
+        rewards=np.zeros((1, T, K), np.float32),
+        agent=np.zeros((1, T, 0), np.float32),
+        extras=extras,
+    )

@@ -1,0 +1,332 @@
+"""Slot Attention auto-encoder (Locatello et al. 2020) as a LightningModule, with a supervised class head.
+
+    frames → CNN encoder + soft position embedding → MLP → Slot Attention (K slots, T iterations)
+           → spatial-broadcast decoder per slot (RGB + mask logit) → softmax over slots → mixture
+
+The class head (C.1.2) is an MLP on the slot vectors, trained jointly with cross-entropy on labels
+got by Hungarian matching of the slots' argmax masks to the ground-truth instance masks; it sees
+detached slots, so it never shapes the segmentation. Labels: 0 background/empty, 1… the spec's
+classes (Spriteworld has one, ``sprite``), last the agent.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from einops import rearrange, repeat
+from torch import nn
+from torch.nn import functional as F
+
+from perception.metrics import hard_masks, match_slots
+
+KIND = "sa"
+
+
+def position_grid(size: int) -> torch.Tensor:
+    """``[size, size, 4]``: (x, y, 1 − x, 1 − y) in [0, 1], the 4-d grid of SA's soft position embedding."""
+    r = torch.linspace(0.0, 1.0, size)
+    y, x = torch.meshgrid(r, r, indexing="ij")
+    return torch.stack([x, y, 1 - x, 1 - y], -1)
+
+
+class SoftPositionEmbed(nn.Module):
+    """Adds a learned linear projection of the position grid to a ``[B, C, H, W]`` feature map."""
+
+    def __init__(self, channels: int, size: int):
+        super().__init__()
+        self.proj = nn.Linear(4, channels)
+        self.register_buffer("grid", position_grid(size), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + rearrange(self.proj(self.grid), "h w c -> 1 c h w")
+
+
+class SlotAttention(nn.Module):
+    """The iterative attention module of Locatello et al. (2020), Algorithm 1.
+
+    Softmax over *slots* (slots compete for inputs), then a weighted mean over inputs, a GRU update
+    and a residual MLP. Slots start from a learned Gaussian (reparameterised: μ + σ·ε), or from
+    given slots — those of the previous frame, which keeps a slot on its object in time.
+    """
+
+    def __init__(self, num_slots: int, dim: int, iterations: int = 3, hidden: int = 128, eps: float = 1e-8):
+        super().__init__()
+        self.num_slots, self.dim, self.iterations, self.eps = num_slots, dim, iterations, eps
+        self.mu = nn.Parameter(torch.empty(1, 1, dim))
+        self.log_sigma = nn.Parameter(torch.empty(1, 1, dim))
+        nn.init.xavier_uniform_(self.mu)
+        nn.init.xavier_uniform_(self.log_sigma)
+        self.norm_inputs, self.norm_slots, self.norm_mlp = nn.LayerNorm(dim), nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.to_q = nn.Linear(dim, dim, bias=False)
+        self.to_k = nn.Linear(dim, dim, bias=False)
+        self.to_v = nn.Linear(dim, dim, bias=False)
+        self.gru = nn.GRUCell(dim, dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(), nn.Linear(hidden, dim))
+
+    def initial_slots(self, batch: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        eps = torch.randn(batch, self.num_slots, self.dim, generator=generator, device=self.mu.device)
+        return self.mu + self.log_sigma.exp() * eps
+
+    def forward(
+        self, inputs: torch.Tensor, slots: torch.Tensor | None = None, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``inputs [B, N, D]`` → slots ``[B, K, D]`` and the last iteration's attention ``[B, K, N]``."""
+        B = inputs.shape[0]
+        if slots is None:
+            slots = self.initial_slots(B, generator)
+        inputs = self.norm_inputs(inputs)
+        k, v = self.to_k(inputs), self.to_v(inputs)
+        scale = self.dim**-0.5
+        attn = inputs.new_zeros(B, slots.shape[1], inputs.shape[1])
+        for _ in range(self.iterations):
+            prev = slots
+            q = self.to_q(self.norm_slots(slots))
+            attn = torch.einsum("bkd,bnd->bkn", q, k).mul(scale).softmax(dim=1)  # normalised over slots
+            w = attn + self.eps
+            w = w / w.sum(-1, keepdim=True)  # weighted mean over inputs
+            updates = torch.einsum("bkn,bnd->bkd", w, v)
+            slots = self.gru(updates.reshape(-1, self.dim), prev.reshape(-1, self.dim)).reshape_as(prev)
+            slots = slots + self.mlp(self.norm_mlp(slots))
+        return slots, attn
+
+
+class Encoder(nn.Module):
+    """Stride-1 convolutions at full resolution, position embedding, then a per-location MLP (SA's CNN encoder)."""
+
+    def __init__(self, size: int, channels: int, layers: int, kernel: int, dim: int):
+        super().__init__()
+        convs: list[nn.Module] = []
+        c_in = 3
+        for _ in range(layers):
+            convs += [nn.Conv2d(c_in, channels, kernel, padding=kernel // 2), nn.ReLU()]
+            c_in = channels
+        self.convs = nn.Sequential(*convs)
+        self.pos = SoftPositionEmbed(channels, size)
+        self.norm = nn.LayerNorm(channels)
+        self.mlp = nn.Sequential(nn.Linear(channels, dim), nn.ReLU(), nn.Linear(dim, dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.pos(self.convs(x))
+        return self.mlp(self.norm(rearrange(h, "b c h w -> b (h w) c")))
+
+
+class BroadcastDecoder(nn.Module):
+    """Spatial-broadcast decoder (Watters et al. 2019): each slot tiled on a grid, + positions, → RGB and a mask logit.
+
+    ``cnn``: broadcast on ``broadcast × broadcast`` then stride-2 transposed convolutions up to the
+    image (SA's CLEVR/Multi-dSprites decoders: 8×8, 5×5 kernels); ``mlp``: broadcast at full
+    resolution and 1×1 convolutions only — a per-pixel MLP, far cheaper on a CPU.
+    """
+
+    def __init__(self, size: int, dim: int, kind: str, channels: int, kernel: int, layers: int, broadcast: int):
+        super().__init__()
+        if kind == "mlp":
+            broadcast, kernel = size, 1
+        ups = math.log2(size / broadcast)
+        if kind not in ("cnn", "mlp") or ups < 0 or ups != int(ups):
+            raise ValueError(f"decoder {kind!r}: broadcast {broadcast} must be the image size {size} over a power of 2")
+        self.broadcast = broadcast
+        self.pos = SoftPositionEmbed(dim, broadcast)
+        mods: list[nn.Module] = []
+        c_in = dim
+        for _ in range(int(ups)):
+            mods += [nn.ConvTranspose2d(c_in, channels, kernel, 2, kernel // 2, output_padding=1), nn.ReLU()]
+            c_in = channels
+        for _ in range(layers):
+            mods += [nn.Conv2d(c_in, channels, kernel, padding=kernel // 2), nn.ReLU()]
+            c_in = channels
+        last = 3 if kernel > 1 else 1
+        mods.append(nn.Conv2d(c_in, 4, last, padding=last // 2))
+        self.net = nn.Sequential(*mods)
+
+    def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``slots [B, K, D]`` → per-slot RGB ``[B, K, 3, H, W]`` and mask logits ``[B, K, H, W]``."""
+        B = slots.shape[0]
+        x = repeat(slots, "b k d -> (b k) d h w", h=self.broadcast, w=self.broadcast)
+        out = rearrange(self.net(self.pos(x)), "(b k) c h w -> b k c h w", b=B)
+        return out[:, :, :3], out[:, :, 3]
+
+
+class SlotAttentionAE(L.LightningModule):
+    """SA auto-encoder + class head; batches are dicts with ``frames`` uint8 ``[B, H, W, 3]`` (+ masks for the head).
+
+    Optimiser (SA paper): Adam, lr 4e-4, linear warm-up over ``warmup_steps``, then
+    ``lr · decay_rate^(step / decay_steps)`` (0.5 every 100k steps in the paper).
+    """
+
+    def __init__(
+        self,
+        resolution: int = 64,
+        slots: int = 7,
+        slot_dim: int = 64,
+        iterations: int = 3,
+        mlp_hidden: int = 128,
+        encoder_channels: int = 64,
+        encoder_layers: int = 4,
+        encoder_kernel: int = 5,
+        decoder: str = "cnn",
+        decoder_channels: int = 64,
+        decoder_kernel: int = 5,
+        decoder_layers: int = 1,
+        broadcast: int = 8,
+        class_names: list[str] | None = None,
+        lr: float = 4e-4,
+        warmup_steps: int = 10_000,
+        decay_rate: float = 0.5,
+        decay_steps: int = 100_000,
+        class_weight: float = 1.0,
+        image_every: int = 500,
+    ):
+        super().__init__()
+        self.save_hyperparameters()
+        self.resolution, self.num_slots, self.slot_dim = resolution, slots, slot_dim
+        self.class_names = list(class_names or ["background", "object"])
+        self.encoder = Encoder(resolution, encoder_channels, encoder_layers, encoder_kernel, slot_dim)
+        self.slot_attention = SlotAttention(slots, slot_dim, iterations, mlp_hidden)
+        self.decoder = BroadcastDecoder(
+            resolution, slot_dim, decoder, decoder_channels, decoder_kernel, decoder_layers, broadcast
+        )
+        self.class_head = nn.Sequential(
+            nn.Linear(slot_dim, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, len(self.class_names))
+        )
+
+    # ------------------------------------------------------------------ model
+    @staticmethod
+    def to_input(frames: torch.Tensor) -> torch.Tensor:
+        """uint8 ``[B, H, W, 3]`` → float ``[B, 3, H, W]`` in [−1, 1], SA's input range."""
+        return rearrange(frames, "b h w c -> b c h w").float().div(127.5).sub(1.0)
+
+    def forward(
+        self, frames: torch.Tensor, slots: torch.Tensor | None = None, generator: torch.Generator | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Decode uint8 ``frames [B, H, W, 3]``; given ``slots [B, K, D]`` initialise SA instead of the Gaussian."""
+        if frames.shape[1] != self.resolution or frames.shape[2] != self.resolution:
+            raise ValueError(
+                f"frames are {tuple(frames.shape[1:3])}, this encoder takes {self.resolution}×{self.resolution}"
+            )
+        x = self.to_input(frames)
+        slots, attn = self.slot_attention(self.encoder(x), slots, generator)
+        rgb, logits = self.decoder(slots)
+        masks = logits.softmax(dim=1)  # each pixel is explained by a mixture over slots
+        recon = (rgb * masks.unsqueeze(2)).sum(1)
+        return {
+            "target": x,
+            "recon": recon,
+            "rgb": rgb,
+            "masks": masks,
+            "slots": slots,
+            "attn": attn,
+            "class_logits": self.class_head(slots.detach()),
+        }
+
+    # -------------------------------------------------------------- training
+    def slot_labels(self, masks: torch.Tensor, gt: torch.Tensor, obj_cls: torch.Tensor) -> torch.Tensor:
+        """Class-head targets ``[B, K]``: the class of the object each slot is Hungarian-matched to, else 0."""
+        soft, gt_np, cls_np = masks.detach().cpu().numpy(), gt.cpu().numpy(), obj_cls.cpu().numpy()
+        labels = np.zeros(soft.shape[:2], np.int64)
+        agent = len(self.class_names) - 1
+        for b in range(len(soft)):
+            for obj, slot in match_slots(hard_masks(soft[b]), gt_np[b]).items():
+                labels[b, slot] = agent if obj < 0 else cls_np[b, obj]
+        return torch.from_numpy(labels).to(masks.device)
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        out = self(batch["frames"])
+        mse = F.mse_loss(out["recon"], out["target"])
+        loss = mse
+        if "masks" in batch and self.hparams.class_weight > 0:
+            labels = self.slot_labels(out["masks"], batch["masks"], batch["obj_cls"])
+            ce = F.cross_entropy(out["class_logits"].flatten(0, 1), labels.flatten())
+            loss = loss + self.hparams.class_weight * ce
+            self.log("train/class_ce", ce, prog_bar=True)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite loss at step {self.global_step}")
+        self.log("train/mse", mse, prog_bar=True)
+        self._log_images(out)
+        return loss
+
+    def _log_images(self, out: dict[str, torch.Tensor]) -> None:
+        """Reconstructions and per-slot masks to TensorBoard now and then (only where the logger can take images)."""
+        every = self.hparams.image_every
+        exp = getattr(self.logger, "experiment", None)
+        if not every or self.global_step % every or not hasattr(exp, "add_images") or self.global_rank != 0:
+            return
+        with torch.no_grad():
+            img = (out["target"][:4].add(1) / 2).clamp(0, 1)
+            rec = (out["recon"][:4].add(1) / 2).clamp(0, 1)
+            exp.add_images("reconstruction", torch.cat([img, rec]), self.global_step)
+            exp.add_images("masks", out["masks"][0].unsqueeze(1), self.global_step)
+
+    def configure_optimizers(self) -> dict[str, Any]:
+        h = self.hparams
+        opt = torch.optim.Adam(self.parameters(), lr=h.lr)
+
+        def factor(step: int) -> float:
+            warm = min(1.0, (step + 1) / h.warmup_steps) if h.warmup_steps > 0 else 1.0
+            return warm * h.decay_rate ** (step / h.decay_steps)
+
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["daft_encoder"] = KIND  # so a resume can refuse another encoder's checkpoint
+
+
+# ------------------------------------------------------------------ saving
+def save_encoder(module: SlotAttentionAE, path: Path, meta: dict[str, Any] | None = None) -> Path:
+    """The trained encoder with what rebuilds it; written to a temporary name, then renamed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {"kind": KIND, "hparams": dict(module.hparams), "state": module.state_dict(), "meta": meta or {}}
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(path)
+    return path
+
+
+def load_encoder(path: Path, resolution: int | None = None) -> tuple[SlotAttentionAE, dict[str, Any]]:
+    """Rebuild a saved SA encoder; a missing, damaged, other-encoder or other-resolution file is a CheckpointError."""
+    from worldmodel.training import CheckpointError
+
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"no encoder checkpoint at {path}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+        kind, hparams = blob.get("kind"), dict(blob["hparams"])
+    except Exception as e:  # torch raises many kinds on a damaged file
+        raise CheckpointError(f"{path} is not a readable encoder checkpoint: {e}") from e
+    check_compatible(path, kind, hparams, resolution)
+    module = SlotAttentionAE(**hparams)
+    try:
+        module.load_state_dict(blob["state"])
+    except RuntimeError as e:
+        raise CheckpointError(f"{path} does not fit this configuration of the SA encoder: {e}") from e
+    module.eval()
+    return module, blob.get("meta", {})
+
+
+def check_compatible(path: Path, kind: Any, hparams: dict[str, Any], resolution: int | None, want: dict | None = None):
+    """Refuse a checkpoint of another encoder, resolution or (when ``want`` is given) architecture."""
+    from worldmodel.training import CheckpointError
+
+    if kind != KIND:
+        raise CheckpointError(f"{path} holds a {kind!r} encoder, not a Slot Attention ({KIND!r}) one")
+    if resolution is not None and hparams.get("resolution") != resolution:
+        raise CheckpointError(
+            f"{path} was trained at {hparams.get('resolution')}×{hparams.get('resolution')} pixels, "
+            f"the config asks for {resolution}×{resolution}; use another --run-dir"
+        )
+    for key, value in (want or {}).items():
+        if key in ("image_every",):
+            continue
+        if hparams.get(key) != value:
+            raise CheckpointError(
+                f"{path} was trained with {key}={hparams.get(key)!r}, the config asks for {value!r}; "
+                "use another --run-dir"
+            )

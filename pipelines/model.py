@@ -67,27 +67,9 @@ def _fit(
     module: WorldModelModule, dm: TrajectoryDataModule, stage: StageConfig, mc: ModelConfig, work: Path, progress: bool
 ) -> None:
     """Train through a Lightning Trainer (strategy, devices, nodes from the config), resuming from ``work``."""
-    from lightning.pytorch.callbacks import ModelCheckpoint
-    from lightning.pytorch.loggers import TensorBoardLogger
+    from pipelines.trainer import make_trainer
 
-    work.mkdir(parents=True, exist_ok=True)
-    ckpt = ModelCheckpoint(dirpath=work, save_last=True, every_n_train_steps=max(1, stage.steps // 10), save_top_k=0)
-    t = mc.trainer
-    trainer = L.Trainer(
-        max_steps=stage.steps,
-        accelerator=t.accelerator,
-        devices=t.devices,
-        strategy=t.strategy,
-        num_nodes=t.num_nodes,
-        precision=t.precision,
-        logger=TensorBoardLogger(work.parent, name="tensorboard", version=work.name),
-        callbacks=[ckpt],
-        enable_progress_bar=progress,
-        enable_model_summary=False,
-        limit_val_batches=0,
-        num_sanity_val_steps=0,
-        log_every_n_steps=max(1, min(50, stage.steps // 10)),
-    )
+    trainer = make_trainer(stage.steps, mc.trainer, work, progress)
     last = work / "last.ckpt"
     trainer.fit(module, dm, ckpt_path=str(last) if last.exists() else None)
 

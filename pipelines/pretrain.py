@@ -135,8 +135,7 @@ def _train(
     cfg: Config, run_dir: Path, hparams: dict[str, Any], n_spec_classes: int, progress: bool
 ) -> tuple[SlotAttentionAE, dict[str, Any]]:
     """Fit through a Lightning Trainer (accelerator, devices, strategy from the config), resuming from last.ckpt."""
-    from lightning.pytorch.callbacks import ModelCheckpoint
-    from lightning.pytorch.loggers import TensorBoardLogger
+    from pipelines.trainer import make_trainer
 
     pc = cfg.pretrain
     assert pc is not None
@@ -160,24 +159,7 @@ def _train(
         persistent_workers=pc.workers > 0,
         collate_fn=collate_frames,
     )
-    work.mkdir(parents=True, exist_ok=True)
-    ckpt = ModelCheckpoint(dirpath=work, save_last=True, every_n_train_steps=max(1, pc.steps // 10), save_top_k=0)
-    t = pc.trainer
-    trainer = L.Trainer(
-        max_steps=pc.steps,
-        accelerator=t.accelerator,
-        devices=t.devices,
-        strategy=t.strategy,
-        num_nodes=t.num_nodes,
-        precision=t.precision,
-        logger=TensorBoardLogger(work.parent, name="tensorboard", version=work.name),
-        callbacks=[ckpt],
-        enable_progress_bar=progress,
-        enable_model_summary=False,
-        limit_val_batches=0,
-        num_sanity_val_steps=0,
-        log_every_n_steps=max(1, min(50, pc.steps // 10)),
-    )
+    trainer = make_trainer(pc.steps, pc.trainer, work, progress)
     t0 = time.perf_counter()
     try:
         trainer.fit(module, loader, ckpt_path=str(last) if last.exists() else None)

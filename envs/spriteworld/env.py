@@ -9,6 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.errors import LayoutError
+from envs.observation import observation_spaces
 from envs.spriteworld.scripted import expert_action
 from envs.spriteworld.sim import BOUNDING, DIRECTIONS, STEP, Arena, Renderer
 from envs.spriteworld.task import COLOURS, SpriteworldTask
@@ -58,20 +59,9 @@ class SpriteworldEnv(gym.Env):
         self.spec_ = self.task.spec
         self.obs_mode, self.image_size, self.render_mode = obs_mode, image_size, render_mode
         self.arena = Arena()
-        M, D = self.task.n_objects, self.spec_.D
+        M = self.task.n_objects
         self.action_space = spaces.Discrete(len(DIRECTIONS))
-        self._symbolic_space = spaces.Dict(
-            {
-                "objects": spaces.Box(-np.inf, np.inf, (M, D), np.float32),
-                "cls": spaces.MultiDiscrete([self.spec_.n_classes] * M),
-                "present": spaces.MultiBinary(M),
-                "agent": spaces.Box(-np.inf, np.inf, (self.spec_.agent_size,), np.float32),
-            }
-        )
-        if obs_mode == "symbolic":
-            self.observation_space = self._symbolic_space
-        else:
-            self.observation_space = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self._symbolic_space, self.observation_space = observation_spaces(self.spec_, M, obs_mode, image_size)
         self._t = 0
         self._states: np.ndarray | None = None
         self._renderer: Renderer | None = None

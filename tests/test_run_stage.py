@@ -164,3 +164,16 @@ def test_no_imagination_and_finetuning_options_run(modelled, tmp_path):
     out = run_all(cfg, run, progress=False)
     assert json.loads((run / "policies" / "daft" / "seed0" / "curve.json").read_text())["meta"]["n_latents"] == 0
     assert out["evaluate"]["table"]["daft"]["3-P (L+O)"]["seeds"] == 1
+
+
+def test_a_damaged_policy_checkpoint_is_a_clear_error(modelled, tmp_path):
+    from worldmodel.training import CheckpointError
+
+    run = _copy(modelled, tmp_path / "damaged")
+    cfg = load_config(CONFIG, "tiny", ["policy.methods=[gnn]"])
+    seed_dir = run / "policies" / "gnn" / "seed0"
+    seed_dir.mkdir(parents=True)
+    (seed_dir / "learner.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="cannot be resumed"):
+        run_policy(cfg, run, progress=False)
+    assert (seed_dir / "learner.pt").read_bytes() == b"not a checkpoint"  # nothing overwritten

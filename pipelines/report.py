@@ -37,18 +37,20 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     for s in splits:
         lines.append(f"| {s} | " + " | ".join(_cell(table[m][s]) for m in methods) + " |")
     # the return shows what success hides: whether a policy moves objects toward their goals at all
-    lines += ["", "Mean episode return (dense reward: minus the goal distances summed over steps)", ""]
-    lines += ["| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
-    for s in splits:
-        cells = (f"{table[m][s]['return_mean']:.1f} ± {table[m][s]['return_std']:.1f}" for m in methods)
-        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    # (evaluations written before returns were aggregated have none: the table is then left out)
+    if all("return_mean" in table[m][s] for m in methods for s in splits):
+        lines += ["", "Mean episode return (dense reward: minus the goal distances summed over steps)", ""]
+        lines += ["| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+        for s in splits:
+            cells = (f"{table[m][s]['return_mean']:.1f} ± {table[m][s]['return_std']:.1f}" for m in methods)
+            lines.append(f"| {s} | " + " | ".join(cells) + " |")
     (run_dir / "report.md").write_text("\n".join(lines) + "\n")
     with open(run_dir / "report.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "split", "success_mean", "success_std", "return_mean", "return_std", "seeds"])
         for method, row in table.items():
             for s in splits:
-                r = row[s]
+                r = {"return_mean": float("nan"), "return_std": float("nan"), **row[s]}
                 w.writerow(
                     [
                         method,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import warnings
 
+import lightning as L
 import pytest
 import torch
 
@@ -36,3 +37,33 @@ def pixel_dataset(tmp_path_factory):
         env_kwargs={"obs_mode": "pixels", "image_size": 32},
     )
     return path
+
+
+class SaveWeights(L.Callback):
+    """Each DDP rank writes its final weights (of ``module.<part>``, or the module), so a test can compare them."""
+
+    def __init__(self, folder: str, part: str | None = None):
+        self.folder, self.part = folder, part
+
+    def on_train_end(self, trainer, module):
+        net = getattr(module, self.part) if self.part else module
+        torch.save(net.state_dict(), f"{self.folder}/rank{trainer.global_rank}.pt")
+
+
+def fit_on_two_ranks(module, data, folder, part: str | None = None) -> tuple[dict, dict]:
+    """A few steps of ``module`` under DDP with two CPU processes (gloo); the final weights of both ranks."""
+    trainer = L.Trainer(
+        max_steps=3,
+        accelerator="cpu",
+        devices=2,
+        strategy="ddp_spawn",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=[SaveWeights(str(folder), part)],
+        limit_val_batches=0,
+        num_sanity_val_steps=0,
+    )
+    trainer.fit(module, data)
+    return torch.load(f"{folder}/rank0.pt"), torch.load(f"{folder}/rank1.pt")

@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import h5py
-import lightning as L
 import numpy as np
 import pytest
 import torch
+from conftest import fit_on_two_ranks
 
 from envs.errors import DaftError
 from pipelines.cli import main
@@ -94,16 +94,6 @@ def test_cli_model_prints_the_table(tiny_run, capsys):
     assert "nSHD template box" in out and "one-step error: gnn" in out
 
 
-class SaveWeights(L.Callback):
-    """Each DDP rank writes its final weights, so the test can compare them."""
-
-    def __init__(self, folder: str):
-        self.folder = folder
-
-    def on_train_end(self, trainer, module):
-        torch.save(module.model.state_dict(), f"{self.folder}/rank{trainer.global_rank}.pt")
-
-
 def test_step_1_under_ddp_ends_with_the_same_weights_on_both_ranks(tiny_run, tmp_path):
     from envs.datamodule import TrajectoryDataModule
     from envs.push_switch import SPEC
@@ -116,21 +106,7 @@ def test_step_1_under_ddp_ends_with_the_same_weights_on_both_ranks(tiny_run, tmp
     model = DAFTWorldModel(SPEC.with_max_objects(1), cfg.model.daft)
     model.norm.fit([next(iter(dm.train_dataloader()))], model.tensors)
     module = WorldModelModule(model, "1", lr=1e-3, gamma_sparse=0.003)
-    trainer = L.Trainer(
-        max_steps=3,
-        accelerator="cpu",
-        devices=2,
-        strategy="ddp_spawn",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        callbacks=[SaveWeights(str(tmp_path))],
-        limit_val_batches=0,
-        num_sanity_val_steps=0,
-    )
-    trainer.fit(module, dm)
-    a, b = torch.load(tmp_path / "rank0.pt"), torch.load(tmp_path / "rank1.pt")
+    a, b = fit_on_two_ranks(module, dm, tmp_path, part="model")
     start = DAFTWorldModel(SPEC.with_max_objects(1), cfg.model.daft).state_dict()
     assert a.keys() == b.keys()
     for k in a:

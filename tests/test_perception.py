@@ -9,6 +9,7 @@ import lightning as L
 import numpy as np
 import pytest
 import torch
+from conftest import fit_on_two_ranks
 
 from envs.errors import DaftError
 from perception.extract import encode_episode, extract
@@ -304,14 +305,6 @@ def test_cli_pretrain_prints_the_table_and_air_is_a_clear_error(tiny_pretrain, c
     assert issubclass(CheckpointError, DaftError)
 
 
-class SaveWeights(L.Callback):
-    def __init__(self, folder: str):
-        self.folder = folder
-
-    def on_train_end(self, trainer, module):
-        torch.save(module.state_dict(), f"{self.folder}/rank{trainer.global_rank}.pt")
-
-
 def test_sa_under_ddp_ends_with_the_same_weights_on_both_ranks(tmp_path):
     from perception.data import collate_frames
 
@@ -321,19 +314,7 @@ def test_sa_under_ddp_ends_with_the_same_weights_on_both_ranks(tmp_path):
     torch.manual_seed(0)
     module = SlotAttentionAE(**TINY)
     start = {k: v.clone() for k, v in module.state_dict().items()}
-    trainer = L.Trainer(
-        max_steps=3,
-        accelerator="cpu",
-        devices=2,
-        strategy="ddp_spawn",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        callbacks=[SaveWeights(str(tmp_path))],
-    )
-    trainer.fit(module, loader)
-    a, b = torch.load(tmp_path / "rank0.pt"), torch.load(tmp_path / "rank1.pt")
+    a, b = fit_on_two_ranks(module, loader, tmp_path)
     assert a.keys() == b.keys()
     for k in a:
         torch.testing.assert_close(a[k], b[k])

@@ -21,22 +21,16 @@ import numpy as np
 import torch
 
 from envs.registry import make
-from pipelines.config import Config, ConfigError
+from pipelines.config import Config
 from pipelines.parallel import run_jobs
-from pipelines.policy import ensure_models, load_method, load_policy, new_env_latents, run_policy
-from policy.deploy import adapt, context_trajectories, run_episodes
+from pipelines.policy import adaptation_context, ensure_models, load_method, load_policy, new_env_latents, run_policy
+from pipelines.run import check_run
+from policy.deploy import adapt, run_episodes
 from policy.mpc import MPCAgent
 
 
 def slug(env_id: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "-", env_id.removeprefix("daft/")).strip("-")
-
-
-def _check(cfg: Config) -> None:
-    if cfg.policy is None or cfg.evaluate is None or cfg.model is None:
-        raise ConfigError("adapt and evaluate need the config's 'model', 'policy' and 'evaluate' sections")
-    for env_id in cfg.evaluate.splits:
-        make(env_id).close()  # an unknown id fails here, before any work
 
 
 def _write(path: Path, data: dict[str, Any]) -> None:
@@ -48,8 +42,8 @@ def _write(path: Path, data: dict[str, Any]) -> None:
 
 def run_adapt(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, Any]:
     """θ̂ of every object of every new env, per method (the world model is what adapts)."""
-    _check(cfg)
     run_dir = Path(run_dir)
+    check_run(cfg, run_dir)  # sections, methods, datasets and env ids, before any work
     ensure_models(cfg, run_dir, cfg.policy.methods, progress)
     out: dict[str, Any] = {}
     for part in run_jobs([(_adapt_method, (cfg, run_dir, m)) for m in cfg.policy.methods], cfg.workers):
@@ -70,7 +64,7 @@ def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
                 env = make(env_id)
                 t0 = time.perf_counter()
                 latents = new_env_latents(env, seed)
-                batch = context_trajectories(env, latents, ev.adapt_episodes, ev.adapt_steps, seed, ev.adapt_policy)
+                batch = adaptation_context(env, latents, seed, ev)
                 env.close()
                 theta, edge_rate = adapt(model, batch, refine_steps=ev.refine_steps, lr=ev.refine_lr)
                 record = {
@@ -87,8 +81,8 @@ def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
 
 def run_evaluate(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, Any]:
     """Success of every (method, seed) policy in every adapted new env; aggregates to metrics/evaluate.json."""
-    _check(cfg)
     run_dir = Path(run_dir)
+    check_run(cfg, run_dir)  # sections, methods, datasets and env ids, before any work
     run_policy(cfg, run_dir, progress)
     adapted = run_adapt(cfg, run_dir, progress)
     jobs = [(_evaluate_method, (cfg, run_dir, m, adapted, progress and cfg.workers <= 1)) for m in cfg.policy.methods]
@@ -148,7 +142,7 @@ def finetune(cfg: Config, model, net, env, latents: np.ndarray, seed: int):
     from policy.ppo import PPO
 
     ev, pc = cfg.evaluate, cfg.policy
-    batch = context_trajectories(env, latents, ev.adapt_episodes, ev.adapt_steps, seed, ev.adapt_policy)
+    batch = adaptation_context(env, latents, seed, cfg.evaluate)
     pool = StartPool(model, [batch], stride=1)
     learner = PPO(net.train(), pc.ppo, pc.horizon, seed=seed)
     source = ImaginedEnv(model, pool, pc.envs, pc.horizon, seed=seed)

@@ -23,8 +23,9 @@ import torch
 
 from envs.datasets import TrajectoryWindows, collate, open_dataset
 from envs.registry import make
+from envs.spec import ObjectBatch
 from pipelines.collect import dataset_path
-from pipelines.config import VARIANTS, Config, ConfigError, PolicyConfig
+from pipelines.config import VARIANTS, Config, ConfigError, EvaluateConfig, PolicyConfig
 from pipelines.parallel import Job, run_jobs
 from policy.deploy import adapt, context_trajectories, run_episodes
 from policy.imagination import ImaginedEnv, RealEnv, StartPool
@@ -134,6 +135,11 @@ def new_env_latents(env, seed: int) -> np.ndarray:
     return env.unwrapped.task.sample(np.random.default_rng([seed, 7])).latents
 
 
+def adaptation_context(env, latents: np.ndarray, seed: int, ev: EvaluateConfig) -> ObjectBatch:
+    """What Step 4 sees of a new env: ``ev.adapt_episodes`` trajectories of the behaviour policy there."""
+    return context_trajectories(env, latents, ev.adapt_episodes, ev.adapt_steps, seed, ev.adapt_policy)
+
+
 class CurveProbe:
     """Real-env success of the policy on the training envs, each adapted once (for learning curves)."""
 
@@ -145,8 +151,7 @@ class CurveProbe:
             latents = new_env_latents(env, seed)
             theta = None
             if ev is not None and n_latents:
-                batch = context_trajectories(env, latents, ev.adapt_episodes, ev.adapt_steps, seed, ev.adapt_policy)
-                theta, _ = adapt(model, batch)
+                theta, _ = adapt(model, adaptation_context(env, latents, seed, ev))
             self.items.append((env_id, env, latents, theta))
         self.episodes, self.seed = pc.curve_episodes, seed
 

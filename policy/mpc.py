@@ -9,7 +9,6 @@ one step to warm-start the next search.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
 
 import torch
 from torch import Tensor
@@ -69,7 +68,7 @@ class MPCAgent:
 
         def score(actions: Tensor) -> Tensor:
             ctx: Context = self.model.start_context(lat)
-            _, rewards, _ = self.model.rollout(replace(tiled), actions, ctx)
+            _, rewards, _ = self.model.rollout(tiled, actions, ctx)
             return ((rewards * tiled.present[:, None]).sum(-1) * discount).sum(-1)
 
         warm = None if self.plan is None else torch.cat([self.plan[1:], torch.zeros(1, A)])

@@ -1,5 +1,5 @@
 # Spriteworld (OCRL benchmark, Appendix D.2.2–D.2.3): for now the perception stage only —
-# `daft-rl pretrain --config configs/spriteworld.yaml [--profile tiny|cpu|paper] [--encoder sa]`.
+# `daft-rl pretrain --config configs/spriteworld.yaml [--profile tiny|cpu|paper] [--encoder sa|air]`.
 # (No model / policy / evaluate sections yet: `daft-rl run` has nothing to chain on this benchmark.)
 #   tiny  -- seconds, for the tests
 #   cpu   -- this project's 2-core CPU machine: 32×32 frames, a per-pixel (1×1 conv) broadcast decoder
@@ -33,6 +33,12 @@ defaults:
     sa: {resolution: 64, slots: 10, slot_dim: 64, iterations: 3, mlp_hidden: 128,
          encoder_channels: 64, encoder_layers: 4, encoder_kernel: 5,
          decoder: cnn, decoder_channels: 64, decoder_kernel: 5, decoder_layers: 1, broadcast: 8}
+    # AIR (Eslami et al. 2016): N = 9 steps (7 sprites + the agent + one to stop), LSTM 256, Adam 1e-4;
+    # glimpse side 0.2 of the image (a sprite is 0.1 across), geometric count prior ending at 0.01
+    air: {resolution: 64, max_objects: 9, z_what: 32, glimpse: 16, lstm_hidden: 256, encoder_channels: 32,
+          mlp_hidden: 256, pres_prior: 0.01, pres_prior_start: 0.5, prior_anneal_steps: 10000,
+          scale_prior: 0.2, scale_prior_std: 0.5, likelihood_std: 0.3, temperature: 0.5,
+          steps: 200000, batch_size: 64, lr: 1.0e-4, warmup_steps: 1000}
     attribute_groups: {}
     presence_threshold: 0.002
     eval_episodes: 8
@@ -50,6 +56,8 @@ profiles:
       sa: {resolution: 16, slots: 4, slot_dim: 16, mlp_hidden: 16, encoder_channels: 8, encoder_layers: 2,
            encoder_kernel: 3, decoder: mlp, decoder_channels: 16, decoder_layers: 1}
       attribute_groups: {a: 8, b: 8}
+      air: {resolution: 16, max_objects: 3, z_what: 4, glimpse: 4, lstm_hidden: 16, encoder_channels: 8,
+            mlp_hidden: 16, prior_anneal_steps: 2, steps: 3, batch_size: 4, warmup_steps: 2}
       eval_episodes: 1
   cpu:
     # ~0.4 s a step at batch 16 on two cores: 1000 steps ≈ 7 minutes
@@ -67,4 +75,8 @@ profiles:
            encoder_kernel: 5, decoder: mlp, decoder_channels: 64, decoder_layers: 2}
       eval_episodes: 6
       trainer: {threads: 2}
+      # AIR at the datasets' 32×32 (a sprite ~3 px, an 8-px glimpse reads 0.2 of the frame), on one thread
+      air: {resolution: 32, max_objects: 9, z_what: 16, glimpse: 8, lstm_hidden: 256, encoder_channels: 32,
+            mlp_hidden: 256, prior_anneal_steps: 3000, steps: 15000, batch_size: 32, lr: 4.0e-4,
+            warmup_steps: 500, decay_steps: 15000, trainer: {threads: 1}}
   paper: {}

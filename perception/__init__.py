@@ -1,4 +1,1 @@
-"""perception: Slot Attention (``slot_attention``), its metrics (``metrics``) and frames → object batches (``extract``).
-
-AIR is not built yet (see DESIGN.md).
-"""
+"""perception: Slot Attention (``slot_attention``), AIR (``air``), metrics and frames → object batches (``extract``)."""

@@ -1,9 +1,10 @@
-"""Frames → object batch with a trained SA encoder: slots carried over in time, so slot k is one track.
+"""Frames → object batch with a trained SA or AIR encoder, so object index k is one track through an episode.
 
-The world model needs tracks, not bags (DESIGN.md): frame 0's slots start from SA's learned
+The world model needs tracks, not bags (DESIGN.md). SA: frame 0's slots start from SA's learned
 Gaussian, and every later frame's slots start from the previous frame's, so SA's few iterations
 refine each slot on the object it held (the propagation of SAVi, Kipf et al. 2022, without its
-learned predictor).
+learned predictor). AIR: its steps take objects in an order of their own each frame, so they are
+matched to the tracks of the frame before (Hungarian on z_where, :func:`perception.air.match_tracks`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import numpy as np
 import torch
 
 from envs.spec import ObjectBatch
+from perception import air
+from perception.air import AIR
 from perception.data import resize_frames
 from perception.slot_attention import SlotAttentionAE
 
@@ -69,7 +72,7 @@ def attribute_slices(groups: dict[str, int] | None, dim: int) -> dict[str, slice
 
 
 def extract(
-    module: SlotAttentionAE,
+    module: SlotAttentionAE | AIR,
     frames: np.ndarray,
     groups: dict[str, int] | None = None,
     presence_threshold: float = 0.002,
@@ -86,7 +89,13 @@ def extract(
       index ``module.class_names`` (0 background/empty, the spec's classes, the agent last). For
       Spriteworld every sprite is one class, so the head tells sprite from agent and empty slots.
     * ``actions`` / ``agent`` are empty (frames alone carry no actions), ``rewards`` zero.
+
+    An :class:`~perception.air.AIR` module gives ``M = N`` tracks instead (see :func:`extract_air`).
     """
+    if isinstance(module, AIR):
+        if groups:
+            raise ValueError("AIR's attribute groups are fixed (position, scale, appearance); pass no groups")
+        return extract_air(module, frames)
     enc = encode_episode(module, frames, carry=carry, seed=seed)
     T, K, D = enc["slots"].shape
     area = enc["masks"].reshape(T, K, -1).mean(-1)
@@ -108,6 +117,41 @@ def extract(
         present=present_t.any(0)[None].astype(np.int8),
         actions=np.zeros((1, T, 0), np.float32),
         rewards=np.zeros((1, T, K), np.float32),
+        agent=np.zeros((1, T, 0), np.float32),
+        extras=extras,
+    )
+
+
+def extract_air(module: AIR, frames: np.ndarray) -> ObjectBatch:
+    """One episode's frames ``[T, H, W, 3]`` → an :class:`ObjectBatch` of AIR's ``N`` tracks (``B = 1``).
+
+    * ``attrs [1, T, N, 3 + Z]``: position (z_where's x, y, in [0, 1] of the frame), scale (z_where's
+      glimpse side over the frame's) and appearance (z_what); ``extras["groups"]`` names the slices.
+    * ``present [1, N]``: the track's z_pres is 1 in any frame (per frame in ``extras["present_t"]``).
+    * ``cls [1, N]``: the class head's vote over the frames the track is present in (all frames if none).
+    """
+    enc = air.encode_episode(module, frames, track=True)
+    attrs, groups = air.features(enc)
+    T, N = enc["z_pres"].shape
+    present_t = enc["z_pres"] > 0.5
+    cls_t = enc["class_logits"].argmax(-1)
+    n_cls = enc["class_logits"].shape[-1]
+    weight = np.where(present_t.any(0, keepdims=True), present_t, True)  # [T, N]
+    votes = np.stack([((cls_t == c) & weight).sum(0) for c in range(n_cls)], -1)  # [N, C]
+    extras: dict[str, Any] = {
+        "groups": groups,
+        "present_t": present_t[None],
+        "cls_t": cls_t[None],
+        "masks": enc["masks"][None],
+        "recon": enc["recon"][None],
+        "class_names": list(module.class_names),
+    }
+    return ObjectBatch(
+        attrs=attrs[None],
+        cls=votes.argmax(-1)[None].astype(np.int64),
+        present=present_t.any(0)[None].astype(np.int8),
+        actions=np.zeros((1, T, 0), np.float32),
+        rewards=np.zeros((1, T, N), np.float32),
         agent=np.zeros((1, T, 0), np.float32),
         extras=extras,
     )

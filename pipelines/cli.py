@@ -113,13 +113,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     pre = SUBPARSERS["pretrain"] = sub.add_parser(
         "pretrain",
-        help="pretrain the perception encoder (Slot Attention; AIR later) and measure FG-ARI, classes, tracks",
+        help="pretrain the perception encoder (Slot Attention or AIR) and measure FG-ARI, classes, counts, tracks",
         description="Trains the encoder on the run directory's pixel datasets (collecting missing ones), skipping a "
         "complete training and resuming an interrupted one, then prints FG-ARI, class and count accuracy, track "
         "consistency and reconstruction MSE on the test frames, and writes metrics JSON and figures.",
     )
     _add_run_options(pre)
-    pre.add_argument("--encoder", choices=("sa", "air"), default="sa", help="sa: Slot Attention; air: not built yet")
+    pre.add_argument(
+        "--encoder", choices=("sa", "air"), default="sa", help="sa: Slot Attention; air: Attend-Infer-Repeat"
+    )
     pre.add_argument("--no-progress", action="store_true", help="no progress bars")
 
     stages = {
@@ -314,9 +316,15 @@ def print_pretrain_metrics(metrics: dict) -> None:
         ("class_accuracy", "class accuracy (every slot)"),
         ("class_accuracy_matched", "class accuracy (slots matched to objects)"),
         ("count_accuracy", "count accuracy"),
+        ("count_error_mean", "count error (mean of predicted − true)"),
         ("track_consistency", "track consistency (slots carried over)"),
         ("track_consistency_without_carry", "track consistency (fresh slots every frame)"),
+        ("track_consistency_without_matching", "track consistency (AIR's step order, unmatched)"),
     ]
+    if metrics.get("encoder") == "air":
+        rows = [
+            (k, "track consistency (steps matched across frames)" if k == "track_consistency" else n) for k, n in rows
+        ]
     for key, name in rows:
         if key in metrics:
             table.add_row(name, f"{metrics[key]:.4f}" if key == "mse" else f"{metrics[key]:.3f}")

@@ -161,6 +161,56 @@ class SlotAttentionSettings:
 
 
 @dataclass
+class AIRSettings:
+    """Sizes, priors and schedule of AIR (Eslami et al. 2016); unset steps, batch_size, lr… take the shared ones."""
+
+    resolution: int = 64
+    """frames are resized to this (scikit-image) when the dataset's differ; 8 × a power of 2"""
+    max_objects: int = 9
+    """N inference steps; Spriteworld shows up to 7 sprites + the agent"""
+    z_what: int = 32
+    """appearance code per object"""
+    glimpse: int = 16
+    """side in pixels of the glimpse read (and of the decoded glimpse written back)"""
+    lstm_hidden: int = 256
+    encoder_channels: int = 32
+    """channels of the CoordConv CNN the LSTM sees the frame (and the DAIR residual) through"""
+    mlp_hidden: int = 256
+    pres_prior: float = 0.01
+    """the geometric count prior's per-step success probability, at the end of its anneal"""
+    pres_prior_start: float = 0.5
+    """… and at step 0 (a small prior from the start switches every step off before the decoder draws)"""
+    prior_anneal_steps: int = 5000
+    scale_prior: float = 0.2
+    """prior mean of a glimpse's side over the image's (an object's size, with a margin)"""
+    scale_prior_std: float = 0.5
+    """prior std of the scale, in logit space"""
+    scale_min: float = 0.0
+    scale_max: float = 1.0
+    """the range a glimpse's side (over the image's) is squashed into: objects of a known size"""
+    shift_prior_std: float = 1.0
+    likelihood_std: float = 0.3
+    """σ of the Gaussian pixel likelihood (images in [0, 1])"""
+    temperature: float = 0.5
+    """of the Concrete relaxation behind the straight-through z_pres"""
+    absent_kl: bool = True
+    """count the KL of z_what and z_where for steps not taken too (their latents drawn from the prior), so
+    switching a step off saves only its z_pres KL; false: AIR's KL, weighted by z_pres"""
+    alpha_bias: float = -3.0
+    """initial bias of the decoded glimpse's α logit: glimpses start transparent (an empty canvas)"""
+    track_gate: float = 0.5
+    """cost (in [−1, 1] image units) of starting or pausing a track, for the Hungarian matching across frames"""
+    steps: int | None = None
+    batch_size: int | None = None
+    lr: float | None = None
+    warmup_steps: int | None = None
+    decay_rate: float | None = None
+    decay_steps: int | None = None
+    trainer: TrainerConfig | None = None
+    """Lightning Trainer settings of AIR's training (None: pretrain.trainer)"""
+
+
+@dataclass
 class PretrainConfig:
     """The pretrain stage: an object-centric encoder learned on the frames of pixel datasets."""
 
@@ -171,6 +221,7 @@ class PretrainConfig:
     test: str = "test_frames"
     """dataset of the held-out metrics (FG-ARI, class accuracy, track consistency, MSE)"""
     sa: SlotAttentionSettings = field(default_factory=SlotAttentionSettings)
+    air: AIRSettings = field(default_factory=AIRSettings)
     lr: float = 4.0e-4
     warmup_steps: int = 10000
     decay_rate: float = 0.5

@@ -292,14 +292,12 @@ def test_a_checkpoint_of_another_resolution_or_encoder_is_a_clear_error(tiny_pre
         run_pretrain(cfg, mixed, progress=False)
 
 
-def test_cli_pretrain_prints_the_table_and_air_is_a_clear_error(tiny_pretrain, capsys):
+def test_cli_pretrain_prints_the_table_and_bad_usage_is_a_clear_error(tiny_pretrain, capsys):
     _, run, _ = tiny_pretrain
     args = ["pretrain", "--config", str(CONFIG), "--profile", "tiny", "--run-dir", str(run), "--no-progress"]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "FG-ARI" in out and "track consistency" in out
-    assert main([*args, "--encoder", "air"]) == 2
-    assert "AIR is not built yet" in capsys.readouterr().err
     assert main([*args, "--set", "pretrain.test=nope"]) == 2
     assert "nope" in capsys.readouterr().err
     assert issubclass(CheckpointError, DaftError)

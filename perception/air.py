@@ -1,13 +1,20 @@
 """Attend-Infer-Repeat (Eslami et al. 2016) as a LightningModule, with a supervised class head and object tracks.
 
-    for t = 1 … N:  h_t = LSTM([CNN(x, x − canvas_{t−1}), z_{t−1}], h_{t−1})          (DAIR's input)
-                    z_pres_t ~ Bern(q_t) · z_pres_{t−1},  z_where_t = (scale, x, y) ~ N(·|h_t)
-                    glimpse_t = STN(x, z_where_t)  →  z_what_t ~ N(·|glimpse_t)
+    for t = 1 … N:  r = x − canvas_{t−1}                                      (DAIR's difference input)
+                    h_t = LSTM([CNN(x, r), z_{t−1}], h_{t−1})
+                    z_where_t = (scale, x, y) ~ N(μ(h_t) + peak of the attention map over r, σ(h_t))
+                    glimpse_t = STN([x, r], z_where_t) → z_pres_t ~ Bern(q(h_t, glimpse_t)) · z_pres_{t−1}
+                                                        z_what_t ~ N(·|glimpse_t)
                     (rgb_t, α_t) = decoder(z_what_t), written back with the inverse transform:
                     canvas_t = canvas_{t−1} · (1 − z_pres_t α_t) + z_pres_t α_t rgb_t
 
-The ELBO is a Gaussian likelihood of the frame under the canvas (black background) minus the KL of
-every step's latents to their priors, each weighted by whether the step is taken (z_pres).
+The generative model and the ELBO are AIR's: a Gaussian likelihood of the frame under the canvas
+(black background) minus the KL of every step's latents to their priors. The inference network
+departs from AIR's in two places, both for small objects on a small budget: the position's mean
+comes from where an attention map over the unexplained intensity peaks (:meth:`AIR.attend`; an
+MLP read-out of the LSTM had not learnt to find 3-pixel sprites after thousands of steps, its
+glimpses huddled in the middle of the frame), and z_pres is inferred after z_where, from the
+glimpse too (is something left to explain there?).
 
 **z_pres: relaxed, not REINFORCE.** AIR's discrete z_pres needs a score-function gradient with
 NVIL's learned baseline; its variance is what makes AIR need ~10⁵–10⁶ steps. On this project's CPU
@@ -57,8 +64,8 @@ KIND = "air"
 
 
 def coord_channels(size: int) -> torch.Tensor:
-    """``[2, size, size]``: (x, y) in [−1, 1] (CoordConv), so the inference CNN can say where."""
-    r = torch.linspace(-1.0, 1.0, size)
+    """``[2, size, size]``: each pixel centre's (x, y) in ``F.grid_sample``'s [−1, 1] (``align_corners=False``)."""
+    r = torch.linspace(-1.0 + 1.0 / size, 1.0 - 1.0 / size, size)
     y, x = torch.meshgrid(r, r, indexing="ij")
     return torch.stack([x, y])
 
@@ -158,6 +165,7 @@ class AIR(L.LightningModule):
         temperature: float = 0.5,
         absent_kl: bool = True,
         alpha_bias: float = -3.0,
+        colour: str = "decoded",
         track_gate: float = 0.5,
         class_names: list[str] | None = None,
         lr: float = 1e-4,
@@ -173,19 +181,25 @@ class AIR(L.LightningModule):
         self.class_names = list(class_names or ["background", "object"])
         self.encoder = ImageEncoder(resolution, encoder_channels, mlp_hidden)
         self.lstm = nn.LSTMCell(mlp_hidden + z_what + 3 + 1, lstm_hidden)
-        self.pres_head = nn.Linear(lstm_hidden, 1)
+        self.attention = nn.Sequential(nn.Conv2d(8 + 2, 8, 3, padding=1), nn.ReLU(), nn.Conv2d(8, 1, 3, padding=1))
+        self.attention_gain = nn.Parameter(torch.tensor(10.0))
+        self.register_buffer("coords", coord_channels(resolution), persistent=False)
         self.where_head = nn.Linear(lstm_hidden, 6)
         g_in = 4 * glimpse * glimpse
-        self.glimpse_encoder = nn.Sequential(
-            nn.Linear(g_in, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, mlp_hidden), nn.ReLU()
+        self.pres_head = nn.Linear(lstm_hidden + mlp_hidden, 1)
+        self.glimpse_encoder = nn.Sequential(  # reads the frame and the residual
+            nn.Linear(2 * g_in, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, mlp_hidden), nn.ReLU()
         )
         self.what_head = nn.Linear(mlp_hidden, 2 * z_what)
-        self.decoder = nn.Sequential(
-            nn.Linear(z_what, mlp_hidden),
+        if colour not in ("decoded", "flat") or (colour == "flat" and z_what < 4):
+            raise ValueError(f"colour {colour!r}: 'decoded', or 'flat' with z_what ≥ 4 (its last 3 are the colour)")
+        self.flat = colour == "flat"
+        self.decoder = nn.Sequential(  # z_what (flat: its shape part) → α (flat) or RGB + α per glimpse pixel
+            nn.Linear(z_what - 3 if self.flat else z_what, mlp_hidden),
             nn.ReLU(),
             nn.Linear(mlp_hidden, mlp_hidden),
             nn.ReLU(),
-            nn.Linear(mlp_hidden, g_in),
+            nn.Linear(mlp_hidden, (1 if self.flat else 4) * glimpse * glimpse),
         )
         self.class_head = nn.Sequential(
             nn.Linear(z_what + 1, mlp_hidden // 2), nn.ReLU(), nn.Linear(mlp_hidden // 2, len(self.class_names))
@@ -203,10 +217,11 @@ class AIR(L.LightningModule):
         with torch.no_grad():
             # glimpses start at the prior's scale near the centre, the step taken, the decoder transparent
             self.where_head.weight.mul_(0.1)
-            self.where_head.bias.copy_(torch.tensor([scale_logit, 0.0, 0.0, -1.0, -1.0, -1.0]))
+            self.where_head.bias.copy_(torch.tensor([scale_logit, 0.0, 0.0, -1.0, -3.0, -3.0]))
             self.pres_head.bias.fill_(2.0)
+            self.attention[-1].weight.mul_(0.01)  # the attention map starts as the unexplained intensity
             last = self.decoder[-1]
-            last.bias.view(4, glimpse, glimpse)[3].fill_(alpha_bias)
+            last.bias.view(-1, glimpse, glimpse)[-1].fill_(alpha_bias)
 
     # ------------------------------------------------------------------ model
     @staticmethod
@@ -222,13 +237,35 @@ class AIR(L.LightningModule):
         f = min(1.0, self.global_step / h.prior_anneal_steps)
         return math.exp((1 - f) * math.log(h.pres_prior_start) + f * math.log(h.pres_prior))
 
+    def attend(self, x4: torch.Tensor, r4: torch.Tensor, window: int = 2) -> torch.Tensor:
+        """``[B, 2]``: where the attention map over the frame peaks, as (x, y) in [−1, 1].
+
+        The map is ``gain · max(residual, 0)`` (unexplained intensity, colour-blind) plus a learned
+        CoordConv map; its argmax picks a pixel, and the soft-argmax over the ``(2·window + 1)²``
+        pixels around it gives a sub-pixel position with a gradient. Unlike a global soft-argmax it
+        does not average over several objects; unlike an MLP read-out it finds small objects from
+        the first step on, where the likelihood alone gives z_where no gradient.
+        """
+        B, R = x4.shape[0], self.resolution
+        inp = torch.cat([x4, r4, self.coords.expand(B, -1, -1, -1)], 1)
+        heat = (self.attention_gain * r4[:, 3].clamp_min(0) + self.attention(inp)[:, 0]).flatten(1)  # [B, R·R]
+        peak = heat.detach().argmax(1)
+        d = torch.arange(-window, window + 1, device=x4.device)
+        py = (peak // R)[:, None, None] + d[None, :, None]
+        px = (peak % R)[:, None, None] + d[None, None, :]
+        inside = ((py >= 0) & (py < R) & (px >= 0) & (px < R)).flatten(1)
+        idx = (py.clamp(0, R - 1) * R + px.clamp(0, R - 1)).flatten(1)  # [B, (2w+1)²]
+        w = heat.gather(1, idx).masked_fill(~inside, float("-inf")).softmax(-1)
+        xy = self.coords.flatten(1).t()[idx]  # [B, (2w+1)², 2]
+        return (w.unsqueeze(-1) * xy).sum(1)
+
     def forward(self, frames: torch.Tensor, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
         """Infer and render uint8 ``frames [B, H, W, 3]``; sampled in training, the posterior modes in eval.
 
         Returns (N = ``max_objects``): ``target``/``recon`` ``[B, 3, H, W]`` in [0, 1]; ``masks [B, N, H, W]``
         (each step's *visible* write-back α · z_pres; with ``background = 1 − Σ masks`` they sum to 1);
         ``rgb [B, N, 3, H, W]``; ``z_pres [B, N]``, ``pres_prob [B, N]``, ``z_where [B, N, 3]`` (scale, x, y
-        in the image's [−1, 1] coordinates), ``z_what [B, N, Z]``; ``class_logits [B, N, C]``; the
+        in the image's [−1, 1] coordinates of ``F.grid_sample``), ``z_what [B, N, Z]``; ``class_logits [B, N, C]``; the
         per-image ``nll``, ``kl_pres``, ``kl_where``, ``kl_what`` ``[B]``.
         """
         R, G = self.resolution, self.glimpse
@@ -251,10 +288,23 @@ class AIR(L.LightningModule):
             return torch.randn(shape, generator=generator, device=x.device)
 
         for _ in range(self.max_objects):
-            feats = self.encoder(x, x - canvas)
+            residual = x - canvas.detach()  # the inference network's input: no gradient into earlier steps' drawing
+            r4 = with_intensity(residual)
+            feats = self.encoder(x, residual)
             h, c = self.lstm(torch.cat([feats, z_what, z_where_raw, z_pres], -1), (h, c))
+            # z_where: (scale, x, y); the position's mean is where the attention map peaks, refined from h
+            mu_w, sd_w = self.where_head(h).chunk(2, -1)
+            sd_w = F.softplus(sd_w) + 1e-4
+            mu_w = torch.cat([mu_w[:, :1], mu_w[:, 1:] + self.attend(x4, r4)], -1)
+            z_where_raw = mu_w + sd_w * noise(mu_w.shape) if sample else mu_w
+            span = self.hparams.scale_max - self.hparams.scale_min
+            scale = self.hparams.scale_min + span * torch.sigmoid(z_where_raw[:, :1])
+            where = torch.cat([scale, z_where_raw[:, 1:]], -1)
+            # the glimpse of frame and residual: z_what, and whether there is an object left to take
+            patch = read_glimpse(torch.cat([x4, r4], 1), where, G)  # [B, 8, G, G]
+            g = self.glimpse_encoder(patch.flatten(1))
             # z_pres: hard forward, relaxed (Concrete) backward; a step is taken only if every one before was
-            logit = self.pres_head(h)
+            logit = self.pres_head(torch.cat([h, g], -1))
             q = torch.sigmoid(logit)
             if sample:
                 u = torch.rand(logit.shape, generator=generator, device=x.device).clamp(1e-6, 1 - 1e-6)
@@ -264,24 +314,25 @@ class AIR(L.LightningModule):
                 step = (q > 0.5).float()
             kl_pres = kl_pres + z_pres[:, 0] * bernoulli_kl(q[:, 0], prior)
             z_pres = z_pres * step
-            # z_where: (scale, x, y), Gaussian in an unconstrained space, squashed to (scale_min, scale_max) and (−1, 1)
-            mu_w, sd_w = self.where_head(h).chunk(2, -1)
-            sd_w = F.softplus(sd_w) + 1e-4
-            z_where_raw = mu_w + sd_w * noise(mu_w.shape) if sample else mu_w
-            scale = self.hparams.scale_min + (self.hparams.scale_max - self.hparams.scale_min) * torch.sigmoid(
-                z_where_raw[:, :1]
-            )
-            where = torch.cat([scale, torch.tanh(z_where_raw[:, 1:])], -1)
             taken = z_pres[:, 0] if not self.hparams.absent_kl else 1.0
             kl_where = kl_where + taken * gaussian_kl(mu_w, sd_w, self.where_prior_mu, self.where_prior_std)
-            # z_what from the glimpse
-            g = read_glimpse(x4, where, G).flatten(1)
-            mu_z, sd_z = self.what_head(self.glimpse_encoder(g)).chunk(2, -1)
+            mu_z, sd_z = self.what_head(g).chunk(2, -1)
             sd_z = F.softplus(sd_z) + 1e-4
-            z_what = mu_z + sd_z * noise(mu_z.shape) if sample else mu_z
+            if self.flat:
+                # z_what = (shape, colour): the shape decodes to α, the colour's posterior mean is the
+                # frame's mean colour under that α, so a colour never seen in training is still read right
+                z_shape = mu_z[:, :-3] + sd_z[:, :-3] * noise(mu_z[:, :-3].shape) if sample else mu_z[:, :-3]
+                a = torch.sigmoid(self.decoder(z_shape).view(B, 1, G, G))
+                colour = (a * patch[:, :3]).sum((2, 3)) / (a.sum((2, 3)) + 1e-3)
+                mu_z = torch.cat([mu_z[:, :-3], colour], -1)
+                z_colour = colour + sd_z[:, -3:] * noise(colour.shape) if sample else colour
+                z_what = torch.cat([z_shape, z_colour], -1)
+                dec = torch.cat([z_colour.clamp(0, 1)[:, :, None, None].expand(-1, -1, G, G), a], 1)
+            else:
+                z_what = mu_z + sd_z * noise(mu_z.shape) if sample else mu_z
+                dec = torch.sigmoid(self.decoder(z_what).view(B, 4, G, G))
             kl_what = kl_what + taken * gaussian_kl(mu_z, sd_z, torch.zeros_like(mu_z), torch.ones_like(sd_z))
-            # decode and write back onto the canvas
-            dec = torch.sigmoid(self.decoder(z_what).view(B, 4, G, G))
+            # write back onto the canvas
             written = write_glimpse(dec, where, R)
             rgb, alpha = written[:, :3], written[:, 3:] * z_pres[:, :, None, None]
             canvas = canvas * (1 - alpha) + rgb * alpha
@@ -433,7 +484,7 @@ def encode_episode(module: AIR, frames: np.ndarray, track: bool = True, chunk: i
 def features(enc: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, slice]]:
     """``[T, N, 3 + Z]`` per-object vectors: position (x, y in [0, 1], z_where), scale, appearance (z_what)."""
     where = enc["z_where"]
-    pos = (where[..., 1:] + 1) / 2
+    pos = np.clip((where[..., 1:] + 1) / 2, 0, 1)  # a glimpse may sit partly off the frame
     attrs = np.concatenate([pos, where[..., :1], enc["z_what"]], -1).astype(np.float32)
     Z = enc["z_what"].shape[-1]
     return attrs, {"position": slice(0, 2), "scale": slice(2, 3), "appearance": slice(3, 3 + Z)}

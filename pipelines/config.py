@@ -150,6 +150,8 @@ class SlotAttentionSettings:
     encoder_channels: int = 64
     encoder_layers: int = 4
     encoder_kernel: int = 5
+    encoder_stride: Literal[1, 2] = 1
+    """2: the first convolution halves the grid Slot Attention attends over (a quarter of the cost)"""
     decoder: Literal["cnn", "mlp"] = "cnn"
     """cnn: broadcast on a small grid + transposed convs (SA's); mlp: full-resolution broadcast, 1×1 convs"""
     decoder_channels: int = 64
@@ -158,6 +160,8 @@ class SlotAttentionSettings:
     """stride-1 layers after the upsampling ones"""
     broadcast: int = 8
     """grid the cnn decoder broadcasts each slot on (resolution / a power of 2)"""
+    subpixel: int = 1
+    """mlp decoder: each cell of its grid decodes subpixel × subpixel pixels (1: a cell per pixel)"""
 
 
 @dataclass
@@ -198,6 +202,9 @@ class AIRSettings:
     switching a step off saves only its z_pres KL; false: AIR's KL, weighted by z_pres"""
     alpha_bias: float = -3.0
     """initial bias of the decoded glimpse's α logit: glimpses start transparent (an empty canvas)"""
+    colour: Literal["decoded", "flat"] = "decoded"
+    """decoded: the decoder draws RGB + α (AIR's); flat: it draws α, and each object's colour is a latent
+    (z_what's last 3) whose posterior mean is the frame's mean colour under α (flat-coloured sprites)"""
     track_gate: float = 0.5
     """cost (in [−1, 1] image units) of starting or pausing a track, for the Hungarian matching across frames"""
     steps: int | None = None

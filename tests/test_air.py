@@ -64,9 +64,10 @@ def test_a_written_glimpse_reads_back_where_it_was_written():
 
 
 # ------------------------------------------------------------------ the model
-def test_shapes_masks_and_every_parameter_gets_a_gradient():
+@pytest.mark.parametrize("colour", ["decoded", "flat"])
+def test_shapes_masks_and_every_parameter_gets_a_gradient(colour):
     torch.manual_seed(0)
-    m = AIR(**TINY)
+    m = AIR(**TINY, colour=colour)
     x = torch.from_numpy(squares(4)[0])
     out = m(x)
     N = TINY["max_objects"]
@@ -89,6 +90,20 @@ def test_shapes_masks_and_every_parameter_gets_a_gradient():
     torch.testing.assert_close(a["z_where"], b["z_where"])
     with pytest.raises(ValueError, match="this encoder takes 16×16"):
         m(torch.zeros(1, 8, 8, 3, dtype=torch.uint8))
+
+
+def test_a_flat_colour_is_read_off_the_frame_even_one_never_seen():
+    torch.manual_seed(0)
+    frame = np.zeros((1, 16, 16, 3), np.uint8)
+    frame[0, 6:9, 6:9] = (40, 90, 230)  # Spriteworld's blue, not among the training colours
+    m = AIR(**TINY, colour="flat").eval()
+    out = m(torch.from_numpy(frame))
+    # the first step attends to the square (the peak of unexplained intensity) and takes its colour
+    assert out["z_where"][0, 0, 1:].sub(torch.tensor([-0.0625, -0.0625])).abs().max() < 0.1
+    c = out["z_what"][0, 0, -3:]
+    assert c[2] > 2 * c[1] > 2 * c[0] > 0
+    with pytest.raises(ValueError, match="z_what ≥ 4"):
+        AIR(**{**TINY, "z_what": 3}, colour="flat")
 
 
 def _fit(module: AIR, frames: np.ndarray, masks: np.ndarray, steps: int) -> None:

@@ -9,6 +9,7 @@ matched to the tracks of the frame before (Hungarian on z_where, :func:`percepti
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -47,7 +48,7 @@ def encode_episode(
         for s in range(0, len(x), chunk):
             outs.append(module(x[s : s + chunk], generator=g))
     cat = {k: torch.cat([o[k] for o in outs]) for k in ("slots", "masks", "rgb", "recon", "class_logits", "attn")}
-    side = module.resolution
+    side = math.isqrt(cat["attn"].shape[-1])  # SA attends over the encoder's grid (the image's, or half of it)
     return {
         "attn": cat["attn"].reshape(len(x), -1, side, side).cpu().numpy(),
         "slots": cat["slots"].cpu().numpy(),

@@ -3,6 +3,12 @@
     frames → CNN encoder + soft position embedding → MLP → Slot Attention (K slots, T iterations)
            → spatial-broadcast decoder per slot (RGB + mask logit) → softmax over slots → mixture
 
+For a CPU (the ``cpu`` profile) three options change the cost and the inductive bias, not the
+interface: a stride-2 encoder (SA over a quarter of the locations), an ``attention`` decoder (the
+mask of a slot is its attention map, its colour flat: a spatial-broadcast decoder is most of a step's
+cost and spends thousands of steps on a plateau where all slots hold the background), and a
+Gaussian locality prior in Slot Attention that keeps a slot on one compact object.
+
 The class head (C.1.2) is an MLP on the slot vectors, trained jointly with cross-entropy on labels
 got by Hungarian matching of the slots' argmax masks to the ground-truth instance masks; it sees
 detached slots, so it never shapes the segmentation. Labels: 0 background/empty, 1… the spec's
@@ -52,11 +58,20 @@ class SlotAttention(nn.Module):
     Softmax over *slots* (slots compete for inputs), then a weighted mean over inputs, a GRU update
     and a residual MLP. Slots start from a learned Gaussian (reparameterised: μ + σ·ε), or from
     given slots — those of the previous frame, which keeps a slot on its object in time.
+
+    ``locality`` σ > 0 adds a spatial prior: from the second iteration on, slot k's attention logits
+    get −|p − c_k|² / 2σ², c_k the centroid of its previous attention, for every slot but the first,
+    which stays free to take the background. Dot products with a linear position embedding can
+    prefer a side of the image but not a neighbourhood, so without it a slot may hold every sprite
+    of one colour; with it, one slot holds one compact object.
     """
 
-    def __init__(self, num_slots: int, dim: int, iterations: int = 3, hidden: int = 128, eps: float = 1e-8):
+    def __init__(
+        self, num_slots: int, dim: int, iterations: int = 3, hidden: int = 128, eps: float = 1e-8, locality: float = 0.0
+    ):
         super().__init__()
         self.num_slots, self.dim, self.iterations, self.eps = num_slots, dim, iterations, eps
+        self.locality = locality
         self.mu = nn.Parameter(torch.empty(1, 1, dim))
         self.log_sigma = nn.Parameter(torch.empty(1, 1, dim))
         nn.init.xavier_uniform_(self.mu)
@@ -73,22 +88,41 @@ class SlotAttention(nn.Module):
         return self.mu + self.log_sigma.exp() * eps
 
     def forward(
-        self, inputs: torch.Tensor, slots: torch.Tensor | None = None, generator: torch.Generator | None = None
+        self,
+        inputs: torch.Tensor,
+        slots: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+        positions: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``inputs [B, N, D]`` → slots ``[B, K, D]`` and the last iteration's attention ``[B, K, N]``."""
+        """``inputs [B, N, D]`` → slots ``[B, K, D]`` and the last iteration's attention ``[B, K, N]``.
+
+        ``positions [N, 2]`` (in [0, 1]) are needed when ``locality`` > 0.
+        """
         B = inputs.shape[0]
         if slots is None:
             slots = self.initial_slots(B, generator)
+        if self.locality > 0 and positions is None:
+            raise ValueError("a locality prior needs the inputs' positions")
         inputs = self.norm_inputs(inputs)
         k, v = self.to_k(inputs), self.to_v(inputs)
         scale = self.dim**-0.5
         attn = inputs.new_zeros(B, slots.shape[1], inputs.shape[1])
+        prior = None
         for _ in range(self.iterations):
             prev = slots
             q = self.to_q(self.norm_slots(slots))
-            attn = torch.einsum("bkd,bnd->bkn", q, k).mul(scale).softmax(dim=1)  # normalised over slots
+            logits = torch.einsum("bkd,bnd->bkn", q, k).mul(scale)
+            if prior is not None:
+                logits = logits + prior
+            attn = logits.softmax(dim=1)  # normalised over slots
             w = attn + self.eps
             w = w / w.sum(-1, keepdim=True)  # weighted mean over inputs
+            if self.locality > 0:
+                assert positions is not None
+                centre = w @ positions  # [B, K, 2]
+                d2 = (positions[None, None] - centre[:, :, None]).square().sum(-1)  # [B, K, N]
+                prior = -d2 / (2 * self.locality**2)
+                prior = torch.cat([torch.zeros_like(prior[:, :1]), prior[:, 1:]], 1)  # slot 0: the background
             updates = torch.einsum("bkn,bnd->bkd", w, v)
             slots = self.gru(updates.reshape(-1, self.dim), prev.reshape(-1, self.dim)).reshape_as(prev)
             slots = slots + self.mlp(self.norm_mlp(slots))
@@ -96,17 +130,26 @@ class SlotAttention(nn.Module):
 
 
 class Encoder(nn.Module):
-    """Stride-1 convolutions at full resolution, position embedding, then a per-location MLP (SA's CNN encoder)."""
+    """Convolutions, position embedding, then a per-location MLP (SA's CNN encoder).
 
-    def __init__(self, size: int, channels: int, layers: int, kernel: int, dim: int):
+    ``stride`` 2 makes the first convolution halve the grid: Slot Attention then attends over a
+    quarter of the locations, which on a CPU costs a quarter as much, while 64×64 frames keep small
+    sprites several pixels wide for the decoder to reconstruct.
+    """
+
+    def __init__(self, size: int, channels: int, layers: int, kernel: int, dim: int, stride: int = 1):
         super().__init__()
+        if stride not in (1, 2) or size % stride:
+            raise ValueError(f"encoder stride {stride}: must be 1 or 2 and divide the image size {size}")
         convs: list[nn.Module] = []
         c_in = 3
-        for _ in range(layers):
-            convs += [nn.Conv2d(c_in, channels, kernel, padding=kernel // 2), nn.ReLU()]
+        for i in range(layers):
+            s = stride if i == 0 else 1
+            convs += [nn.Conv2d(c_in, channels, kernel, stride=s, padding=kernel // 2), nn.ReLU()]
             c_in = channels
         self.convs = nn.Sequential(*convs)
-        self.pos = SoftPositionEmbed(channels, size)
+        self.grid = size // stride
+        self.pos = SoftPositionEmbed(channels, self.grid)
         self.norm = nn.LayerNorm(channels)
         self.mlp = nn.Sequential(nn.Linear(channels, dim), nn.ReLU(), nn.Linear(dim, dim))
 
@@ -119,36 +162,59 @@ class BroadcastDecoder(nn.Module):
     """Spatial-broadcast decoder (Watters et al. 2019): each slot tiled on a grid, + positions, → RGB and a mask logit.
 
     ``cnn``: broadcast on ``broadcast × broadcast`` then stride-2 transposed convolutions up to the
-    image (SA's CLEVR/Multi-dSprites decoders: 8×8, 5×5 kernels); ``mlp``: broadcast at full
-    resolution and 1×1 convolutions only — a per-pixel MLP, far cheaper on a CPU.
+    image (SA's CLEVR/Multi-dSprites decoders: 8×8, 5×5 kernels); ``mlp``: a per-location MLP on a
+    grid of ``size / subpixel`` cells, each cell's last layer giving its ``subpixel × subpixel``
+    pixels (a sub-pixel convolution), so 64×64 masks cost a 16×16 grid's MLP at ``subpixel`` 4.
+    The MLP's first layer is applied to the slot and to the position embedding separately and
+    summed, which equals a 1×1 convolution of the broadcast without materialising it.
     """
 
-    def __init__(self, size: int, dim: int, kind: str, channels: int, kernel: int, layers: int, broadcast: int):
+    def __init__(
+        self, size: int, dim: int, kind: str, channels: int, kernel: int, layers: int, broadcast: int, subpixel: int = 1
+    ):
         super().__init__()
+        self.kind, self.size = kind, size
         if kind == "mlp":
-            broadcast, kernel = size, 1
+            if subpixel < 1 or size % subpixel:
+                raise ValueError(f"decoder 'mlp': subpixel {subpixel} must divide the image size {size}")
+            self.subpixel = subpixel
+            self.broadcast = size // subpixel
+            self.register_buffer("grid", position_grid(self.broadcast).reshape(-1, 4), persistent=False)
+            self.slot_in = nn.Linear(dim, channels)
+            self.pos_in = nn.Linear(4, channels, bias=False)
+            mods: list[nn.Module] = [nn.ReLU()]
+            for _ in range(layers - 1):
+                mods += [nn.Linear(channels, channels), nn.ReLU()]
+            mods.append(nn.Linear(channels, 4 * subpixel**2))
+            self.net = nn.Sequential(*mods)
+            return
         ups = math.log2(size / broadcast)
-        if kind not in ("cnn", "mlp") or ups < 0 or ups != int(ups):
+        if kind != "cnn" or ups < 0 or ups != int(ups):
             raise ValueError(f"decoder {kind!r}: broadcast {broadcast} must be the image size {size} over a power of 2")
         self.broadcast = broadcast
         self.pos = SoftPositionEmbed(dim, broadcast)
-        mods: list[nn.Module] = []
+        convs: list[nn.Module] = []
         c_in = dim
         for _ in range(int(ups)):
-            mods += [nn.ConvTranspose2d(c_in, channels, kernel, 2, kernel // 2, output_padding=1), nn.ReLU()]
+            convs += [nn.ConvTranspose2d(c_in, channels, kernel, 2, kernel // 2, output_padding=1), nn.ReLU()]
             c_in = channels
         for _ in range(layers):
-            mods += [nn.Conv2d(c_in, channels, kernel, padding=kernel // 2), nn.ReLU()]
+            convs += [nn.Conv2d(c_in, channels, kernel, padding=kernel // 2), nn.ReLU()]
             c_in = channels
         last = 3 if kernel > 1 else 1
-        mods.append(nn.Conv2d(c_in, 4, last, padding=last // 2))
-        self.net = nn.Sequential(*mods)
+        convs.append(nn.Conv2d(c_in, 4, last, padding=last // 2))
+        self.net = nn.Sequential(*convs)
 
     def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``slots [B, K, D]`` → per-slot RGB ``[B, K, 3, H, W]`` and mask logits ``[B, K, H, W]``."""
         B = slots.shape[0]
-        x = repeat(slots, "b k d -> (b k) d h w", h=self.broadcast, w=self.broadcast)
-        out = rearrange(self.net(self.pos(x)), "(b k) c h w -> b k c h w", b=B)
+        if self.kind == "mlp":
+            h = self.slot_in(slots)[:, :, None] + self.pos_in(self.grid)[None, None]  # [B, K, cells, C]
+            g, s = self.broadcast, self.subpixel
+            out = rearrange(self.net(h), "b k (h w) (c i j) -> b k c (h i) (w j)", h=g, i=s, j=s)
+        else:
+            x = repeat(slots, "b k d -> (b k) d h w", h=self.broadcast, w=self.broadcast)
+            out = rearrange(self.net(self.pos(x)), "(b k) c h w -> b k c h w", b=B)
         return out[:, :, :3], out[:, :, 3]
 
 
@@ -174,6 +240,10 @@ class SlotAttentionAE(L.LightningModule):
         decoder_kernel: int = 5,
         decoder_layers: int = 1,
         broadcast: int = 8,
+        subpixel: int = 1,
+        encoder_stride: int = 1,
+        locality: float = 0.0,
+        colour_augment: bool = False,
         class_names: list[str] | None = None,
         lr: float = 4e-4,
         warmup_steps: int = 10_000,
@@ -186,11 +256,18 @@ class SlotAttentionAE(L.LightningModule):
         self.save_hyperparameters()
         self.resolution, self.num_slots, self.slot_dim = resolution, slots, slot_dim
         self.class_names = list(class_names or ["background", "object"])
-        self.encoder = Encoder(resolution, encoder_channels, encoder_layers, encoder_kernel, slot_dim)
-        self.slot_attention = SlotAttention(slots, slot_dim, iterations, mlp_hidden)
-        self.decoder = BroadcastDecoder(
-            resolution, slot_dim, decoder, decoder_channels, decoder_kernel, decoder_layers, broadcast
-        )
+        self.encoder = Encoder(resolution, encoder_channels, encoder_layers, encoder_kernel, slot_dim, encoder_stride)
+        self.slot_attention = SlotAttention(slots, slot_dim, iterations, mlp_hidden, locality=locality)
+        grid = self.encoder.grid
+        xy = position_grid(grid)[..., :2].reshape(-1, 2)
+        self.register_buffer("input_positions", xy, persistent=False)  # [N, 2] of SA's inputs
+        if decoder == "attention":
+            # each slot's mask is its attention; its colour is flat (sprites are one colour each)
+            self.decoder = nn.Sequential(nn.Linear(slot_dim, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, 3))
+        else:
+            self.decoder = BroadcastDecoder(
+                resolution, slot_dim, decoder, decoder_channels, decoder_kernel, decoder_layers, broadcast, subpixel
+            )
         self.class_head = nn.Sequential(
             nn.Linear(slot_dim, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, len(self.class_names))
         )
@@ -210,9 +287,15 @@ class SlotAttentionAE(L.LightningModule):
                 f"frames are {tuple(frames.shape[1:3])}, this encoder takes {self.resolution}×{self.resolution}"
             )
         x = self.to_input(frames)
-        slots, attn = self.slot_attention(self.encoder(x), slots, generator)
-        rgb, logits = self.decoder(slots)
-        masks = logits.softmax(dim=1)  # each pixel is explained by a mixture over slots
+        slots, attn = self.slot_attention(self.encoder(x), slots, generator, self.input_positions)
+        if self.hparams.decoder == "attention":
+            B, K = slots.shape[:2]
+            side = math.isqrt(attn.shape[-1])
+            masks = F.interpolate(attn.reshape(B, K, side, side), size=x.shape[-2:], mode="nearest")
+            rgb = self.decoder(slots)[..., None, None].expand(-1, -1, -1, *x.shape[-2:])
+        else:
+            rgb, logits = self.decoder(slots)
+            masks = logits.softmax(dim=1)  # each pixel is explained by a mixture over slots
         recon = (rgb * masks.unsqueeze(2)).sum(1)
         return {
             "target": x,
@@ -236,7 +319,13 @@ class SlotAttentionAE(L.LightningModule):
         return torch.from_numpy(labels).to(masks.device)
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
-        out = self(batch["frames"])
+        frames = batch["frames"]
+        if self.hparams.colour_augment:
+            # a random channel order per frame: training colours then span others (green → red, blue),
+            # so the encoder responds to colours the training split never shows
+            order = torch.argsort(torch.rand(len(frames), 3, device=frames.device), -1)
+            frames = torch.gather(frames, 3, order[:, None, None].expand_as(frames))
+        out = self(frames)
         mse = F.mse_loss(out["recon"], out["target"])
         loss = mse
         if "masks" in batch and self.hparams.class_weight > 0:

@@ -152,8 +152,9 @@ class SlotAttentionSettings:
     encoder_kernel: int = 5
     encoder_stride: Literal[1, 2] = 1
     """2: the first convolution halves the grid Slot Attention attends over (a quarter of the cost)"""
-    decoder: Literal["cnn", "mlp"] = "cnn"
-    """cnn: broadcast on a small grid + transposed convs (SA's); mlp: full-resolution broadcast, 1×1 convs"""
+    decoder: Literal["cnn", "mlp", "attention"] = "cnn"
+    """cnn: broadcast on a small grid + transposed convs (SA's); mlp: a broadcast per-location MLP;
+    attention: each slot's mask is its last attention map and its colour is flat (flat-colour sprites)"""
     decoder_channels: int = 64
     decoder_kernel: int = 5
     decoder_layers: int = 1
@@ -162,6 +163,10 @@ class SlotAttentionSettings:
     """grid the cnn decoder broadcasts each slot on (resolution / a power of 2)"""
     subpixel: int = 1
     """mlp decoder: each cell of its grid decodes subpixel × subpixel pixels (1: a cell per pixel)"""
+    locality: float = 0.0
+    """σ (in image widths) of a Gaussian prior keeping each slot but the first near its attention centroid; 0: none"""
+    colour_augment: bool = False
+    """train on frames with a random channel order, so unseen colours look like seen ones to the encoder"""
 
 
 @dataclass

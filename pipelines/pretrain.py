@@ -106,6 +106,8 @@ def module_hparams(pc: PretrainConfig, names: list[str]) -> dict[str, Any]:
         "broadcast": s.broadcast,
         "subpixel": s.subpixel,
         "encoder_stride": s.encoder_stride,
+        "locality": s.locality,
+        "colour_augment": s.colour_augment,
         "class_names": names,
         "lr": pc.lr,
         "warmup_steps": pc.warmup_steps,

@@ -132,6 +132,64 @@ def test_shapes_and_every_parameter_gets_a_gradient():
         SlotAttentionAE(**{**TINY, "decoder": "cnn", "broadcast": 5})
 
 
+def test_strided_encoder_and_subpixel_decoder_keep_the_image_size():
+    x = torch.randint(0, 256, (2, 16, 16, 3), dtype=torch.uint8)
+    m = SlotAttentionAE(**{**TINY, "encoder_stride": 2, "subpixel": 4, "decoder_layers": 2})
+    out = m(x)
+    assert out["attn"].shape == (2, 3, 8 * 8)  # SA attends over the halved grid
+    assert out["masks"].shape == (2, 3, 16, 16) and out["rgb"].shape == (2, 3, 3, 16, 16)
+    torch.testing.assert_close(out["masks"].sum(1), torch.ones(2, 16, 16))
+    # each 4×4 block of pixels is one decoder cell: pixels inside a block may differ (sub-pixel outputs)
+    assert m.decoder.broadcast == 4
+    out["recon"].sum().backward()
+    assert all(p.grad is not None for n, p in m.named_parameters() if not n.startswith("class_head"))
+    with pytest.raises(ValueError, match="subpixel 3"):
+        SlotAttentionAE(**{**TINY, "subpixel": 3})
+    with pytest.raises(ValueError, match="stride 3"):
+        SlotAttentionAE(**{**TINY, "encoder_stride": 3})
+
+
+def test_locality_prior_keeps_each_slot_but_the_background_near_its_centroid():
+    from perception.slot_attention import SlotAttention, position_grid
+
+    torch.manual_seed(0)
+    xy = position_grid(16)[..., :2].reshape(-1, 2)
+    inputs = torch.randn(2, 256, 16)
+    free, local = SlotAttention(4, 16), SlotAttention(4, 16, locality=0.08)
+    local.load_state_dict(free.state_dict())
+    g = torch.Generator().manual_seed(0)
+    _, a_free = free(inputs, generator=g, positions=xy)
+    _, a_local = local(inputs, generator=torch.Generator().manual_seed(0), positions=xy)
+
+    def spread(attn: torch.Tensor) -> torch.Tensor:
+        w = attn / attn.sum(-1, keepdim=True)
+        centre = w @ xy
+        return (w * (xy[None, None] - centre[:, :, None]).square().sum(-1)).sum(-1).sqrt()  # [B, K]
+
+    assert (spread(a_local)[:, 1:] < 0.6 * spread(a_free)[:, 1:]).all()  # object slots are compact
+    assert spread(a_local)[:, 0].min() > 0.2  # the first slot still spans the image
+    with pytest.raises(ValueError, match="positions"):
+        local(inputs)
+
+
+def test_attention_decoder_masks_are_slot_attention_and_colours_are_flat():
+    torch.manual_seed(0)
+    opts = {"decoder": "attention", "encoder_stride": 2, "locality": 0.1, "colour_augment": True}
+    m = SlotAttentionAE(**{**TINY, **opts})
+    frames, masks = squares(4)
+    out = m(torch.from_numpy(frames))
+    assert out["masks"].shape == (4, 3, 16, 16)
+    torch.testing.assert_close(out["masks"].sum(1), torch.ones(4, 16, 16))
+    # the masks are SA's attention over the 8×8 grid, each cell covering 2×2 pixels
+    torch.testing.assert_close(out["masks"][:, :, ::2, ::2], out["attn"].reshape(4, 3, 8, 8))
+    assert torch.equal(out["rgb"][..., :1, :1].expand_as(out["rgb"]), out["rgb"])  # one colour per slot
+    batch = {"frames": torch.from_numpy(frames), "masks": torch.from_numpy(masks), "obj_cls": torch.ones(4, 2).long()}
+    m.log = lambda *a, **k: None  # no Trainer attached
+    loss = m.training_step(batch, 0)  # with the colour augmentation
+    loss.backward()
+    assert torch.isfinite(loss) and m.encoder.convs[0].weight.grad.abs().sum() > 0
+
+
 def _fit(module: SlotAttentionAE, frames: np.ndarray, masks: np.ndarray, steps: int) -> None:
     from perception.data import collate_frames
 

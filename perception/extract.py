@@ -39,10 +39,10 @@ def encode_episode(
     g = torch.Generator(device=module.device).manual_seed(seed)
     outs: list[dict[str, torch.Tensor]] = []
     if carry:
-        slots = None
+        slots = centres = None
         for t in range(len(x)):
-            o = module(x[t : t + 1], slots=slots, generator=g)
-            slots = o["slots"]
+            o = module(x[t : t + 1], slots=slots, generator=g, centres=centres)
+            slots, centres = o["slots"], o["centres"]
             outs.append(o)
     else:  # every frame from fresh noise: a bag of slots per frame (for comparison)
         for s in range(0, len(x), chunk):

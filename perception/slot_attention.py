@@ -87,16 +87,25 @@ class SlotAttention(nn.Module):
         eps = torch.randn(batch, self.num_slots, self.dim, generator=generator, device=self.mu.device)
         return self.mu + self.log_sigma.exp() * eps
 
+    def _prior(self, positions: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+        """Log of the Gaussian locality prior ``[B, K, N]`` around ``centres [B, K, 2]``; 0 for slot 0."""
+        d2 = (positions[None, None] - centres[:, :, None]).square().sum(-1)  # [B, K, N]
+        prior = -d2 / (2 * self.locality**2)
+        return torch.cat([torch.zeros_like(prior[:, :1]), prior[:, 1:]], 1)  # slot 0: the background
+
     def forward(
         self,
         inputs: torch.Tensor,
         slots: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
         positions: torch.Tensor | None = None,
+        centres: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``inputs [B, N, D]`` → slots ``[B, K, D]`` and the last iteration's attention ``[B, K, N]``.
 
-        ``positions [N, 2]`` (in [0, 1]) are needed when ``locality`` > 0.
+        ``positions [N, 2]`` (in [0, 1]) are needed when ``locality`` > 0; ``centres [B, K, 2]`` (the
+        previous frame's, with its slots) make the first iteration local too, so a carried slot looks
+        for its object where it was rather than wherever its colour is.
         """
         B = inputs.shape[0]
         if slots is None:
@@ -108,6 +117,8 @@ class SlotAttention(nn.Module):
         scale = self.dim**-0.5
         attn = inputs.new_zeros(B, slots.shape[1], inputs.shape[1])
         prior = None
+        if self.locality > 0 and centres is not None:
+            prior = self._prior(positions, centres)
         for _ in range(self.iterations):
             prev = slots
             q = self.to_q(self.norm_slots(slots))
@@ -119,10 +130,7 @@ class SlotAttention(nn.Module):
             w = w / w.sum(-1, keepdim=True)  # weighted mean over inputs
             if self.locality > 0:
                 assert positions is not None
-                centre = w @ positions  # [B, K, 2]
-                d2 = (positions[None, None] - centre[:, :, None]).square().sum(-1)  # [B, K, N]
-                prior = -d2 / (2 * self.locality**2)
-                prior = torch.cat([torch.zeros_like(prior[:, :1]), prior[:, 1:]], 1)  # slot 0: the background
+                prior = self._prior(positions, w @ positions)
             updates = torch.einsum("bkn,bnd->bkd", w, v)
             slots = self.gru(updates.reshape(-1, self.dim), prev.reshape(-1, self.dim)).reshape_as(prev)
             slots = slots + self.mlp(self.norm_mlp(slots))
@@ -279,15 +287,22 @@ class SlotAttentionAE(L.LightningModule):
         return rearrange(frames, "b h w c -> b c h w").float().div(127.5).sub(1.0)
 
     def forward(
-        self, frames: torch.Tensor, slots: torch.Tensor | None = None, generator: torch.Generator | None = None
+        self,
+        frames: torch.Tensor,
+        slots: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+        centres: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
-        """Decode uint8 ``frames [B, H, W, 3]``; given ``slots [B, K, D]`` initialise SA instead of the Gaussian."""
+        """Decode uint8 ``frames [B, H, W, 3]``; given ``slots [B, K, D]`` initialise SA instead of the Gaussian.
+
+        ``centres [B, K, 2]``: where those slots attended (the output's ``centres``), for the locality prior.
+        """
         if frames.shape[1] != self.resolution or frames.shape[2] != self.resolution:
             raise ValueError(
                 f"frames are {tuple(frames.shape[1:3])}, this encoder takes {self.resolution}×{self.resolution}"
             )
         x = self.to_input(frames)
-        slots, attn = self.slot_attention(self.encoder(x), slots, generator, self.input_positions)
+        slots, attn = self.slot_attention(self.encoder(x), slots, generator, self.input_positions, centres)
         if self.hparams.decoder == "attention":
             B, K = slots.shape[:2]
             side = math.isqrt(attn.shape[-1])
@@ -304,6 +319,7 @@ class SlotAttentionAE(L.LightningModule):
             "masks": masks,
             "slots": slots,
             "attn": attn,
+            "centres": (attn / attn.sum(-1, keepdim=True).clamp(min=1e-8)) @ self.input_positions,  # [B, K, 2]
             "class_logits": self.class_head(slots.detach()),
         }
 

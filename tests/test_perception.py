@@ -183,6 +183,10 @@ def test_attention_decoder_masks_are_slot_attention_and_colours_are_flat():
     # the masks are SA's attention over the 8×8 grid, each cell covering 2×2 pixels
     torch.testing.assert_close(out["masks"][:, :, ::2, ::2], out["attn"].reshape(4, 3, 8, 8))
     assert torch.equal(out["rgb"][..., :1, :1].expand_as(out["rgb"]), out["rgb"])  # one colour per slot
+    # each slot's attention centroid, which a carried slot's locality prior starts from in the next frame
+    assert out["centres"].shape == (4, 3, 2) and ((out["centres"] >= 0) & (out["centres"] <= 1)).all()
+    carried = m(torch.from_numpy(frames), slots=out["slots"], centres=out["centres"])
+    assert carried["masks"].shape == (4, 3, 16, 16)
     batch = {"frames": torch.from_numpy(frames), "masks": torch.from_numpy(masks), "obj_cls": torch.ones(4, 2).long()}
     m.log = lambda *a, **k: None  # no Trainer attached
     loss = m.training_step(batch, 0)  # with the colour augmentation

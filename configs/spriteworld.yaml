@@ -34,11 +34,12 @@ defaults:
          encoder_channels: 64, encoder_layers: 4, encoder_kernel: 5,
          decoder: cnn, decoder_channels: 64, decoder_kernel: 5, decoder_layers: 1, broadcast: 8}
     # AIR (Eslami et al. 2016): N = 9 steps (7 sprites + the agent + one to stop), LSTM 256, Adam 1e-4;
-    # glimpse side 0.2 of the image (a sprite is 0.1 across), geometric count prior ending at 0.01
+    # glimpse side 0.2 (0.1–0.4) of the image (a sprite is 0.1 across), geometric count prior ending at
+    # 0.01; σ = 0.15, not AIR's 0.3: a sprite covers ~1 % of the frame and must be worth a step
     air: {resolution: 64, max_objects: 9, z_what: 32, glimpse: 16, lstm_hidden: 256, encoder_channels: 32,
           mlp_hidden: 256, pres_prior: 0.01, pres_prior_start: 0.5, prior_anneal_steps: 10000,
-          scale_prior: 0.2, scale_prior_std: 0.5, likelihood_std: 0.3, temperature: 0.5,
-          steps: 200000, batch_size: 64, lr: 1.0e-4, warmup_steps: 1000}
+          scale_prior: 0.2, scale_prior_std: 0.5, scale_min: 0.1, scale_max: 0.4, likelihood_std: 0.15,
+          temperature: 0.5, steps: 200000, batch_size: 64, lr: 1.0e-4, warmup_steps: 1000}
     attribute_groups: {}
     presence_threshold: 0.002
     eval_episodes: 8
@@ -75,8 +76,9 @@ profiles:
            encoder_kernel: 5, decoder: mlp, decoder_channels: 64, decoder_layers: 2}
       eval_episodes: 6
       trainer: {threads: 2}
-      # AIR at the datasets' 32×32 (a sprite ~3 px, an 8-px glimpse reads 0.2 of the frame), on one thread
-      air: {resolution: 32, max_objects: 9, z_what: 16, glimpse: 8, lstm_hidden: 256, encoder_channels: 32,
-            mlp_hidden: 256, prior_anneal_steps: 3000, steps: 15000, batch_size: 32, lr: 4.0e-4,
-            warmup_steps: 500, decay_steps: 15000, trainer: {threads: 1}}
+      # AIR at 32×32 (a sprite ~3 px, an 8-px glimpse reads 0.2 of the frame), on one thread:
+      # ~0.2 s a step at batch 32, 8000 steps ≈ 30 minutes
+      air: {resolution: 32, max_objects: 9, z_what: 16, glimpse: 8, lstm_hidden: 256, encoder_channels: 16,
+            mlp_hidden: 256, prior_anneal_steps: 2000, steps: 8000, batch_size: 32, lr: 4.0e-4,
+            warmup_steps: 500, decay_steps: 8000, trainer: {threads: 1}}
   paper: {}

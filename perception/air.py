@@ -32,8 +32,17 @@ The known pitfalls, and what this module does about them:
 * a randomly initialised decoder paints grey over the black canvas, so every step taken at first
   worsens the likelihood and z_pres collapses to 0 before the decoder learns anything: the decoder's
   α bias starts negative (glimpses start transparent), and the prior starts at ``pres_prior_start``;
-* objects of one known size: the scale prior is centred on ``scale_prior`` (glimpse side / image
-  side), which keeps one glimpse from swallowing two neighbours.
+* a step switched off saves the KL of its z_what and z_where, a strong push to take no step before
+  the decoder can draw: with ``absent_kl`` (the default) those latents are drawn for every step and
+  their KL counted whether the step is taken or not (a step not taken draws them from the prior,
+  unused), so switching a step off saves only its z_pres KL;
+* objects of one known size: the glimpse's scale is squashed into ``(scale_min, scale_max)`` and
+  its prior centred on ``scale_prior`` (glimpse side / image side), which keeps one glimpse from
+  swallowing two neighbours.
+
+With ``colour="flat"`` the decoder draws α alone and z_what's last 3 dimensions are the object's
+colour, whose posterior mean is the frame's mean colour under α: an unseen colour is then drawn
+right, at the price of slower training (measured in the README).
 
 Inputs carry a colour-blind channel (the max over RGB) next to RGB, so where an object is does not
 hinge on a colour seen in training (Spriteworld's test split is blue, unseen).

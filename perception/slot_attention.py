@@ -252,6 +252,7 @@ class SlotAttentionAE(L.LightningModule):
         encoder_stride: int = 1,
         locality: float = 0.0,
         colour_augment: bool = False,
+        mask_posterior_std: float = 0.0,
         class_names: list[str] | None = None,
         lr: float = 4e-4,
         warmup_steps: int = 10_000,
@@ -264,6 +265,7 @@ class SlotAttentionAE(L.LightningModule):
         self.save_hyperparameters()
         self.resolution, self.num_slots, self.slot_dim = resolution, slots, slot_dim
         self.class_names = list(class_names or ["background", "object"])
+        self.mask_posterior_std = mask_posterior_std  # read-out only: may differ from training's
         self.encoder = Encoder(resolution, encoder_channels, encoder_layers, encoder_kernel, slot_dim, encoder_stride)
         self.slot_attention = SlotAttention(slots, slot_dim, iterations, mlp_hidden, locality=locality)
         grid = self.encoder.grid
@@ -306,12 +308,23 @@ class SlotAttentionAE(L.LightningModule):
         if self.hparams.decoder == "attention":
             B, K = slots.shape[:2]
             side = math.isqrt(attn.shape[-1])
-            masks = F.interpolate(attn.reshape(B, K, side, side), size=x.shape[-2:], mode="nearest")
-            rgb = self.decoder(slots)[..., None, None].expand(-1, -1, -1, *x.shape[-2:])
+            grid = attn.reshape(B, K, side, side)
+            prior = F.interpolate(grid, size=x.shape[-2:], mode="nearest")
+            colour = self.decoder(slots)  # [B, K, 3] in [-1, 1]
+            rgb = colour[..., None, None].expand(-1, -1, -1, *x.shape[-2:])
+            recon = (rgb * prior.unsqueeze(2)).sum(1)
+            masks = prior
+            if self.mask_posterior_std > 0 and side != x.shape[-1]:
+                # the attention grid is coarser than the image: read each pixel's slot off the mixture's
+                # posterior, p(k | pixel) ∝ attention_k (bilinear) · N(pixel colour; slot colour, std²),
+                # which puts the edges of flat-colour sprites back at full resolution
+                up = F.interpolate(grid, size=x.shape[-2:], mode="bilinear", align_corners=False)
+                d2 = (x.unsqueeze(1) - colour[..., None, None]).div(2).square().sum(2)  # [B, K, H, W], [0, 1] units
+                masks = (up.clamp(min=1e-6).log() - d2 / (2 * self.mask_posterior_std**2)).softmax(1)
         else:
             rgb, logits = self.decoder(slots)
             masks = logits.softmax(dim=1)  # each pixel is explained by a mixture over slots
-        recon = (rgb * masks.unsqueeze(2)).sum(1)
+            recon = (rgb * masks.unsqueeze(2)).sum(1)
         return {
             "target": x,
             "recon": recon,
@@ -428,7 +441,7 @@ def check_compatible(path: Path, kind: Any, hparams: dict[str, Any], resolution:
             f"the config asks for {resolution}×{resolution}; use another --run-dir"
         )
     for key, value in (want or {}).items():
-        if key in ("image_every",):
+        if key in ("image_every", "mask_posterior_std"):  # neither changes the trained weights
             continue
         if hparams.get(key) != value:
             raise CheckpointError(

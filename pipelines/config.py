@@ -167,6 +167,9 @@ class SlotAttentionSettings:
     """σ (in image widths) of a Gaussian prior keeping each slot but the first near its attention centroid; 0: none"""
     colour_augment: bool = False
     """train on frames with a random channel order, so unseen colours look like seen ones to the encoder"""
+    mask_posterior_std: float = 0.0
+    """attention decoder on a coarser grid: masks as each pixel's posterior over slots given its colour
+    (this std, in [0, 1] colour units); 0: the upsampled attention. Read-out only: no retraining"""
 
 
 @dataclass

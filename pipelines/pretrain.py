@@ -108,6 +108,7 @@ def module_hparams(pc: PretrainConfig, names: list[str]) -> dict[str, Any]:
         "encoder_stride": s.encoder_stride,
         "locality": s.locality,
         "colour_augment": s.colour_augment,
+        "mask_posterior_std": s.mask_posterior_std,
         "class_names": names,
         "lr": pc.lr,
         "warmup_steps": pc.warmup_steps,
@@ -194,6 +195,8 @@ def run_pretrain(cfg: Config, run_dir: Path, encoder: str = "sa", progress: bool
         if meta["rank"] != 0:  # under a launcher that runs this script once per process, rank 0 alone measures
             return {}
         save(module, model_path, meta)
+    if encoder == "sa":
+        module.mask_posterior_std = pc.sa.mask_posterior_std  # a read-out setting: the config's, not training's
     test = dataset_path(run_dir, pc.test)
     if encoder == "air":
         metrics = evaluate_air(module, test, pc)

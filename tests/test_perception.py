@@ -194,6 +194,25 @@ def test_attention_decoder_masks_are_slot_attention_and_colours_are_flat():
     assert torch.isfinite(loss) and m.encoder.convs[0].weight.grad.abs().sum() > 0
 
 
+def test_posterior_masks_weigh_the_attention_by_each_pixels_colour():
+    torch.manual_seed(0)
+    m = SlotAttentionAE(**{**TINY, "decoder": "attention", "encoder_stride": 2})
+    x = torch.from_numpy(squares(2)[0])
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731 -- the same initial slots each call
+    prior = m(x, generator=g())
+    m.mask_posterior_std = 1e3  # a flat colour likelihood: the attention, bilinearly upsampled
+    flat = m(x, generator=g())
+    up = torch.nn.functional.interpolate(prior["attn"].reshape(2, 3, 8, 8), size=(16, 16), mode="bilinear")
+    torch.testing.assert_close(flat["masks"], up / up.sum(1, keepdim=True), atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(flat["recon"], prior["recon"])  # the reconstruction (and loss) keep the attention
+    m.mask_posterior_std = 1e-3  # a sharp one: every pixel goes to the slot of the nearest colour
+    sharp = m(x, generator=g())
+    colour = (sharp["rgb"][:, :, :, 0, 0] + 1) / 2  # [B, K, 3]
+    pixels = (sharp["target"] + 1) / 2  # [B, 3, H, W]
+    nearest = (pixels[:, None] - colour[..., None, None]).square().sum(2).argmin(1)
+    assert torch.equal(sharp["masks"].argmax(1), nearest)
+
+
 def _fit(module: SlotAttentionAE, frames: np.ndarray, masks: np.ndarray, steps: int) -> None:
     from perception.data import collate_frames
 

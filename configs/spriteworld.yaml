@@ -2,7 +2,7 @@
 # `daft-rl pretrain --config configs/spriteworld.yaml [--profile tiny|cpu|paper] [--encoder sa|air]`.
 # (No model / policy / evaluate sections yet: `daft-rl run` has nothing to chain on this benchmark.)
 #   tiny  -- seconds, for the tests
-#   cpu   -- this project's 2-core CPU machine: 32×32 frames, a per-pixel (1×1 conv) broadcast decoder
+#   cpu   -- this project's 2-core CPU machine: 64×64 frames, SA with attention-map masks (see the profile)
 #   paper -- D.2.3's data (200 trajectories of 50 steps) and Slot Attention's published sizes and schedule
 # Any field can be overridden on the command line: --set pretrain.steps=2000
 defaults:
@@ -61,21 +61,26 @@ profiles:
             mlp_hidden: 16, prior_anneal_steps: 2, steps: 3, batch_size: 4, warmup_steps: 2}
       eval_episodes: 1
   cpu:
-    # ~0.4 s a step at batch 16 on two cores: 1000 steps ≈ 7 minutes
+    # SA at 64×64 (a sprite ~6 px across) with a stride-2 encoder, attention-map masks with flat slot
+    # colours read out at full resolution as the mixture's posterior, a locality prior (σ 0.04 of the
+    # frame) and channel-order augmentation: ~0.16 s a step at batch 16 on one core, 20000 steps
+    # ≈ 55 minutes (a spatial-broadcast decoder at this size costs ~0.4 s a step and stays on the
+    # all-background plateau for thousands of steps)
     collect:
       datasets:
-        frames: {episodes: 60, max_steps: 50, image_size: 32}
-        test_frames: {episodes: 6, max_steps: 50, image_size: 32}
+        frames: {episodes: 100, max_steps: 50, image_size: 64}
+        test_frames: {episodes: 6, max_steps: 50, image_size: 64}
     pretrain:
-      steps: 1000
+      steps: 20000
       batch_size: 16
       lr: 4.0e-4
-      warmup_steps: 100
+      warmup_steps: 500
       decay_steps: 10000
-      sa: {resolution: 32, slots: 10, slot_dim: 64, mlp_hidden: 128, encoder_channels: 32, encoder_layers: 4,
-           encoder_kernel: 5, decoder: mlp, decoder_channels: 64, decoder_layers: 2}
+      sa: {resolution: 64, slots: 10, slot_dim: 64, mlp_hidden: 128, encoder_channels: 32, encoder_layers: 3,
+           encoder_kernel: 3, encoder_stride: 2, decoder: attention, locality: 0.04, colour_augment: true,
+           mask_posterior_std: 0.05}
       eval_episodes: 6
-      trainer: {threads: 2}
+      trainer: {threads: 1}
       # AIR at 32×32 (a sprite ~3 px, an 8-px glimpse reads 0.2 of the frame), on one thread:
       # ~0.2 s a step at batch 32, 8000 steps ≈ 30 minutes
       air: {resolution: 32, max_objects: 9, z_what: 16, glimpse: 8, lstm_hidden: 256, encoder_channels: 16,

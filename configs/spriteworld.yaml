@@ -54,8 +54,10 @@ profiles:
       steps: 3
       batch_size: 4
       warmup_steps: 2
+      # the cpu profile's SA, small
       sa: {resolution: 16, slots: 4, slot_dim: 16, mlp_hidden: 16, encoder_channels: 8, encoder_layers: 2,
-           encoder_kernel: 3, decoder: mlp, decoder_channels: 16, decoder_layers: 1}
+           encoder_kernel: 3, encoder_stride: 2, decoder: attention, locality: 0.1, colour_augment: true,
+           mask_posterior_std: 0.05}
       attribute_groups: {a: 8, b: 8}
       air: {resolution: 16, max_objects: 3, z_what: 4, glimpse: 4, lstm_hidden: 16, encoder_channels: 8,
             mlp_hidden: 16, prior_anneal_steps: 2, steps: 3, batch_size: 4, warmup_steps: 2}

@@ -84,7 +84,9 @@ profiles:
       eval_episodes: 6
       trainer: {threads: 1}
       # AIR at 32×32 (a sprite ~3 px, an 8-px glimpse reads 0.2 of the frame), on one thread:
-      # ~0.2 s a step at batch 32, 8000 steps ≈ 30 minutes
+      # ~0.2 s a step at batch 32, 8000 steps ≈ 30 minutes. Measured (count accuracy 0.984) on frames
+      # collected at 32×32; on these 64×64 frames resized to 32 it still took all 9 steps at step 3000
+      # (σ 0.15 and 0.2): not yet tuned for them
       air: {resolution: 32, max_objects: 9, z_what: 16, glimpse: 8, lstm_hidden: 256, encoder_channels: 16,
             mlp_hidden: 256, prior_anneal_steps: 2000, steps: 8000, batch_size: 32, lr: 4.0e-4,
             warmup_steps: 500, decay_steps: 8000, trainer: {threads: 1}}

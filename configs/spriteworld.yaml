@@ -72,6 +72,14 @@ profiles:
       datasets:
         frames: {episodes: 100, max_steps: 50, image_size: 64}
         test_frames: {episodes: 6, max_steps: 50, image_size: 64}
+        # AIR's: the same episodes rendered at 32×32 (64×64 frames resized to 32 are blurrier, and AIR
+        # tuned on rendered 32×32 frames then took all 9 steps on every frame)
+        air_frames: {env: daft/Spriteworld-ObjectGoal-Train-v0, episodes: 60, max_steps: 50, policy: random,
+                     obs_mode: pixels, image_size: 32, seed: 0,
+                     env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
+        air_test_frames: {env: daft/Spriteworld-ObjectGoal-UnseenColourShape-v0, episodes: 6, max_steps: 50,
+                          policy: random, obs_mode: pixels, image_size: 32, seed: 500000,
+                          env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
     pretrain:
       steps: 20000
       batch_size: 16
@@ -83,11 +91,10 @@ profiles:
            mask_posterior_std: 0.05}
       eval_episodes: 6
       trainer: {threads: 1}
-      # AIR at 32×32 (a sprite ~3 px, an 8-px glimpse reads 0.2 of the frame), on one thread:
-      # ~0.2 s a step at batch 32, 8000 steps ≈ 30 minutes. Measured (count accuracy 0.984) on frames
-      # collected at 32×32; on these 64×64 frames resized to 32 it still took all 9 steps at step 3000
-      # (σ 0.15 and 0.2): not yet tuned for them
+      # AIR on its own 32×32 frames (a sprite ~3 px, an 8-px glimpse reads 0.2 of the frame), on one
+      # thread: ~0.2 s a step at batch 32, 8000 steps ≈ 30 minutes
       air: {resolution: 32, max_objects: 9, z_what: 16, glimpse: 8, lstm_hidden: 256, encoder_channels: 16,
             mlp_hidden: 256, prior_anneal_steps: 2000, steps: 8000, batch_size: 32, lr: 4.0e-4,
-            warmup_steps: 500, decay_steps: 8000, trainer: {threads: 1}}
+            warmup_steps: 500, decay_steps: 8000, trainer: {threads: 1},
+            frames: [air_frames], test: air_test_frames}
   paper: {}

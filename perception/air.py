@@ -66,6 +66,7 @@ from scipy.optimize import linear_sum_assignment
 from torch import nn
 from torch.nn import functional as F
 
+from perception import checkpoint
 from perception.data import resize_frames
 from perception.metrics import hard_masks, match_slots
 
@@ -500,55 +501,19 @@ def features(enc: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, slice]]:
 
 
 # ------------------------------------------------------------------ saving
+READ_OUT = ("track_gate",)  # hyperparameters that do not change the trained weights
+
+
 def save_encoder(module: AIR, path: Path, meta: dict[str, Any] | None = None) -> Path:
     """The trained encoder with what rebuilds it; written to a temporary name, then renamed."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    blob = {"kind": KIND, "hparams": dict(module.hparams), "state": module.state_dict(), "meta": meta or {}}
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(blob, tmp)
-    tmp.replace(path)
-    return path
+    return checkpoint.save_encoder(module, path, KIND, meta)
 
 
 def load_encoder(path: Path, resolution: int | None = None) -> tuple[AIR, dict[str, Any]]:
     """Rebuild a saved AIR encoder; a missing, damaged, other-encoder or other-resolution file is a CheckpointError."""
-    from worldmodel.training import CheckpointError
-
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"no encoder checkpoint at {path}")
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=False)
-        kind, hparams = blob.get("kind"), dict(blob["hparams"])
-    except Exception as e:  # torch raises many kinds on a damaged file
-        raise CheckpointError(f"{path} is not a readable encoder checkpoint: {e}") from e
-    check_compatible(path, kind, hparams, resolution)
-    module = AIR(**hparams)
-    try:
-        module.load_state_dict(blob["state"])
-    except RuntimeError as e:
-        raise CheckpointError(f"{path} does not fit this configuration of the AIR encoder: {e}") from e
-    module.eval()
-    return module, blob.get("meta", {})
+    return checkpoint.load_encoder(path, AIR, KIND, "AIR", resolution)
 
 
 def check_compatible(path: Path, kind: Any, hparams: dict[str, Any], resolution: int | None, want: dict | None = None):
     """Refuse a checkpoint of another encoder, resolution or (when ``want`` is given) architecture."""
-    from worldmodel.training import CheckpointError
-
-    if kind != KIND:
-        raise CheckpointError(f"{path} holds a {kind!r} encoder, not an AIR ({KIND!r}) one")
-    if resolution is not None and hparams.get("resolution") != resolution:
-        raise CheckpointError(
-            f"{path} was trained at {hparams.get('resolution')}×{hparams.get('resolution')} pixels, "
-            f"the config asks for {resolution}×{resolution}; use another --run-dir"
-        )
-    for key, value in (want or {}).items():
-        if key in ("image_every", "track_gate"):
-            continue
-        if hparams.get(key) != value:
-            raise CheckpointError(
-                f"{path} was trained with {key}={hparams.get(key)!r}, the config asks for {value!r}; "
-                "use another --run-dir"
-            )
+    checkpoint.check_compatible(path, kind, hparams, resolution, want, kind=KIND, name="AIR", read_out=READ_OUT)

@@ -223,6 +223,10 @@ class AIRSettings:
     decay_steps: int | None = None
     trainer: TrainerConfig | None = None
     """Lightning Trainer settings of AIR's training (None: pretrain.trainer)"""
+    frames: list[str] | None = None
+    """AIR's own training datasets (None: pretrain.frames), e.g. frames rendered at its resolution"""
+    test: str | None = None
+    """AIR's own test dataset (None: pretrain.test)"""
 
 
 @dataclass

@@ -45,6 +45,13 @@ from worldmodel.training import CheckpointError
 ENCODERS = ("sa", "air")
 
 
+def datasets(pc: PretrainConfig, encoder: str) -> tuple[list[str], str]:
+    """The training and test datasets of an encoder: AIR's own where its block names them."""
+    if encoder == "air":
+        return pc.air.frames or pc.frames, pc.air.test or pc.test
+    return pc.frames, pc.test
+
+
 def _check(cfg: Config, encoder: str) -> PretrainConfig:
     """Everything that can be wrong with the request, before any work starts."""
     if encoder not in ENCODERS:
@@ -52,9 +59,10 @@ def _check(cfg: Config, encoder: str) -> PretrainConfig:
     pc = cfg.pretrain
     if pc is None:
         raise ConfigError("the config has no 'pretrain' section")
-    if not pc.frames:
+    frames, test = datasets(pc, encoder)
+    if not frames:
         raise ConfigError("pretrain.frames names no dataset to train on")
-    for name in (*pc.frames, pc.test):
+    for name in (*frames, test):
         d = cfg.collect.datasets.get(name)
         if d is None:
             raise ConfigError(f"pretrain names dataset {name!r}; collect.datasets has {sorted(cfg.collect.datasets)}")
@@ -185,7 +193,8 @@ def run_pretrain(cfg: Config, run_dir: Path, encoder: str = "sa", progress: bool
         return metrics
     run_collect(cfg, run_dir, progress=progress)  # collects only what is missing
     torch.set_num_threads(_trainer(pc, encoder).threads)
-    spec = file_spec(dataset_path(run_dir, pc.frames[0]))
+    frames, test_name = datasets(pc, encoder)
+    spec = file_spec(dataset_path(run_dir, frames[0]))
     hparams = hparams_of(pc, class_names([c.name for c in spec.classes]))
     if model_path.exists():
         module, meta = load(model_path, res)
@@ -197,7 +206,7 @@ def run_pretrain(cfg: Config, run_dir: Path, encoder: str = "sa", progress: bool
         save(module, model_path, meta)
     if encoder == "sa":
         module.mask_posterior_std = pc.sa.mask_posterior_std  # a read-out setting: the config's, not training's
-    test = dataset_path(run_dir, pc.test)
+    test = dataset_path(run_dir, test_name)
     if encoder == "air":
         metrics = evaluate_air(module, test, pc)
     else:
@@ -235,7 +244,7 @@ def _train(
         check(last, ck.get("daft_encoder"), dict(ck.get("hyper_parameters", {})), res, hparams)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = cls(**hparams)
-    data = FrameDataset([dataset_path(run_dir, n) for n in pc.frames], res, n_spec_classes)
+    data = FrameDataset([dataset_path(run_dir, n) for n in datasets(pc, encoder)[0]], res, n_spec_classes)
     loader = DataLoader(
         data,
         batch_size=sched["batch_size"],

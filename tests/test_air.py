@@ -296,3 +296,17 @@ def test_hard_masks_with_background_label_empty_steps_as_nothing():
     labels = m.object_labels(masks, gt, torch.ones(1, 2, dtype=torch.long))
     assert labels.tolist() == [[0, 2, 0]]  # step 1 is the agent; the others cover nothing
     assert hard_masks(np.ones((2, 2, 2))).shape == (2, 2, 2)
+
+
+def test_air_trains_and_tests_on_its_own_datasets_when_its_block_names_them(tmp_path):
+    from pipelines.pretrain import datasets
+
+    cfg = load_config(CONFIG, "cpu")
+    assert datasets(cfg.pretrain, "air") == (["air_frames"], "air_test_frames")  # rendered at AIR's 32×32
+    assert datasets(cfg.pretrain, "sa") == (["frames"], "test_frames")
+    assert cfg.collect.datasets["air_frames"].image_size == cfg.pretrain.air.resolution
+    tiny = load_config(CONFIG, "tiny")
+    assert datasets(tiny.pretrain, "air") == (["frames"], "test_frames")  # unset: the shared ones
+    bad = load_config(CONFIG, "tiny", ["pretrain.air.test=nowhere"])
+    with pytest.raises(ConfigError, match="'nowhere'"):
+        run_pretrain(bad, tmp_path, encoder="air", progress=False)

@@ -65,9 +65,10 @@ profiles:
   cpu:
     # SA at 64×64 (a sprite ~6 px across) with a stride-2 encoder, attention-map masks with flat slot
     # colours read out at full resolution as the mixture's posterior, a locality prior (σ 0.04 of the
-    # frame) and channel-order augmentation: ~0.16 s a step at batch 16 on one core, 20000 steps
-    # ≈ 55 minutes (a spatial-broadcast decoder at this size costs ~0.4 s a step and stays on the
-    # all-background plateau for thousands of steps)
+    # frame) and channel-order augmentation: ~0.15 s a step at batch 16 on one core, 8000 steps
+    # ≈ 20 minutes (a spatial-broadcast decoder at this size costs ~0.4 s a step and stays on the
+    # all-background plateau for thousands of steps). Longer did not help: at 20000 steps FG-ARI
+    # was 0.83 against 0.86 at step 8000, the attention logits outgrowing the locality prior
     collect:
       datasets:
         frames: {episodes: 100, max_steps: 50, image_size: 64}
@@ -81,7 +82,7 @@ profiles:
                           policy: random, obs_mode: pixels, image_size: 32, seed: 500000,
                           env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
     pretrain:
-      steps: 20000
+      steps: 8000
       batch_size: 16
       lr: 4.0e-4
       warmup_steps: 500

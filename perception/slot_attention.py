@@ -30,6 +30,7 @@ from torch.nn import functional as F
 
 from perception import checkpoint
 from perception.metrics import hard_masks, match_slots
+from perception.schedule import adam_warmup_decay
 
 KIND = "sa"
 
@@ -383,14 +384,7 @@ class SlotAttentionAE(L.LightningModule):
 
     def configure_optimizers(self) -> dict[str, Any]:
         h = self.hparams
-        opt = torch.optim.Adam(self.parameters(), lr=h.lr)
-
-        def factor(step: int) -> float:
-            warm = min(1.0, (step + 1) / h.warmup_steps) if h.warmup_steps > 0 else 1.0
-            return warm * h.decay_rate ** (step / h.decay_steps)
-
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
-        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+        return adam_warmup_decay(self.parameters(), h.lr, h.warmup_steps, h.decay_rate, h.decay_steps)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["daft_encoder"] = KIND  # so a resume can refuse another encoder's checkpoint

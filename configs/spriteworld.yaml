@@ -68,7 +68,7 @@ profiles:
     # frame) and channel-order augmentation: ~0.15 s a step at batch 16 on one core, 8000 steps
     # ≈ 20 minutes (a spatial-broadcast decoder at this size costs ~0.4 s a step and stays on the
     # all-background plateau for thousands of steps). Longer did not help: at 20000 steps FG-ARI
-    # was 0.83 against 0.86 at step 8000, the attention logits outgrowing the locality prior
+    # was 0.83 against 0.86 at step 8000 (likely the attention logits outgrowing the locality prior)
     collect:
       datasets:
         frames: {episodes: 100, max_steps: 50, image_size: 64}

@@ -72,6 +72,37 @@ def attribute_slices(groups: dict[str, int] | None, dim: int) -> dict[str, slice
     return out
 
 
+def _episode_batch(
+    attrs: np.ndarray,
+    groups: dict[str, slice],
+    present_t: np.ndarray,
+    cls_t: np.ndarray,
+    votes: np.ndarray,
+    enc: dict[str, np.ndarray],
+    class_names: list[str],
+) -> ObjectBatch:
+    """One episode's :class:`ObjectBatch` from per-frame presence ``[T, K]``, classes ``[T, K]`` and class votes
+    ``[K, C]``: present if present in any frame, the class of most votes, no actions, agent or rewards."""
+    T, K = present_t.shape
+    extras: dict[str, Any] = {
+        "groups": groups,
+        "present_t": present_t[None],
+        "cls_t": cls_t[None],
+        "masks": enc["masks"][None],
+        "recon": enc["recon"][None],
+        "class_names": list(class_names),
+    }
+    return ObjectBatch(
+        attrs=attrs,
+        cls=votes.argmax(-1)[None].astype(np.int64),
+        present=present_t.any(0)[None].astype(np.int8),
+        actions=np.zeros((1, T, 0), np.float32),
+        rewards=np.zeros((1, T, K), np.float32),
+        agent=np.zeros((1, T, 0), np.float32),
+        extras=extras,
+    )
+
+
 def extract(
     module: SlotAttentionAE | AIR,
     frames: np.ndarray,
@@ -104,22 +135,14 @@ def extract(
     cls_t = enc["class_logits"].argmax(-1)
     n_cls = enc["class_logits"].shape[-1]
     votes = np.stack([(cls_t == c).sum(0) for c in range(n_cls)], -1)  # [K, C]
-    extras: dict[str, Any] = {
-        "groups": attribute_slices(groups, D),
-        "present_t": present_t[None],
-        "cls_t": cls_t[None],
-        "masks": enc["masks"][None],
-        "recon": enc["recon"][None],
-        "class_names": list(module.class_names),
-    }
-    return ObjectBatch(
-        attrs=enc["slots"][None].astype(np.float32),
-        cls=votes.argmax(-1)[None].astype(np.int64),
-        present=present_t.any(0)[None].astype(np.int8),
-        actions=np.zeros((1, T, 0), np.float32),
-        rewards=np.zeros((1, T, K), np.float32),
-        agent=np.zeros((1, T, 0), np.float32),
-        extras=extras,
+    return _episode_batch(
+        enc["slots"][None].astype(np.float32),
+        attribute_slices(groups, D),
+        present_t,
+        cls_t,
+        votes,
+        enc,
+        module.class_names,
     )
 
 
@@ -133,26 +156,9 @@ def extract_air(module: AIR, frames: np.ndarray) -> ObjectBatch:
     """
     enc = air.encode_episode(module, frames, track=True)
     attrs, groups = air.features(enc)
-    T, N = enc["z_pres"].shape
     present_t = enc["z_pres"] > 0.5
     cls_t = enc["class_logits"].argmax(-1)
     n_cls = enc["class_logits"].shape[-1]
     weight = np.where(present_t.any(0, keepdims=True), present_t, True)  # [T, N]
     votes = np.stack([((cls_t == c) & weight).sum(0) for c in range(n_cls)], -1)  # [N, C]
-    extras: dict[str, Any] = {
-        "groups": groups,
-        "present_t": present_t[None],
-        "cls_t": cls_t[None],
-        "masks": enc["masks"][None],
-        "recon": enc["recon"][None],
-        "class_names": list(module.class_names),
-    }
-    return ObjectBatch(
-        attrs=attrs[None],
-        cls=votes.argmax(-1)[None].astype(np.int64),
-        present=present_t.any(0)[None].astype(np.int8),
-        actions=np.zeros((1, T, 0), np.float32),
-        rewards=np.zeros((1, T, N), np.float32),
-        agent=np.zeros((1, T, 0), np.float32),
-        extras=extras,
-    )
+    return _episode_batch(attrs[None], groups, present_t, cls_t, votes, enc, module.class_names)

@@ -45,6 +45,16 @@ from worldmodel.training import CheckpointError
 ENCODERS = ("sa", "air")
 
 
+def matched_labels(matches: dict[int, int], n: int, obj_cls: np.ndarray, agent: int) -> tuple[np.ndarray, np.ndarray]:
+    """Class-head labels of ``n`` slots (or AIR steps) from a frame's matching (object → slot): the object's
+    class + 1, the agent's label for the agent (object −2 … any negative id), 0 unmatched; and which matched."""
+    labels, matched = np.zeros(n, np.int64), np.zeros(n, bool)
+    for obj, k in matches.items():
+        labels[k] = agent if obj < 0 else obj_cls[obj] + 1
+        matched[k] = True
+    return labels, matched
+
+
 def datasets(pc: PretrainConfig, encoder: str) -> tuple[list[str], str]:
     """The training and test datasets of an encoder: AIR's own where its block names them."""
     if encoder == "air":
@@ -288,11 +298,7 @@ def evaluate(module: SlotAttentionAE, path: Path, pc: PretrainConfig, seed: int 
         pred = enc["class_logits"].argmax(-1)
         area = enc["masks"].reshape(T, module.num_slots, -1).mean(-1)
         for t in range(T):
-            labels = np.zeros(module.num_slots, np.int64)
-            matched = np.zeros(module.num_slots, bool)
-            for obj, slot in matches[t].items():
-                labels[slot] = agent if obj < 0 else d["cls"][e, obj] + 1
-                matched[slot] = True
+            labels, matched = matched_labels(matches[t], module.num_slots, d["cls"][e], agent)
             pred_all.append(pred[t])
             true_all.append(labels)
             matched_all.append(matched)
@@ -346,10 +352,7 @@ def evaluate_air(module: AIR, path: Path, pc: PretrainConfig) -> dict[str, Any]:
         raw_tracks.append(track_consistency([match_slots(hard_masks(raw[t])[1:], gt[t]) for t in range(T)]))
         pred = enc["class_logits"].argmax(-1)
         for t in range(T):
-            labels, matched = np.zeros(N, np.int64), np.zeros(N, bool)
-            for obj, k in matches[t].items():
-                labels[k] = agent if obj < 0 else d["cls"][e, obj] + 1
-                matched[k] = True
+            labels, matched = matched_labels(matches[t], N, d["cls"][e], agent)
             pred_all.append(pred[t])
             true_all.append(labels)
             matched_all.append(matched)

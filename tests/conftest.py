@@ -67,3 +67,22 @@ def fit_on_two_ranks(module, data, folder, part: str | None = None) -> tuple[dic
     )
     trainer.fit(module, data)
     return torch.load(f"{folder}/rank0.pt"), torch.load(f"{folder}/rank1.pt")
+
+
+def fit_steps(module, frames, masks, steps: int) -> None:
+    """Fit an encoder for ``steps`` full-batch steps on ``frames``/``masks`` (two objects of class 1), on the CPU."""
+    import numpy as np
+
+    from perception.data import collate_frames
+
+    items = [{"frames": f, "masks": k, "obj_cls": np.ones(2, np.int64)} for f, k in zip(frames, masks)]
+    loader = torch.utils.data.DataLoader(items, batch_size=len(items), shuffle=True, collate_fn=collate_frames)
+    trainer = L.Trainer(
+        max_steps=steps,
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+    )
+    trainer.fit(module, loader)

@@ -10,6 +10,7 @@ import lightning as L
 import numpy as np
 import pytest
 import torch
+from conftest import fit_steps
 
 from perception import air, slot_attention
 from perception.air import AIR, match_tracks, read_glimpse, write_glimpse
@@ -106,22 +107,6 @@ def test_a_flat_colour_is_read_off_the_frame_even_one_never_seen():
         AIR(**{**TINY, "z_what": 3}, colour="flat")
 
 
-def _fit(module: AIR, frames: np.ndarray, masks: np.ndarray, steps: int) -> None:
-    from perception.data import collate_frames
-
-    items = [{"frames": f, "masks": k, "obj_cls": np.ones(2, np.int64)} for f, k in zip(frames, masks)]
-    loader = torch.utils.data.DataLoader(items, batch_size=len(items), shuffle=True, collate_fn=collate_frames)
-    trainer = L.Trainer(
-        max_steps=steps,
-        accelerator="cpu",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-    )
-    trainer.fit(module, loader)
-
-
 def test_a_tiny_air_lowers_its_loss_in_a_few_dozen_steps():
     L.seed_everything(0, verbose=False)
     frames, masks, _ = squares(8)
@@ -138,7 +123,7 @@ def test_a_tiny_air_lowers_its_loss_in_a_few_dozen_steps():
             return elbo, float(((o["recon"] - o["target"]) ** 2).mean())
 
     loss0, mse0 = measure()
-    _fit(m, frames, masks, 60)
+    fit_steps(m, frames, masks, 60)
     loss1, mse1 = measure()
     assert loss1 < 0.75 * loss0 and mse1 < 0.75 * mse0
 

@@ -9,7 +9,7 @@ import lightning as L
 import numpy as np
 import pytest
 import torch
-from conftest import fit_on_two_ranks
+from conftest import fit_on_two_ranks, fit_steps
 
 from envs.errors import DaftError
 from perception.extract import encode_episode, extract
@@ -213,22 +213,6 @@ def test_posterior_masks_weigh_the_attention_by_each_pixels_colour():
     assert torch.equal(sharp["masks"].argmax(1), nearest)
 
 
-def _fit(module: SlotAttentionAE, frames: np.ndarray, masks: np.ndarray, steps: int) -> None:
-    from perception.data import collate_frames
-
-    items = [{"frames": f, "masks": k, "obj_cls": np.ones(2, np.int64)} for f, k in zip(frames, masks)]
-    loader = torch.utils.data.DataLoader(items, batch_size=len(items), shuffle=True, collate_fn=collate_frames)
-    trainer = L.Trainer(
-        max_steps=steps,
-        accelerator="cpu",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-    )
-    trainer.fit(module, loader)
-
-
 def test_a_tiny_sa_lowers_its_loss_in_a_few_dozen_steps():
     L.seed_everything(0, verbose=False)
     frames, masks = squares(8)
@@ -242,7 +226,7 @@ def test_a_tiny_sa_lowers_its_loss_in_a_few_dozen_steps():
             return float(((o["recon"] - o["target"]) ** 2).mean())
 
     before = loss()
-    _fit(m, frames, masks, 40)
+    fit_steps(m, frames, masks, 40)
     assert loss() < 0.5 * before
 
 
@@ -293,7 +277,7 @@ def test_extract_gives_an_object_batch_of_tracks():
     L.seed_everything(0, verbose=False)
     frames, masks = squares(12)
     m = SlotAttentionAE(**TINY, lr=2e-3, warmup_steps=5)
-    _fit(m, frames, masks, 10)
+    fit_steps(m, frames, masks, 10)
     batch = extract(m, frames, groups={"a": 10, "b": 6}, presence_threshold=0.01)
     assert batch.attrs.shape == (1, 12, 3, 16)
     assert batch.cls.shape == (1, 3) and batch.present.shape == (1, 3)

@@ -11,11 +11,11 @@ defaults:
     datasets:
       # D_single (C.1.1, D.2.3): 400 single-object trajectories of 100 steps, boxes and switches
       # (episodes run their full length: success does not end them)
-      single: {env: daft/PushSwitch-Single-v0, episodes: 400, seed: 0, env_kwargs: {terminate_on_success: false}}
+      single: {env: daft/PushSwitch-Single-v0, episodes: 400, seed: 0, policy: decoy, env_kwargs: {terminate_on_success: false}}
       # D_multi: 500 trajectories of 50 steps, from the two training tasks 2-Push and 2-Switch
-      multi_push: {env: daft/PushSwitch-2P-v0, episodes: 250, max_steps: 50, seed: 100000,
+      multi_push: {env: daft/PushSwitch-2P-v0, episodes: 250, max_steps: 50, seed: 100000, policy: decoy,
                    env_kwargs: {terminate_on_success: false}}
-      multi_switch: {env: daft/PushSwitch-2S-v0, episodes: 250, max_steps: 50, seed: 200000,
+      multi_switch: {env: daft/PushSwitch-2S-v0, episodes: 250, max_steps: 50, seed: 200000, policy: decoy,
                      env_kwargs: {terminate_on_success: false}}
   model:
     single: single
@@ -45,7 +45,11 @@ defaults:
   # The appendix collects with a uniform random policy. Here a uniform random gripper touches an
   # object in ~1 % of steps, too rarely for action binding and interactions to be learned, so every
   # profile uses `noisy`: the scripted expert with 5 % random actions and noise, pushing one box into
-  # another object instead of to its goal in half the episodes.
+  # another object instead of to its goal in half the episodes. The datasets use `decoy`: `noisy`
+  # pursuing goals it drew itself, not the recorded ones. With the recorded goals, Step 1 learned
+  # goal → velocity (box) and goal angle → angle (switch), the expert's habit rather than physics;
+  # `decoy` keeps the contacts and makes the goals exogenous, as a random policy would. (So the
+  # logged actions are no demonstrations: `policy.bc_steps` needs `noisy` data.)
 
 profiles:
   tiny:

@@ -32,7 +32,7 @@ from envs.registry import make
 from envs.spec import EnvSpec, ObjectBatch
 
 FORMAT_VERSION = 1
-POLICIES = ("random", "scripted", "noisy")
+POLICIES = ("random", "scripted", "noisy", "decoy")
 
 
 @dataclass
@@ -55,6 +55,9 @@ class DatasetSummary:
 #: noisy: the expert, but each step with this probability a uniform random action instead, and
 #: Gaussian noise of this scale on the rest, so the data covers contacts *and* varied states
 NOISY_RANDOM, NOISY_SIGMA = 0.05, 0.05
+#: decoy: noisy, but the expert pursues goals it drew itself, independent of the goals the env shows
+#: and the dataset records. With the env's goals, pushes head for the recorded goal, so goal → velocity
+#: predicts the push and a structure learner takes the policy's habit for physics.
 #: noisy, where a box has another object to hit: in this share of episodes the expert pushes one box
 #: straight into another object instead of to its goal, so object–object contacts are in the data
 NOISY_COLLIDE = 0.5
@@ -97,6 +100,8 @@ def behaviour_policy(
 
         if policy == "noisy":
             return noisy_expert
+        if policy == "decoy":
+            raise LayoutError("the decoy policy draws Push & Switch goals; this env's expert has no decoy mode")
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
     from envs.push_switch.scripted import scripted_action
 
@@ -128,9 +133,35 @@ def behaviour_policy(
     if policy == "scripted":
         return scripted
 
+    decoys: list[np.ndarray] = []  # the episode's own goals, drawn once
+
+    def decoyed(state: dict) -> dict:
+        """The state with each object's goal replaced by one the policy drew itself (``decoy``)."""
+        if policy != "decoy":
+            return state
+        from envs.push_switch.scripted import K
+        from envs.push_switch.task import GOAL_ANGLE_RANGE, GRID, JITTER
+
+        objects, cls = state["objects"].copy(), state["cls"]
+        if not decoys:
+            for row, c in zip(objects, cls, strict=True):
+                if c == 0:  # a cell other than the box's own, as the task draws goals
+                    far = np.linalg.norm(GRID - row[K : K + 2], axis=1) > 0.05
+                    goal = GRID[rng.choice(np.flatnonzero(far))] + rng.uniform(-JITTER, JITTER, 2)
+                    decoys.append(np.array([*goal, row[K + 8]]))
+                else:
+                    decoys.append(np.array([rng.choice([-1, 1]) * rng.uniform(*GOAL_ANGLE_RANGE)]))
+        for i, (goal, c) in enumerate(zip(decoys, cls, strict=True)):
+            if c == 0:
+                objects[i, K + 6 : K + 9] = goal
+            else:
+                objects[i, K + 4] = goal[0]
+        return {**state, "objects": objects}
+
     def noisy(state: dict) -> np.ndarray:
         if rng.random() < NOISY_RANDOM:
             return random(state)
+        state = decoyed(state)
         push = collision(state)
         a = scripted(state) if push is None else push
         if not np.any(a[:3]):  # the expert is done: wander (and disturb) until it has work again
@@ -138,7 +169,7 @@ def behaviour_policy(
         a = a + rng.normal(0.0, NOISY_SIGMA, action_size)
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
-    if policy == "noisy":
+    if policy in ("noisy", "decoy"):
         return noisy
     raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
 

@@ -10,7 +10,7 @@ import pytest
 
 from envs.datamodule import TrajectoryDataModule
 from envs.datasets import TrajectoryWindows, collate, collect, open_dataset, summarize
-from envs.errors import DatasetError
+from envs.errors import DatasetError, LayoutError
 from envs.push_switch import SPEC
 from envs.spec import EnvSpec
 
@@ -169,6 +169,27 @@ def test_interrupted_collection_resumes_to_the_same_file(tmp_path, monkeypatch):
         for name in ("attrs", "actions", "rewards", "length", "latents", "contacts_gripper"):
             np.testing.assert_array_equal(a[name][:], b[name][:])
     assert resumed.episodes == 4 and resumed.steps == whole.steps
+
+
+def test_decoy_policy_pushes_as_often_but_toward_goals_of_its_own(tmp_path):
+    """decoy keeps the expert's contacts but not its pull toward the recorded goals."""
+    kw = dict(episodes=4, seed=3, progress=False, env_kwargs={"terminate_on_success": False})
+    noisy = collect("daft/PushSwitch-Single-v0", out=tmp_path / "n.h5", policy="noisy", **kw)
+    decoy = collect("daft/PushSwitch-Single-v0", out=tmp_path / "d.h5", policy="decoy", **kw)
+    assert decoy.contact_rate > 0.5 * noisy.contact_rate
+    with h5py.File(tmp_path / "n.h5") as a, h5py.File(tmp_path / "d.h5") as b:
+        np.testing.assert_array_equal(a["attrs"][:, 0], b["attrs"][:, 0])  # the same scenes
+
+    def final_goal_distance(path):  # the reward is minus the distance to the recorded goal
+        with h5py.File(path) as f:
+            return -float(f["rewards"][:, -1].mean())
+
+    assert final_goal_distance(tmp_path / "d.h5") > 3 * final_goal_distance(tmp_path / "n.h5")
+
+
+def test_decoy_is_refused_where_the_env_has_its_own_expert(tmp_path):
+    with pytest.raises(LayoutError, match="decoy"):
+        collect("daft/Spriteworld-Single-v0", episodes=1, out=tmp_path / "s.h5", policy="decoy", progress=False)
 
 
 def test_noisy_policy_touches_objects_more_than_random(tmp_path):

@@ -226,3 +226,49 @@ def test_damaged_or_missing_checkpoints_are_clear_errors(tmp_path):
 
     with pytest.raises(CheckpointError, match="another spec"):
         load_model(path, SPEC)
+
+
+def test_new_inputs_start_harmless_theta_and_messages_do_not_move_a_fresh_model():
+    """θ and interaction messages are zero throughout Step 1, so their weights must start at zero:
+    random ones would inject noise the moment Step 2.2 switches them on."""
+    torch.manual_seed(0)
+    model = DAFTWorldModel(toy_spec(max_objects=3), SMALL)
+    model.set_stage("2.2")
+    model.eval()
+    gen = torch.Generator().manual_seed(0)
+    b = toy_batch(8, 4, gen, M=3)
+    x, u = model.inputs(b)
+    from worldmodel.base import Context
+
+    quiet = Context(latents=torch.zeros(8, 3, 1), extras={"t": 0, "edges": torch.zeros(8, 4, 3, 3)})
+    loud = Context(latents=torch.randn(8, 3, 1) * 5, extras={"t": 0, "edges": torch.ones(8, 4, 3, 3)})
+    a = model.step(x[:, 0], b.cls, b.present, u[:, 0], quiet).out
+    c = model.step(x[:, 0], b.cls, b.present, u[:, 0], loud).out
+    torch.testing.assert_close(a, c)
+
+
+def test_constant_one_hot_inputs_read_as_zero_after_normalisation():
+    """A one-hot attribute that never changes within a class (a box's shape) is centred to 0, so no
+    graph edge from it can act as a bias; one that varies keeps its information."""
+    from envs.push_switch.task import SPEC
+
+    model = DAFTWorldModel(SPEC.with_max_objects(2))
+    gen = np.random.default_rng(0)
+    B, T, M, D = 16, 3, 2, SPEC.D
+    attrs = torch.zeros(B, T, M, D)
+    colour = torch.as_tensor(gen.integers(0, 6, (B, M)))
+    attrs[torch.arange(B)[:, None], :, torch.arange(M)[None], colour] = 1.0  # colours vary
+    attrs[..., 6] = 1.0  # every object a cube
+    attrs[..., 8:11] = torch.randn(B, T, M, 3)
+    b = ObjectBatch(
+        attrs,
+        torch.zeros(B, M, dtype=torch.long),
+        torch.ones(B, M, dtype=torch.bool),
+        torch.zeros(B, T, 4),
+        torch.zeros(B, T, M),
+        torch.zeros(B, T, 7),
+    )
+    model.norm.fit([b], model.tensors)
+    x, _ = model.inputs(b)
+    assert x[..., 6].abs().max() < 1e-6  # the constant shape dim
+    assert x[..., :6].std() > 0.1  # colours still tell objects apart

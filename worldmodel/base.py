@@ -96,7 +96,7 @@ class Normalizer(nn.Module):
 
     @torch.no_grad()
     def fit(self, batches: list[ObjectBatch], tensors: SpecTensors) -> Normalizer:
-        """Statistics over every present object and step of ``batches``; categorical dims stay unscaled."""
+        """Statistics over every present object and step of ``batches``; categorical dims are only centred."""
         C, D = self.mean.shape
         s1, s2, d2, n = (torch.zeros(C, D, dtype=torch.float64) for _ in range(4))
         agents, agent_deltas, rewards = [], [], []
@@ -122,7 +122,10 @@ class Normalizer(nn.Module):
         # only continuous dims get scaled; constant ones (goals, fixed posts) keep a 1 mm floor, so
         # numerical noise in them cannot blow up
         keep = tensors.continuous_dims.bool() & tensors.width.bool() & seen
-        self.mean.copy_(torch.where(keep, mean, 0).float())
+        # one-hot dims are centred, not scaled: one that never changes within a class (a box's
+        # shape) then reads as 0, so a graph edge from it cannot stand in for a bias and is pruned
+        onehot = ~tensors.continuous_dims.bool() & tensors.width.bool() & seen
+        self.mean.copy_(torch.where(keep | onehot, mean, 0).float())
         self.std.copy_(torch.where(keep, std.clamp(min=1e-3), 1).float())
         self.delta_std.copy_(torch.where(keep, dstd.clamp(min=1e-3), 1).float())
         a = torch.cat(agents)

@@ -148,6 +148,12 @@ class DAFTWorldModel(WorldModel):
         d_in = D + self.d_u + max(self.K, 1) + self.Cp * D
         Cp = self.Cp
         self.inp = GroupedLinear(Cp, L, d_in, cfg.mlp)
+        # θ and the interaction messages are zero in Step 1, so their input weights would stay at
+        # their random start until Step 2.2 and then inject noise: the θ → s edges and the edges of
+        # contact steps (large, unusual neighbour states) got pruned for harming the prediction.
+        # Starting them at zero makes a new input harmless until it helps.
+        with torch.no_grad():
+            self.inp.weight[:, :, D + self.d_u :] = 0.0
         self.gru = GroupedGRUCell(Cp, L, cfg.mlp, cfg.gru)
         self.out1 = GroupedLinear(Cp, L, cfg.gru, cfg.mlp)
         self.out2 = GroupedLinear(Cp, L, cfg.mlp, self.O)

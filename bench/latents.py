@@ -7,7 +7,11 @@ object's state per step, in units of the data's per-step change (what the world 
 and in how many steps the difference exceeds a tenth of that unit: a latent that moves nothing
 cannot be read off a trajectory, whatever the encoder.
 
-python bench/latents.py [--episodes 20]
+The second table (``--run RUN_DIR``, a run directory with D_multi) is an upper bound on the θ R²
+the model stage reports: the DAFT θ encoder's architecture trained *supervised* on the true mass
+and friction of whole training episodes, scored by R² on the held-out ones.
+
+python bench/latents.py [--episodes 20] [--run RUN_DIR --steps 600]
 """
 
 from __future__ import annotations
@@ -48,6 +52,8 @@ def replay(env, seed: int, latents: np.ndarray, actions: list[np.ndarray] | None
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--run", help="run directory with D_multi: also print the supervised bound on θ R²")
+    ap.add_argument("--steps", type=int, default=600)
     args = ap.parse_args()
     env = make("daft/PushSwitch-Single-v0", terminate_on_success=False)
     train = LATENT_SETS["train"]
@@ -82,6 +88,61 @@ def main() -> None:
             f"{per_step.max():.2f} (mean {per_step.mean():.3f})",
             f"{(per_step > 0.1).mean():.1%}",
         )
+    Console().print(table)
+    if args.run:
+        supervised_bound(Path(args.run), args.steps)
+
+
+def supervised_bound(run: Path, steps: int) -> None:
+    """R² of the θ encoder trained on the true latents: what reading θ off one episode can reach."""
+    import torch
+
+    from envs.datamodule import TrajectoryDataModule
+    from envs.push_switch.task import SPEC
+    from worldmodel.daft import DAFTWorldModel
+
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    files = [run / "data" / "multi_push.h5", run / "data" / "multi_switch.h5"]
+    model = DAFTWorldModel(SPEC.with_max_objects(2))
+    train = TrajectoryDataModule(files, window=50, batch_size=50, spec=model.spec)
+    train.setup()
+    model.norm.fit([b for _, b in zip(range(10), train.train_dataloader())], model.tensors)
+    sets = LATENT_SETS["train"]
+    mean = torch.tensor([np.mean(sets["mass"]), np.mean(sets["friction"])], dtype=torch.float32)
+    std = torch.tensor([np.std(sets["mass"]), np.std(sets["friction"])], dtype=torch.float32)
+    opt = torch.optim.Adam(model.latent_encoder.parameters(), lr=1e-3)
+
+    def r2() -> np.ndarray:
+        pred, true = [], []
+        with torch.no_grad():
+            for b in train.eval_dataloader():
+                present = b.present.bool()
+                pred.append(model.infer_latents(b)[present].numpy())
+                true.append(((b.extras["latents"] - mean) / std)[present].numpy())
+        P, Y = np.concatenate(pred), np.concatenate(true)
+        return 1 - ((P - Y) ** 2).sum(0) / ((Y - Y.mean(0)) ** 2).sum(0)
+
+    batches, step, rows = iter(train.train_dataloader()), 0, []
+    while step <= steps:
+        try:
+            b = next(batches)
+        except StopIteration:
+            batches = iter(train.train_dataloader())
+            continue
+        present = b.present.bool()
+        loss = ((model.infer_latents(b) - (b.extras["latents"] - mean) / std) ** 2)[present].mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step % max(1, steps // 4) == 0:
+            rows.append((step, loss.item(), *r2()))
+        step += 1
+    table = Table(title=f"θ encoder trained on the true latents ({run}: whole 50-step D_multi episodes)")
+    for col in ("step", "training loss (σ²)", "held-out R² mass", "held-out R² friction"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(str(r[0]), f"{r[1]:.3f}", f"{r[2]:.3f}", f"{r[3]:.3f}")
     Console().print(table)
 
 

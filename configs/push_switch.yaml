@@ -23,10 +23,12 @@ defaults:
     # D.2.3: batch 80 (Step 1) and 100 (Step 2), lr 2.5e-5 halved every 100 epochs, sparsity 0.015
     # (Step 1), KL 0.9 and sparsity 0.2 (Step 2.2). The sparsity terms here are sums of edge
     # probabilities against a per-attribute mean loss, so their weights are on another scale.
+    # gamma_edge (not in A8) prices the dynamic interaction graph's edges: without it the decoder
+    # took every pair on at every step (edge accuracy 0.12 against contacts, cpu profile).
     step1: {steps: 20000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 80, window: 10, gamma_sparse: 0.015, sparse_warmup: 0.3}
     step2_1: {steps: 10000, lr: 2.5e-5, batch_size: 100, window: 10}
-    step2_2: {steps: 10000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.2, gamma_uniform: 1.0, sparse_warmup: 0.3}
-    e2e: {steps: 20000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.015, gamma_uniform: 1.0, sparse_warmup: 0.3}
+    step2_2: {steps: 10000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.2, gamma_uniform: 1.0, gamma_edge: 0.1, sparse_warmup: 0.3}
+    e2e: {steps: 20000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.015, gamma_uniform: 1.0, gamma_edge: 0.1, sparse_warmup: 0.3}
     baseline: {steps: 20000, lr: 2.5e-5, batch_size: 100, window: 10}
   # Policies (D.2.4): PPO on trajectories imagined by each learned world model from real D_multi
   # states, lr 0.005, entropy 0.05, MLP 256-128; one policy per method and seed.
@@ -88,8 +90,8 @@ profiles:
       step1: {steps: 600, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
       step2_1: {steps: 300, lr: 1.0e-3}
       # 20-step windows: θ is read off the first half, which then holds a few pushes
-      step2_2: {steps: 150, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003}
-      e2e: {steps: 600, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003}
+      step2_2: {steps: 150, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
+      e2e: {steps: 600, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
       baseline: {steps: 500, lr: 1.0e-3}
     policy:
       seeds: [0]
@@ -103,8 +105,8 @@ profiles:
     model:
       step1: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
       step2_1: {steps: 800, lr: 1.0e-3}
-      step2_2: {steps: 500, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003}
-      e2e: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003}
+      step2_2: {steps: 500, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
+      e2e: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
       baseline: {steps: 500, lr: 1.0e-3}
     policy:
       seeds: [0, 1, 2]

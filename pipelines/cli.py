@@ -276,6 +276,7 @@ def print_model_metrics(metrics: dict) -> None:
             "interaction edge accuracy",
             f"{metrics['edge_accuracy']:.3f}  (always 'no edge': {metrics['edge_base_rate']:.3f})",
         )
+        table.add_row("interaction edge AUC (contacts ranked above the rest)", f"{metrics['edge_auc']:.3f}")
     for k, v in metrics.get("latent_r2", {}).items():
         table.add_row(f"θ linear-probe R² ({k})", f"{v:.3f}")
     for k, v in metrics.get("one_step_error", {}).items():

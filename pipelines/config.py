@@ -93,6 +93,9 @@ class StageConfig:
     """weight of the dNRI KL term (A8)"""
     gamma_uniform: float = 0.0
     """weight of KL(q ‖ uniform) on the edge posterior, annealed to 0 over the first 60 % of the stage"""
+    gamma_edge: float = 0.0
+    """weight of the mean posterior edge probability of G_inter^t (Step 2.2; not in A8), applied after
+    the sparsity warm-up, so an edge is on only where a neighbour's state helps the prediction"""
     sparse_warmup: float = 0.0
     """fraction of the stage trained without the sparsity term, so predictors learn to use their inputs"""
     hold_patterns: bool = False

@@ -33,7 +33,7 @@ from worldmodel.daft import DAFTWorldModel
 from worldmodel.graphs import heatmaps, true_patterns, true_template
 from worldmodel.metrics import (
     binding_accuracy,
-    edge_accuracy,
+    edge_scores,
     graph_scores,
     latent_r2,
     learned_graphs,
@@ -97,6 +97,7 @@ def _module(model: WorldModel, stage_name: str, s: StageConfig) -> WorldModelMod
         max_steps=s.steps,
         sparse_warmup=s.sparse_warmup,
         gamma_uniform=s.gamma_uniform,
+        gamma_edge=s.gamma_edge,
         hold_patterns=s.hold_patterns,
     )
 
@@ -217,10 +218,13 @@ def evaluate(
         if model.stage != "1":
             metrics["binding_accuracy"] = binding_accuracy(model, held_out)
         if model.uses_step2:
-            acc, base = edge_accuracy(model, held_out)
-            metrics["edge_accuracy"], metrics["edge_base_rate"] = acc, base
+            edges = edge_scores(model, held_out)
+            metrics["edge_accuracy"], metrics["edge_base_rate"] = edges["accuracy"], edges["base_rate"]
+            metrics["edge_auc"] = edges["auc"]
             if model.K:
-                metrics["latent_r2"] = latent_r2(model, held_out)
+                # θ as adaptation reads it: from each held-out episode whole, not from a training window
+                # whose first half may hold no push at all
+                metrics["latent_r2"] = latent_r2(model, _whole_episodes(cfg, run_dir, spec))
         metrics["figure"] = str(_figure(model, run_dir, variant))
     for name, b in baselines.items():
         metrics["one_step_error"][name] = one_step_error(b, held_out)
@@ -230,6 +234,23 @@ def evaluate(
     out.write_text(json.dumps(metrics, indent=2, default=float))
     metrics["path"] = str(out)
     return metrics
+
+
+def _whole_episodes(cfg: Config, run_dir: Path, spec) -> list:
+    """The held-out D_multi episodes, each one window of its full length."""
+    from envs.datasets import open_dataset
+
+    mc = cfg.model
+    names = list(mc.multi)
+    with open_dataset(dataset_path(run_dir, names[0]), spec) as f:
+        length = int(np.min(f["length"][:]))
+    for n in names[1:]:
+        with open_dataset(dataset_path(run_dir, n), spec) as f:
+            length = min(length, int(np.min(f["length"][:])))
+    s = replace(mc.step2_2, window=length)
+    dm = _datamodule(cfg, run_dir, names, s, spec)
+    dm.setup()
+    return list(dm.eval_dataloader())
 
 
 def _template_block(g: dict[str, np.ndarray], c: int, n: int, k: int) -> np.ndarray:

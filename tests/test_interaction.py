@@ -43,6 +43,9 @@ def test_shapes_masking_and_kl():
         _check_masked(grid, present)
         assert ((grid >= 0) & (grid <= 1)).all()
     assert out.kl >= 0 and out.kl_uniform >= 0
+    # the edge rate is the mean posterior edge probability over valid pairs only
+    valid = present[:, :, None] & present[:, None, :] & ~torch.eye(M, dtype=torch.bool)
+    torch.testing.assert_close(out.edge_rate, out.edge_prob.permute(0, 2, 3, 1)[valid].mean())
     # KL ≥ 0 for any input, and 0 with a single step (A6 starts at t = 2)
     for seed in range(5):
         xs, ps = _inputs(B=2, T=4, M=3, F=F, seed=seed + 1)

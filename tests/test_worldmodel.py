@@ -272,3 +272,33 @@ def test_constant_one_hot_inputs_read_as_zero_after_normalisation():
     x, _ = model.inputs(b)
     assert x[..., 6].abs().max() < 1e-6  # the constant shape dim
     assert x[..., :6].std() > 0.1  # colours still tell objects apart
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_step_2_1_lets_neighbours_inform_the_predictors_only_when_asked(dense):
+    """binding_interactions: in Step 2.1 every pair interacts, so the predictors' message weights
+    learn; without it (the paper's Step 2.1) they get no gradient at all."""
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    model = DAFTWorldModel(toy_spec(max_objects=3), replace(SMALL, binding_interactions=dense))
+    gen = torch.Generator().manual_seed(0)
+    model.norm.fit([toy_batch(64, 6, gen, M=3)], model.tensors)
+    WorldModelModule(model, "2.1", lr=1e-3)
+    model.loss(toy_batch(16, 5, gen, M=3))["loss"].backward()
+    D = model.tensors.D
+    msg_grad = model.inp.weight.grad[:, :, D + model.d_u + 1 :].abs().sum()
+    assert (msg_grad > 0) == dense
+
+
+def test_edge_sparsity_prices_the_posterior_edge_rate():
+    torch.manual_seed(0)
+    model = DAFTWorldModel(toy_spec(max_objects=3), SMALL)
+    gen = torch.Generator().manual_seed(0)
+    b = toy_batch(8, 5, gen, M=3)
+    model.norm.fit([b], model.tensors)
+    WorldModelModule(model, "2.2", lr=1e-3)
+    model.gamma_edge = 0.5
+    ctx = model.infer(b)
+    out = model.loss(b, ctx)
+    torch.testing.assert_close(out["edge_sparse"], 0.5 * ctx.extras["edge_rate"])

@@ -76,6 +76,13 @@ class SpecTensors(nn.Module):
         self.register_buffer("continuous_dims", (member * (~categorical)[..., None]).sum(1), persistent=False)
 
 
+def _flush_tiny(grad: Tensor) -> Tensor:
+    """Zero gradients below 1e-30. A saturated one-hot head (a colour copied with certainty) sends
+    gradients of ~1e-40 down its predictor; as denormal floats they made the CPU's backward matmuls
+    ~5× slower (a Step 2.1 batch: 1.4 s → 0.29 s here). Nothing that small moves a weight."""
+    return grad.masked_fill(grad.abs() < 1e-30, 0.0)
+
+
 class Normalizer(nn.Module):
     """Per-class, per-dim statistics of states and one-step deltas, and of agent states and rewards.
 
@@ -269,6 +276,8 @@ class WorldModel(nn.Module, ABC):
     def attribute_loss(self, out: Tensor, attrs: Tensor, cls: Tensor, present: Tensor) -> Tensor:
         """Per (step, object, attribute slot) loss: squared error of normalised deltas (a unit-variance
         Gaussian) for continuous attributes, cross-entropy for one-hot ones. [B, T-1, M, L]"""
+        if out.requires_grad:
+            out.register_hook(_flush_tiny)
         member = self.tensors.member[cls][:, None]  # [B, 1, M, L, D]
         cat = self.tensors.categorical[cls][:, None]  # [B, 1, M, L]
         delta = (attrs[:, 1:] - attrs[:, :-1]) / self.norm.delta_std[cls][:, None]  # [B, T-1, M, D]

@@ -23,6 +23,9 @@ class DAFTConfig:
     """temperature of the graphs' Gumbel-sigmoid samples"""
     edge_tau: float = 0.5
     """temperature of the dynamic interaction graph's Gumbel-softmax (Step 2.2)"""
+    binding_interactions: bool = True
+    """Step 2.1 lets every pair of objects interact (all interaction pattern edges on), so an object
+    hit by another is not explained by binding the action to it; the paper's Step 2.1 has no messages"""
     latents: bool = True
     """ablation I off: no latent parameters θ"""
     factored_template: bool = True

@@ -46,7 +46,7 @@ class GroupedLinear(nn.Module):
     def forward(self, x: Tensor, groups: list[tuple[int, Tensor]]) -> Tensor:
         out = x.new_empty(*x.shape[:-1], self.weight.shape[-1])  # [N, L, out]
         for c, rows in groups:
-            xc = x.index_select(0, rows).transpose(0, 1)  # [L, n_c, in]
+            xc = x.index_select(0, rows).transpose(0, 1).contiguous()  # [L, n_c, in]
             out[rows] = (torch.bmm(xc, self.weight[c]) + self.bias[c][:, None]).transpose(0, 1)
         return out
 
@@ -177,6 +177,7 @@ class DAFTWorldModel(WorldModel):
         self.gamma_sparse = 0.0
         self.gamma_kl = 0.0
         self.gamma_uniform = 0.0
+        self.gamma_edge = 0.0
 
     # ----------------------------------------------------------------- stages
     def set_stage(self, stage: str) -> None:
@@ -218,6 +219,7 @@ class DAFTWorldModel(WorldModel):
             ctx.extras["kl"] = inter.kl
             ctx.extras["kl_uniform"] = inter.kl_uniform
             ctx.extras["edge_prob"] = inter.edge_prob
+            ctx.extras["edge_rate"] = inter.edge_rate
         return ctx
 
     def rollout(self, state, actions: Tensor, ctx: Context) -> tuple[Tensor, Tensor, Tensor]:
@@ -255,6 +257,10 @@ class DAFTWorldModel(WorldModel):
             terms["sparse"] = self.gamma_sparse * s
         if self.gamma_kl and "kl" in ctx.extras:
             terms["kl"] = self.gamma_kl * ctx.extras["kl"]  # A6
+        if self.gamma_edge and "edge_rate" in ctx.extras:
+            # not in A7: without a price on edges the decoder takes every pair on (it can tell contact
+            # from the neighbour's state itself), and G_inter^t says nothing about contacts
+            terms["edge_sparse"] = self.gamma_edge * ctx.extras["edge_rate"]
         if self.gamma_uniform and "kl_uniform" in ctx.extras:
             # warm-up, not in the paper: without it the posterior collapses to "all edges" early on
             terms["kl_uniform"] = self.gamma_uniform * ctx.extras["kl_uniform"]
@@ -316,9 +322,10 @@ class DAFTWorldModel(WorldModel):
     def _messages(self, x: Tensor, pc: Tensor, present: Tensor, ctx: Context, t_idx: int, feats: Tensor) -> Tensor:
         """Σ_j G_inter(i, j)^t · (G[c_i, c_j, l] ⊙ o_j^t), one sum per source class: [B, M, L, Cp·D] (A5)."""
         B, M, D = x.shape
-        if not self.uses_step2 or M == 1:
+        dense_binding = self.stage == "2.1" and self.config.binding_interactions
+        if not (self.uses_step2 or dense_binding) or M == 1:
             return x.new_zeros(B, M, self.L, self.Cp * D)
-        if not self.config.dynamic_interactions:
+        if dense_binding or not self.config.dynamic_interactions:
             edges = (present[:, :, None] & present[:, None, :]).to(x.dtype)
             edges = edges * (1 - torch.eye(M, device=x.device))
         elif "edges" in ctx.extras and t_idx < ctx.extras["edges"].shape[1]:
@@ -329,7 +336,10 @@ class DAFTWorldModel(WorldModel):
             edges = prob[:, 0]
         src = F.one_hot(pc, self.Cp).to(x.dtype)  # [B, M, Cp]
         S = torch.einsum("bij,bjc,bjd->bicd", edges, src, x)  # [B, M, Cp, D] Σ over neighbours by class
-        G = self.patterns.G.sample(self.config.tau)  # [Cp(target), Cp(source), L, L]
+        if dense_binding:  # every pattern edge: the predictors learn what a neighbour can do
+            G = self.patterns.G.exists.to(x.dtype)
+        else:
+            G = self.patterns.G.sample(self.config.tau)  # [Cp(target), Cp(source), L, L]
         mask = torch.einsum("tslj,sjd->tlsd", G, self.slot_member).clamp(max=1)[pc]  # [B, M, L, Cp, D]
         return (S[:, :, None] * mask).reshape(B, M, self.L, self.Cp * D)
 

@@ -40,6 +40,7 @@ class InteractionOutput:
     kl: Tensor  # scalar: A6 averaged over batch, valid edges and steps t ≥ 2
     edge_prob: Tensor  # [B, T, M, M] posterior probability of an edge (any type but 0)
     kl_uniform: Tensor  # scalar: KL(q || uniform over types), averaged over batch, valid edges and all steps
+    edge_rate: Tensor  # scalar: posterior probability of an edge, averaged over batch, valid edges and steps
 
 
 def _mlp(i: int, h: int, o: int) -> nn.Sequential:
@@ -145,6 +146,7 @@ class DynamicInteractionGraph(nn.Module):
         unif = (log_q.exp() * (log_q + math.log(self.edge_types))).sum(-1)  # [B, T, E]
         w = valid[:, None, :].expand(B, T, E)
         kl_uniform = (unif * w).sum() / w.sum().clamp(min=1)
+        edge_rate = ((1.0 - log_q[..., 0].exp()) * w).sum() / w.sum().clamp(min=1)
 
         if self.training:
             sample = F.gumbel_softmax(post, tau=self.tau, hard=hard, dim=-1)  # [B, T, E, K]
@@ -162,6 +164,7 @@ class DynamicInteractionGraph(nn.Module):
             kl=kl,
             edge_prob=edge_prob,
             kl_uniform=kl_uniform,
+            edge_rate=edge_rate,
         )
 
     # ------------------------------------------------------------------ online

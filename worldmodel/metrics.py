@@ -6,6 +6,7 @@ from collections.abc import Iterable
 
 import numpy as np
 import torch
+from scipy.stats import rankdata
 
 from envs.spec import ObjectBatch
 from worldmodel.base import State, WorldModel
@@ -96,12 +97,23 @@ def binding_accuracy(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> f
     return hits / total if total else float("nan")
 
 
+def _auc(score: np.ndarray, truth: np.ndarray) -> float:
+    """Area under the ROC curve: how well ``score`` ranks the true cases above the others (0.5: chance)."""
+    n1 = int(truth.sum())
+    n0 = len(truth) - n1
+    if not n1 or not n0:
+        return float("nan")
+    ranks = rankdata(score)  # ties share their mean rank
+    return float((ranks[truth].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
 @torch.no_grad()
-def edge_accuracy(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> tuple[float, float]:
-    """Agreement of the posterior interaction graph (p > 0.5) with true object–object contacts, over all
-    ordered pairs of present objects and steps; and the accuracy of always answering 'no edge'."""
+def edge_scores(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> dict[str, float]:
+    """The posterior interaction graph against true object–object contacts, over all ordered pairs of
+    present objects and steps: ``accuracy`` (p > 0.5), ``base_rate`` (the accuracy of always answering
+    'no edge'), and ``auc`` (how well the edge probability ranks contact pairs above the rest)."""
     model.eval()
-    agree = total = none = 0
+    probs, truths = [], []
     for b in batches:
         ctx = model.infer(b)
         if "edge_prob" not in ctx.extras:
@@ -112,10 +124,12 @@ def edge_accuracy(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> tupl
         M = present.shape[1]
         pair = (present[:, :, None] & present[:, None, :] & ~torch.eye(M, dtype=torch.bool))[:, None]
         pair = pair.expand_as(truth)
-        agree += int(((prob > 0.5) == truth)[pair].sum())
-        none += int((~truth)[pair].sum())
-        total += int(pair.sum())
-    return (agree / total, none / total) if total else (float("nan"), float("nan"))
+        probs.append(prob[pair].numpy())
+        truths.append(truth[pair].numpy())
+    if not probs or not sum(len(t) for t in truths):
+        return {"accuracy": float("nan"), "base_rate": float("nan"), "auc": float("nan")}
+    p, t = np.concatenate(probs), np.concatenate(truths)
+    return {"accuracy": float(((p > 0.5) == t).mean()), "base_rate": float((~t).mean()), "auc": _auc(p, t)}
 
 
 @torch.no_grad()

@@ -53,13 +53,14 @@ class WorldModelModule(L.LightningModule):
         max_steps: int = 0,
         sparse_warmup: float = 0.0,
         gamma_uniform: float = 0.0,
+        gamma_edge: float = 0.0,
         hold_patterns: bool = False,
     ):
         super().__init__()
         self.model, self.stage, self.lr, self.decay_every = model, stage, lr, decay_every
         self.graph_lr = graph_lr or lr
         self.max_steps, self.sparse_warmup = max_steps, sparse_warmup
-        self.gamma_sparse, self.gamma_uniform = gamma_sparse, gamma_uniform
+        self.gamma_sparse, self.gamma_uniform, self.gamma_edge = gamma_sparse, gamma_uniform, gamma_edge
         self.hold_patterns = hold_patterns
         if isinstance(model, DAFTWorldModel):
             model.set_stage(stage)
@@ -80,6 +81,7 @@ class WorldModelModule(L.LightningModule):
         if isinstance(m, DAFTWorldModel) and self.max_steps:
             frac = self.global_step / self.max_steps
             m.gamma_sparse = self.gamma_sparse if frac >= self.sparse_warmup else 0.0
+            m.gamma_edge = self.gamma_edge if frac >= self.sparse_warmup else 0.0
             m.gamma_uniform = self.gamma_uniform * max(0.0, 1.0 - frac / 0.6)
             # interaction patterns held on through the warm-up, so the dNRI edges become informative
             # before sparsity can prune the patterns that carry them

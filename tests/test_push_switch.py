@@ -76,6 +76,26 @@ def push_distance(latents):
     return float(np.linalg.norm(states[-1, 0, POS] - states[0, 0, POS]))
 
 
+def test_a_restored_snapshot_replays_the_same_steps():
+    """Planning with the simulator (bench/oracle_mpc.py) plays candidates out from a snapshot."""
+    env = make("daft/PushSwitch-2S-v0")
+    base = env.unwrapped
+    obs, _ = env.reset(seed=3)
+    for _ in range(5):
+        obs, *_ = env.step(scripted_action(obs["objects"], obs["cls"], obs["agent"]))
+    snap = base.snapshot()
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (12, 4)).astype(np.float32)
+    first = [env.step(a) for a in actions]
+    base.restore(snap)
+    again = [env.step(a) for a in actions]
+    base.release(snap)
+    for (o1, r1, *_), (o2, r2, *_) in zip(first, again, strict=True):  # pybullet restores to ~1e-8
+        np.testing.assert_allclose(o1["objects"], o2["objects"], atol=1e-6)
+        np.testing.assert_allclose(o1["agent"], o2["agent"], atol=1e-6)
+        assert r1 == pytest.approx(r2, abs=1e-5)
+
+
 def test_latents_act_through_the_physics_of_a_push():
     slippery, rough = push_distance([[6.0, 0.4]]), push_distance([[6.0, 1.0]])
     light, heavy = push_distance([[4.0, 0.8]]), push_distance([[10.0, 0.8]])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -17,6 +18,17 @@ WORKSPACE_LOW = np.array([-0.35, -0.35, 0.025])  # grip-site bounds: fingertips 
 WORKSPACE_HIGH = np.array([0.35, 0.35, 0.25])
 GRIPPER_START = np.array([0.0, 0.0, 0.1])
 OBS_MODES = ("symbolic", "pixels")
+
+
+@dataclass
+class EnvSnapshot:
+    """What :meth:`PushSwitchEnv.snapshot` keeps: the physics state and the env's own counters."""
+
+    bullet_state: int
+    target: np.ndarray
+    t: int
+    states: np.ndarray
+    servo_target: np.ndarray
 
 
 class PushSwitchEnv(gym.Env):
@@ -119,6 +131,24 @@ class PushSwitchEnv(gym.Env):
 
     def close(self):
         self.sim.close()
+
+    # ------------------------------------------------------------ snapshots
+    def snapshot(self) -> EnvSnapshot:
+        """The episode's whole state, to come back to with :meth:`restore` (planning with the true
+        simulator, as the oracle-MPC benchmark does); free it with :meth:`release`."""
+        if self._states is None:
+            raise RuntimeError("call reset() before snapshot()")
+        return EnvSnapshot(
+            self.sim.client.saveState(), self._target.copy(), self._t, self._states.copy(), self.sim._target.copy()
+        )
+
+    def restore(self, snap: EnvSnapshot) -> None:
+        self.sim.client.restoreState(snap.bullet_state)
+        self._target, self._t = snap.target.copy(), snap.t
+        self._states, self.sim._target = snap.states.copy(), snap.servo_target.copy()
+
+    def release(self, snap: EnvSnapshot) -> None:
+        self.sim.client.removeState(snap.bullet_state)
 
     # -------------------------------------------------------------- helpers
     def symbolic(self) -> dict[str, np.ndarray]:

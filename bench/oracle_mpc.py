@@ -1,0 +1,88 @@
+"""CEM-MPC with the true simulator as its model: the planner's ceiling on Push & Switch.
+
+Every candidate action sequence is played out in the env itself from a snapshot of the episode
+(`PushSwitchEnv.snapshot` / `restore`), with the settings `policy.learner=mpc` uses through a
+learned world model (5 iterations × 200 samples, top 10 %, the plan shifted to warm-start the next
+step). What this solves, MPC through a perfect world model would; what it does not, no model helps.
+
+python bench/oracle_mpc.py [--envs daft/PushSwitch-2S-v0 ...] [--episodes 4] [--horizon 10] [--samples 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from envs.registry import make  # noqa: E402
+from policy.config import CEMSettings  # noqa: E402
+from policy.mpc import cem  # noqa: E402
+
+
+def episode(env_id: str, seed: int, settings: CEMSettings) -> tuple[bool, float, int]:
+    """One episode planned through the simulator: success, return, steps."""
+    env = make(env_id)
+    base = env.unwrapped
+    env.reset(seed=seed)
+    generator = torch.Generator().manual_seed(seed)
+    plan, total, steps = None, 0.0, 0
+    while True:
+        snap = base.snapshot()
+
+        def score(actions: torch.Tensor, snap=snap) -> torch.Tensor:
+            values = []
+            for sequence in actions.numpy():
+                base.restore(snap)
+                values.append(sum(env.step(a)[1] for a in sequence))
+            return torch.tensor(values)
+
+        warm = None if plan is None else torch.cat([plan[1:], torch.zeros(1, plan.shape[1])])
+        plan = cem(score, settings.horizon, 4, settings, generator, warm)
+        base.restore(snap)
+        base.release(snap)
+        _, r, terminated, truncated, info = env.step(plan[0].numpy())
+        total, steps = total + r, steps + 1
+        if terminated or truncated:
+            env.close()
+            return bool(info["is_success"]), total, steps
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--envs", nargs="+", default=["daft/PushSwitch-2S-v0"])
+    ap.add_argument("--episodes", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=500, help="episode e is reset with seed + e")
+    ap.add_argument("--horizon", type=int, default=10)
+    ap.add_argument("--samples", type=int, default=200)
+    args = ap.parse_args()
+    settings = CEMSettings(horizon=args.horizon, samples=args.samples)
+    table = Table(title=f"CEM-MPC through the true simulator (horizon {args.horizon}, {args.samples} samples)")
+    table.add_column("setting", no_wrap=True)
+    for col in ("episodes", "success", "mean return", "mean steps", "s / episode"):
+        table.add_column(col, justify="right")
+    for env_id in args.envs:
+        t0 = time.perf_counter()
+        runs = [episode(env_id, args.seed + e, settings) for e in range(args.episodes)]
+        wins, returns, steps = zip(*runs, strict=True)
+        table.add_row(
+            make(env_id).unwrapped.task.split,
+            str(args.episodes),
+            f"{np.mean(wins):.2f}",
+            f"{np.mean(returns):.1f}",
+            f"{np.mean(steps):.0f}",
+            f"{(time.perf_counter() - t0) / args.episodes:.0f}",
+        )
+    Console().print(table)
+
+
+if __name__ == "__main__":
+    main()

@@ -55,9 +55,6 @@ class DatasetSummary:
 #: noisy: the expert, but each step with this probability a uniform random action instead, and
 #: Gaussian noise of this scale on the rest, so the data covers contacts *and* varied states
 NOISY_RANDOM, NOISY_SIGMA = 0.05, 0.05
-#: decoy: noisy, but the expert pursues goals it drew itself, independent of the goals the env shows
-#: and the dataset records. With the env's goals, pushes head for the recorded goal, so goal → velocity
-#: predicts the push and a structure learner takes the policy's habit for physics.
 #: noisy, where a box has another object to hit: in this share of episodes the expert pushes one box
 #: straight into another object instead of to its goal, so object–object contacts are in the data
 NOISY_COLLIDE = 0.5
@@ -136,7 +133,11 @@ def behaviour_policy(
     decoys: list[np.ndarray] = []  # the episode's own goals, drawn once
 
     def decoyed(state: dict) -> dict:
-        """The state with each object's goal replaced by one the policy drew itself (``decoy``)."""
+        """The state with each object's goal replaced by one the policy drew itself (``decoy``).
+
+        The dataset still records the env's goals. Pushes toward them would make goal → velocity
+        predict the push, and a structure learner would take the policy's habit for physics.
+        """
         if policy != "decoy":
             return state
         from envs.push_switch.scripted import K

@@ -46,7 +46,7 @@ class GroupedLinear(nn.Module):
     def forward(self, x: Tensor, groups: list[tuple[int, Tensor]]) -> Tensor:
         out = x.new_empty(*x.shape[:-1], self.weight.shape[-1])  # [N, L, out]
         for c, rows in groups:
-            xc = x.index_select(0, rows).transpose(0, 1).contiguous()  # [L, n_c, in]
+            xc = x.index_select(0, rows).transpose(0, 1)  # [L, n_c, in]
             out[rows] = (torch.bmm(xc, self.weight[c]) + self.bias[c][:, None]).transpose(0, 1)
         return out
 

@@ -45,10 +45,10 @@ defaults:
     adapt_episodes: 2
     adapt_steps: 40
   # The appendix collects with a uniform random policy. Here a uniform random gripper touches an
-  # object in ~1 % of steps, too rarely for action binding and interactions to be learned, so every
-  # profile uses `noisy`: the scripted expert with 5 % random actions and noise, pushing one box into
-  # another object instead of to its goal in half the episodes. The datasets use `decoy`: `noisy`
-  # pursuing goals it drew itself, not the recorded ones. With the recorded goals, Step 1 learned
+  # object in ~1 % of steps, too rarely for action binding and interactions to be learned, so the
+  # profiles build on the scripted expert. `noisy` (Step 4's contexts) is the expert with 5 % random
+  # actions and noise, pushing one box into another object instead of to its goal in half the
+  # episodes. The datasets use `decoy`: `noisy` pursuing goals it drew itself, not the recorded ones. With the recorded goals, Step 1 learned
   # goal → velocity (box) and goal angle → angle (switch), the expert's habit rather than physics;
   # `decoy` keeps the contacts and makes the goals exogenous, as a random policy would. (So the
   # logged actions are no demonstrations: `policy.bc_steps` needs `noisy` data.)

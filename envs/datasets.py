@@ -100,7 +100,8 @@ def behaviour_policy(
         if policy == "decoy":
             raise LayoutError("the decoy policy draws Push & Switch goals; this env's expert has no decoy mode")
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
-    from envs.push_switch.scripted import scripted_action
+    from envs.push_switch.scripted import K, scripted_action
+    from envs.push_switch.task import GOAL_ANGLE_RANGE, GRID, JITTER
 
     def scripted(state: dict) -> np.ndarray:
         return scripted_action(state["objects"], state["cls"], state["agent"])
@@ -120,8 +121,6 @@ def behaviour_policy(
         if collide[0] < 0:
             return None
         i, j = collide
-        from envs.push_switch.scripted import K
-
         row = objects[i].copy()
         pos, target = row[K : K + 2], objects[j, K : K + 2]
         row[K + 6 : K + 8] = target + (target - pos) / max(float(np.linalg.norm(target - pos)), 1e-6) * 0.1
@@ -138,11 +137,6 @@ def behaviour_policy(
         The dataset still records the env's goals. Pushes toward them would make goal → velocity
         predict the push, and a structure learner would take the policy's habit for physics.
         """
-        if policy != "decoy":
-            return state
-        from envs.push_switch.scripted import K
-        from envs.push_switch.task import GOAL_ANGLE_RANGE, GRID, JITTER
-
         objects, cls = state["objects"].copy(), state["cls"]
         if not decoys:
             for row, c in zip(objects, cls, strict=True):
@@ -159,10 +153,12 @@ def behaviour_policy(
                 objects[i, K + 4] = goal[0]
         return {**state, "objects": objects}
 
+    goals = decoyed if policy == "decoy" else (lambda state: state)
+
     def noisy(state: dict) -> np.ndarray:
         if rng.random() < NOISY_RANDOM:
             return random(state)
-        state = decoyed(state)
+        state = goals(state)
         push = collision(state)
         a = scripted(state) if push is None else push
         if not np.any(a[:3]):  # the expert is done: wander (and disturb) until it has work again

@@ -237,18 +237,16 @@ def evaluate(
 
 
 def _whole_episodes(cfg: Config, run_dir: Path, spec) -> list:
-    """The held-out D_multi episodes, each one window of its full length."""
+    """The held-out D_multi episodes, each one window of the shortest episode's length."""
     from envs.datasets import open_dataset
 
-    mc = cfg.model
-    names = list(mc.multi)
-    with open_dataset(dataset_path(run_dir, names[0]), spec) as f:
-        length = int(np.min(f["length"][:]))
-    for n in names[1:]:
+    names = list(cfg.model.multi)
+    length = None
+    for n in names:
         with open_dataset(dataset_path(run_dir, n), spec) as f:
-            length = min(length, int(np.min(f["length"][:])))
-    s = replace(mc.step2_2, window=length)
-    dm = _datamodule(cfg, run_dir, names, s, spec)
+            shortest = int(np.min(f["length"][:]))
+        length = shortest if length is None else min(length, shortest)
+    dm = _datamodule(cfg, run_dir, names, replace(cfg.model.step2_2, window=length), spec)
     dm.setup()
     return list(dm.eval_dataloader())
 

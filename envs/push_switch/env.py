@@ -22,13 +22,12 @@ OBS_MODES = ("symbolic", "pixels")
 
 @dataclass
 class EnvSnapshot:
-    """What :meth:`PushSwitchEnv.snapshot` keeps: the physics state and the env's own counters."""
+    """What :meth:`PushSwitchEnv.snapshot` keeps: the simulation's state and the env's own counters."""
 
-    bullet_state: int
+    sim: tuple[int, np.ndarray]
     target: np.ndarray
     t: int
     states: np.ndarray
-    servo_target: np.ndarray
 
 
 class PushSwitchEnv(gym.Env):
@@ -138,17 +137,14 @@ class PushSwitchEnv(gym.Env):
         simulator, as the oracle-MPC benchmark does); free it with :meth:`release`."""
         if self._states is None:
             raise RuntimeError("call reset() before snapshot()")
-        return EnvSnapshot(
-            self.sim.client.saveState(), self._target.copy(), self._t, self._states.copy(), self.sim._target.copy()
-        )
+        return EnvSnapshot(self.sim.save(), self._target.copy(), self._t, self._states.copy())
 
     def restore(self, snap: EnvSnapshot) -> None:
-        self.sim.client.restoreState(snap.bullet_state)
-        self._target, self._t = snap.target.copy(), snap.t
-        self._states, self.sim._target = snap.states.copy(), snap.servo_target.copy()
+        self.sim.restore(snap.sim)
+        self._target, self._t, self._states = snap.target.copy(), snap.t, snap.states.copy()
 
     def release(self, snap: EnvSnapshot) -> None:
-        self.sim.client.removeState(snap.bullet_state)
+        self.sim.forget(snap.sim)
 
     # -------------------------------------------------------------- helpers
     def symbolic(self) -> dict[str, np.ndarray]:

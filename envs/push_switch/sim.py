@@ -220,6 +220,19 @@ class Simulation:
             self.gripper, [3, 4], p.POSITION_CONTROL, targetPositions=[half, half], forces=[FINGER_FORCE, FINGER_FORCE]
         )
 
+    # -------------------------------------------------------------- snapshots
+    def save(self) -> tuple[int, np.ndarray]:
+        """The physics state and the servo target, to come back to with :meth:`restore`."""
+        return self.client.saveState(), self._target.copy()
+
+    def restore(self, saved: tuple[int, np.ndarray]) -> None:
+        self.client.restoreState(saved[0])
+        self._target = saved[1].copy()
+
+    def forget(self, saved: tuple[int, np.ndarray]) -> None:
+        """Free a state kept by :meth:`save`."""
+        self.client.removeState(saved[0])
+
     def step(self) -> list[tuple[int, int]]:
         """Advance one env step; return the body pairs that touched during any of its substeps."""
         c = self.client

@@ -5,7 +5,7 @@ Every candidate action sequence is played out in the env itself from a snapshot 
 learned world model (5 iterations × 200 samples, top 10 %, the plan shifted to warm-start the next
 step). What this solves, MPC through a perfect world model would; what it does not, no model helps.
 
-python bench/oracle_mpc.py [--envs daft/PushSwitch-2S-v0 ...] [--episodes 4] [--horizon 10] [--samples 200]
+python bench/oracle_mpc.py [--envs daft/PushSwitch-2S-v0 ...] [--episodes 4] [--horizon 10] [--samples 200] [--reach 2]
 """
 
 from __future__ import annotations
@@ -26,12 +26,26 @@ from rich.table import Table  # noqa: E402
 from envs.registry import make  # noqa: E402
 from policy.config import CEMSettings  # noqa: E402
 from policy.mpc import cem  # noqa: E402
+from policy.shaping import ReachPotential  # noqa: E402
 
 
-def episode(env_id: str, seed: int, settings: CEMSettings) -> tuple[bool, float, int]:
-    """One episode planned through the simulator: success, return, steps."""
+def reach_potential(base, potential: ReachPotential) -> float:
+    """Φ of the simulator's current state (policy/shaping.py), from the true per-object rewards."""
+    obs = base.symbolic()
+    t = {k: torch.from_numpy(np.asarray(v)) for k, v in obs.items()}
+    rewards = torch.from_numpy(base.task.object_rewards(obs["objects"]))
+    return float(potential(t["objects"], t["cls"], t["present"], t["agent"], rewards))
+
+
+def episode(env_id: str, seed: int, settings: CEMSettings, reach: float = 0.0) -> tuple[bool, float, int]:
+    """One episode planned through the simulator: success, return, steps.
+
+    ``reach`` > 0 adds the reach shaping ``policy.reach`` adds to MPC through a model; undiscounted
+    over a plan it comes to ``reach`` × Φ(s_H) up to a constant, which is what is added here.
+    """
     env = make(env_id)
     base = env.unwrapped
+    potential = ReachPotential(base.object_spec, 0.05)
     env.reset(seed=seed)
     generator = torch.Generator().manual_seed(seed)
     plan, total, steps = None, 0.0, 0
@@ -42,7 +56,9 @@ def episode(env_id: str, seed: int, settings: CEMSettings) -> tuple[bool, float,
             values = []
             for sequence in actions.numpy():
                 base.restore(snap)
-                values.append(sum(env.step(a)[1] for a in sequence))
+                values.append(
+                    sum(env.step(a)[1] for a in sequence) + (reach * reach_potential(base, potential) if reach else 0.0)
+                )
             return torch.tensor(values)
 
         warm = None if plan is None else torch.cat([plan[1:], torch.zeros(1, plan.shape[1])])
@@ -63,15 +79,17 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=500, help="episode e is reset with seed + e")
     ap.add_argument("--horizon", type=int, default=10)
     ap.add_argument("--samples", type=int, default=200)
+    ap.add_argument("--reach", type=float, default=0.0, help="weight of the reach shaping (policy.reach); 0: off")
     args = ap.parse_args()
     settings = CEMSettings(horizon=args.horizon, samples=args.samples)
-    table = Table(title=f"CEM-MPC through the true simulator (horizon {args.horizon}, {args.samples} samples)")
+    title = f"CEM-MPC through the true simulator (horizon {args.horizon}, {args.samples} samples, reach {args.reach:g})"
+    table = Table(title=title)
     table.add_column("setting", no_wrap=True)
     for col in ("episodes", "success", "mean return", "mean steps", "s / episode"):
         table.add_column(col, justify="right")
     for env_id in args.envs:
         t0 = time.perf_counter()
-        runs = [episode(env_id, args.seed + e, settings) for e in range(args.episodes)]
+        runs = [episode(env_id, args.seed + e, settings, args.reach) for e in range(args.episodes)]
         wins, returns, steps = zip(*runs, strict=True)
         table.add_row(
             make(env_id).unwrapped.task.split,

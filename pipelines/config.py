@@ -53,7 +53,7 @@ class DatasetConfig:
     """gymnasium id; ``daft-rl envs`` lists them"""
     episodes: int
     """number of episodes (trajectories)"""
-    policy: Literal["random", "scripted", "noisy", "decoy"] = "noisy"
+    policy: Literal["random", "scripted", "noisy", "decoy", "explore"] = "noisy"
     """behaviour policy; noisy = the scripted expert with random actions and noise mixed in"""
     seed: int = 0
     """episode e is reset with seed + e"""
@@ -288,6 +288,10 @@ class PolicyConfig:
     bc_steps: int = 0
     """behaviour-cloning steps on the start states' logged actions before PPO (not in the paper; 0: off)"""
     bc_lr: float = 1.0e-3
+    reach: float = 0.0
+    """weight of potential-based reach shaping in imagination and MPC (policy/shaping.py; not in the paper; 0: off)"""
+    reach_threshold: float = 0.05
+    """an object counts as off its goal, for the reach shaping, while its reward is below minus this"""
     checkpoint_every: int = 10
     """iterations between checkpoints of the learner (and points of the learning curve in the real env)"""
     curve_episodes: int = 4
@@ -322,7 +326,7 @@ class EvaluateConfig:
     adapt_episodes: int = 2
     """context trajectories collected in the new env"""
     adapt_steps: int = 40
-    adapt_policy: Literal["random", "scripted", "noisy", "decoy"] = "noisy"
+    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "explore"] = "noisy"
     refine_steps: int = 0
     """gradient steps refining θ at adaptation (0: the amortised estimate alone)"""
     refine_lr: float = 0.05

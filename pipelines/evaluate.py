@@ -116,7 +116,7 @@ def _evaluate_method(
                 env = make(env_id)
                 t0 = time.perf_counter()
                 if pc.learner == "mpc":
-                    agent = MPCAgent(model, pc.cem, seed=seed)
+                    agent = MPCAgent(model, pc.cem, seed=seed, reach=pc.reach, reach_threshold=pc.reach_threshold)
 
                     def act(obs, agent=agent):
                         return agent.act(obs, obs.latents)[None]
@@ -145,7 +145,16 @@ def finetune(cfg: Config, model, net, env, latents: np.ndarray, seed: int):
     batch = adaptation_context(env, latents, seed, cfg.evaluate)
     pool = StartPool(model, [batch], stride=1)
     learner = PPO(net.train(), pc.ppo, pc.horizon, seed=seed)
-    source = ImaginedEnv(model, pool, pc.envs, pc.horizon, seed=seed)
+    source = ImaginedEnv(
+        model,
+        pool,
+        pc.envs,
+        pc.horizon,
+        seed=seed,
+        reach=pc.reach,
+        reach_threshold=pc.reach_threshold,
+        gamma=pc.ppo.gamma,
+    )
     for _ in range(ev.finetune_iterations):
         learner.iteration(source)
     return net.eval()

@@ -207,7 +207,16 @@ def _train_one(
     torch.manual_seed(seed)
     if pc.imagination:
         pool = start_pool(run_dir, model, pc)
-        source: Any = ImaginedEnv(model, pool, pc.envs, pc.horizon, seed=seed)
+        source: Any = ImaginedEnv(
+            model,
+            pool,
+            pc.envs,
+            pc.horizon,
+            seed=seed,
+            reach=pc.reach,
+            reach_threshold=pc.reach_threshold,
+            gamma=pc.ppo.gamma,
+        )
         n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
     else:
         ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(pc.envs)]

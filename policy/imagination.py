@@ -18,6 +18,7 @@ from torch import Tensor
 
 from envs.spec import ObjectBatch
 from policy.networks import Observation
+from policy.shaping import ReachPotential
 from worldmodel.base import Context, State, WorldModel
 
 
@@ -69,25 +70,46 @@ class ImaginedEnv:
     ``episodic``: the learner resets it at the start of every iteration, so an iteration is exactly
     one imagined episode per start and a resumed run replays the same starts.
 
-    The reward is the sum of the model's per-object rewards over present objects (r = Σ r_i, A1);
+    The reward is the sum of the model's per-object rewards over present objects (r = Σ r_i, A1),
+    plus ``reach`` × the potential-based reach shaping of :mod:`policy.shaping` where that is on;
     an imagined episode is truncated at the horizon, so the learner bootstraps from its value there.
     """
 
     episodic = True
 
-    def __init__(self, model: WorldModel, pool: StartPool, n: int, horizon: int, seed: int = 0):
+    def __init__(
+        self,
+        model: WorldModel,
+        pool: StartPool,
+        n: int,
+        horizon: int,
+        seed: int = 0,
+        reach: float = 0.0,
+        reach_threshold: float = 0.05,
+        gamma: float = 1.0,
+    ):
         self.model, self.pool, self.n, self.horizon = model.eval(), pool, n, horizon
         self.generator = torch.Generator().manual_seed(seed)
+        self.reach, self.gamma = reach, gamma
+        self.potential = ReachPotential(model.spec, reach_threshold) if reach else None
         self._state: State | None = None
         self._latents: Tensor | None = None
         self._ctx: Context | None = None
+        self._phi: Tensor | None = None
         self._t = 0
 
+    def _potential(self, state: State, rewards: Tensor) -> Tensor:
+        assert self.potential is not None
+        return self.potential(state.attrs, state.cls, state.present, state.agent, rewards)
+
+    @torch.no_grad()
     def reset(self) -> Observation:
         obs = self.pool.sample(self.n, self.generator)
         self._state = State(obs.attrs, obs.cls, obs.present, obs.agent)  # the model steps plain states
         self._latents = obs.latents
         self._ctx = self.model.start_context(obs.latents)
+        if self.potential is not None:
+            self._phi = self._potential(self._state, self.model.state_reward(self._state))
         self._t = 0
         return obs
 
@@ -99,6 +121,10 @@ class ImaginedEnv:
         self._state = state
         self._t += 1
         reward = (rewards * state.present).sum(-1)
+        if self.potential is not None:  # potential-based reach shaping (policy/shaping.py)
+            phi = self._potential(state, rewards)
+            reward = reward + self.reach * (self.gamma * phi - self._phi)
+            self._phi = phi
         done = torch.full((self.n,), self._t >= self.horizon)
         obs = Observation(state.attrs, state.cls, state.present, state.agent, self._latents)
         self.final = obs

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from policy.config import CEMSettings
+from policy.shaping import ReachPotential
 from worldmodel.base import Context, State, WorldModel
 
 
@@ -45,8 +46,18 @@ def cem(
 class MPCAgent:
     """Plan with a world model at every real step; ``reset`` at each new episode."""
 
-    def __init__(self, model: WorldModel, settings: CEMSettings, seed: int = 0, gamma: float = 1.0):
+    def __init__(
+        self,
+        model: WorldModel,
+        settings: CEMSettings,
+        seed: int = 0,
+        gamma: float = 1.0,
+        reach: float = 0.0,
+        reach_threshold: float = 0.05,
+    ):
         self.model, self.s, self.gamma = model.eval(), settings, gamma
+        self.reach = reach
+        self.potential = ReachPotential(model.spec, reach_threshold) if reach else None
         self.generator = torch.Generator().manual_seed(seed)
         self.plan: Tensor | None = None
 
@@ -66,10 +77,19 @@ class MPCAgent:
         lat = None if latents is None else latents.expand(N, -1, -1)
         discount = self.gamma ** torch.arange(H, dtype=torch.float32)
 
+        phi0 = None
+        if self.potential is not None:
+            phi0 = self.potential(state.attrs, state.cls, state.present, state.agent, self.model.state_reward(state))
+
         def score(actions: Tensor) -> Tensor:
             ctx: Context = self.model.start_context(lat)
-            _, rewards, _ = self.model.rollout(tiled, actions, ctx)
-            return ((rewards * tiled.present[:, None]).sum(-1) * discount).sum(-1)
+            attrs, rewards, agents = self.model.rollout(tiled, actions, ctx)
+            r = (rewards * tiled.present[:, None]).sum(-1)  # [N, H]
+            if self.potential is not None:  # r_h + w (γ Φ(s_{h+1}) − Φ(s_h)), policy/shaping.py
+                phi = self.potential(attrs, tiled.cls[:, None], tiled.present[:, None], agents, rewards)
+                before = torch.cat([phi0.expand(phi.shape[0], 1), phi[:, :-1]], 1)
+                r = r + self.reach * (self.gamma * phi - before)
+            return (r * discount).sum(-1)
 
         warm = None if self.plan is None else torch.cat([self.plan[1:], torch.zeros(1, A)])
         self.plan = cem(score, H, A, self.s, self.generator, warm)

@@ -194,3 +194,86 @@ def test_behaviour_cloning_fits_logged_actions():
     behaviour_cloning(net, obs, actions, steps=300, lr=3e-3, batch=128)
     after = float(((net(obs)[0].mean - actions) ** 2).mean())
     assert after < 0.2 * before
+
+
+POS = SPEC.classes[0].slices()["position"].start  # a box's position dims
+
+
+class FarObjectModel(WorldModel):
+    """The gripper moves by 0.05·action; the objects never move and always pay −0.3 each.
+
+    The reward says nothing about where the gripper goes: only reach shaping can lead it to an object.
+    """
+
+    def step(self, x, cls, present, u, ctx) -> StepOutput:  # pragma: no cover - predict is overridden
+        raise NotImplementedError
+
+    def reward(self, x_next, cls, present) -> Tensor:  # pragma: no cover - state_reward is overridden
+        raise NotImplementedError
+
+    def state_reward(self, state: State) -> Tensor:
+        return -0.3 * state.present.float()
+
+    def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
+        agent = state.agent.clone()
+        agent[:, :3] = agent[:, :3] + STEP * action[:, :3].clamp(-1, 1)
+        nxt = replace(state, agent=agent)
+        return nxt, self.state_reward(nxt), ctx
+
+
+def two_boxes() -> State:
+    attrs = torch.zeros(1, 2, SPEC.D)
+    attrs[0, 0, POS : POS + 3] = torch.tensor([0.2, 0.0, 0.0])
+    attrs[0, 1, POS : POS + 3] = torch.tensor([-0.1, 0.0, 0.0])
+    return State(attrs, torch.zeros(1, 2, dtype=torch.long), torch.ones(1, 2, dtype=torch.bool), torch.zeros(1, 7))
+
+
+def test_reach_potential_is_the_distance_to_the_nearest_object_off_its_goal():
+    from policy.shaping import ReachPotential
+
+    phi = ReachPotential(SPEC, threshold=0.05)
+    s = two_boxes()
+    off, on = torch.tensor([[-0.3, -0.3]]), torch.tensor([[-0.3, -0.01]])
+    assert torch.allclose(phi(s.attrs, s.cls, s.present, s.agent, off), torch.tensor([-0.1]))
+    # the nearer box is on its goal: the potential leads to the other one
+    assert torch.allclose(phi(s.attrs, s.cls, s.present, s.agent, on), torch.tensor([-0.2]))
+    # every object on its goal: nothing left to reach
+    assert phi(s.attrs, s.cls, s.present, s.agent, torch.full((1, 2), -0.01)).item() == 0.0
+    # padding is never reached for
+    absent = replace(s, present=torch.tensor([[True, False]]))
+    assert torch.allclose(phi(absent.attrs, absent.cls, absent.present, absent.agent, off), torch.tensor([-0.2]))
+
+
+def test_reach_shaping_leads_the_planner_to_an_object_the_reward_is_silent_about():
+    model = FarObjectModel(SPEC)
+
+    def final_distance(reach: float) -> float:
+        state = two_boxes()
+        agent = MPCAgent(model, CEMSettings(horizon=5), seed=0, reach=reach)
+        for _ in range(8):
+            state, _, _ = model.predict(state, agent.act(state)[None], Context())
+        return float((state.agent[0, :3] - state.attrs[0, 1, POS : POS + 3]).norm())
+
+    assert final_distance(2.0) < 0.05  # 0.1 m away at the start: closed in on
+    assert final_distance(0.0) > 0.1  # without shaping the plan is noise and drifts
+
+
+def test_shaped_imagined_returns_telescope_to_the_potential_difference():
+    model = FarObjectModel(SPEC)
+    starts = ObjectBatch(
+        two_boxes().attrs[:, None].expand(-1, 2, -1, -1).clone(),
+        torch.zeros(1, 2, dtype=torch.long),
+        torch.ones(1, 2, dtype=torch.bool),
+        torch.zeros(1, 2, 4),
+        torch.zeros(1, 2, 2),
+        torch.tensor([[[0.0] * 7, [0.3] + [0.0] * 6]]),  # the real gripper went to x = 0.3: imagined ones may too
+    )
+    pool = StartPool(model, [starts], stride=1)
+    env = ImaginedEnv(model, pool, n=4, horizon=3, seed=0, reach=2.0, gamma=1.0)
+    env.reset()
+    total = torch.zeros(4)
+    for _ in range(3):  # three steps of +x: from 0.1 m behind box 1 to 0.25 m behind it, box 0 nearer
+        _, r, _, _ = env.step(torch.tensor([[1.0, 0.0, 0.0, 0.0]]).expand(4, -1))
+        total += r
+    # the reward pays 3 × (−0.6); the shaping 2 × (Φ_end − Φ_start) = 2 × (−0.05 − (−0.1))
+    assert torch.allclose(total, torch.full((4,), -1.8 + 0.1), atol=1e-5)

@@ -299,9 +299,14 @@ class WorldModel(nn.Module, ABC):
         hot = onehot_argmax(o.out, self.tensors.member[cls] * self.tensors.categorical[cls][..., None])
         attrs = torch.where(cont.bool(), moved, hot) * self.tensors.width[cls] * state.present[..., None]
         agent = state.agent + o.agent * self.norm.agent_delta_std
-        r = self.reward(self.norm.states(attrs, cls), cls, state.present)
-        reward = (r * self.norm.reward_std + self.norm.reward_mean) * state.present
-        return replace(state, attrs=attrs, agent=agent), reward, o.ctx
+        nxt = replace(state, attrs=attrs, agent=agent)
+        return nxt, self.state_reward(nxt), o.ctx
+
+    def state_reward(self, state: State) -> Tensor:
+        """Per-object reward ``[B, M]`` (env units) of arriving in ``state``: what ``predict`` pays for it."""
+        cls = state.cls
+        r = self.reward(self.norm.states(state.attrs, cls), cls, state.present)
+        return (r * self.norm.reward_std + self.norm.reward_mean) * state.present
 
     def rollout(self, state: State, actions: Tensor, ctx: Context) -> tuple[Tensor, Tensor, Tensor]:
         """Imagine ``H = actions.shape[1]`` steps from ``state``: attrs [B, H, M, D], rewards [B, H, M], agent."""

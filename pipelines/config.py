@@ -133,6 +133,9 @@ class ModelConfig:
     """datasets of D_multi"""
     baselines: list[str] = field(default_factory=lambda: ["gnn", "self_attention", "deep_sets"])
     baseline_hidden: int = 128
+    relative_action: bool = True
+    """every world model (DAFT and the baselines alike) also reads the agent's position relative to each
+    object (``WorldModel.relative_agent``); false: the agent's absolute state only, as before"""
     val_fraction: float = 0.1
     eval_batches: int = 8
     """held-out batches for the metrics"""

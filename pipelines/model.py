@@ -44,11 +44,13 @@ from worldmodel.training import CheckpointError, WorldModelModule, load_model, s
 
 
 def daft_config(mc: ModelConfig, variant: str | None) -> DAFTConfig:
+    """DAFT's settings for ``variant`` (an ablation, or None); ``model.relative_action`` decides that one."""
+    base = replace(mc.daft, relative_action=mc.relative_action)
     if variant is None:
-        return mc.daft
+        return base
     if variant not in VARIANTS:
         raise ConfigError(f"unknown variant {variant!r}; variants are {sorted(VARIANTS)}")
-    return replace(mc.daft, **VARIANTS[variant])
+    return replace(base, **VARIANTS[variant])
 
 
 def _datamodule(cfg: Config, run_dir: Path, names: list[str], stage: StageConfig, spec) -> TrajectoryDataModule:
@@ -188,7 +190,7 @@ def train_baseline(cfg: Config, run_dir: Path, spec, b: str, progress: bool = Tr
     bpath = Path(run_dir) / "models" / f"baseline-{b}.pt"
     if not bpath.exists():
         L.seed_everything(cfg.seed, workers=True, verbose=False)
-        model = make_baseline(b, spec, hidden=mc.baseline_hidden)
+        model = make_baseline(b, spec, hidden=mc.baseline_hidden, relative=mc.relative_action)
         _fit_normaliser(model, cfg, run_dir, mc.baseline, spec)
         dm = _datamodule(cfg, run_dir, [mc.single, *mc.multi], mc.baseline, spec)
         t0 = time.perf_counter()

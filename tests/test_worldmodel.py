@@ -302,3 +302,41 @@ def test_edge_sparsity_prices_the_posterior_edge_rate():
     ctx = model.infer(b)
     out = model.loss(b, ctx)
     torch.testing.assert_close(out["edge_sparse"], 0.5 * ctx.extras["edge_rate"])
+
+
+def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoint(tmp_path):
+    from dataclasses import replace
+
+    from envs.push_switch.task import SPEC
+    from worldmodel.baselines import make_baseline
+
+    spec = SPEC.with_max_objects(2)
+    pos = spec.classes[0].slices()["position"]
+    torch.manual_seed(0)
+    models = {
+        "daft": DAFTWorldModel(spec, replace(SMALL, relative_action=True)),
+        "gnn": make_baseline("gnn", spec, hidden=16, relative=True),
+    }
+    B = 3
+    attrs = torch.zeros(B, 2, spec.D)
+    attrs[..., pos] = torch.randn(B, 2, 3) * 0.1
+    cls = torch.tensor([[0, 1]] * B)
+    agent = torch.randn(B, spec.agent_size) * 0.1
+    for kind, model in models.items():
+        n = model.norm  # statistics that are not the identity, so units matter
+        n.mean[:, pos] = torch.tensor([0.02, -0.01, 0.03])
+        n.std[:, pos] = torch.tensor([0.1, 0.2, 0.05])
+        n.agent_mean.copy_(torch.linspace(-0.1, 0.1, spec.agent_size))
+        n.agent_std.copy_(torch.linspace(0.05, 0.3, spec.agent_size))
+        x = n.states(attrs, cls)
+        u = torch.cat([torch.zeros(B, spec.action_size), n.agent(agent)], -1)
+        expect = (agent[:, None, :3] - attrs[..., pos]) / n.agent_std[:3]
+        assert torch.allclose(model.relative_agent(x, cls, u), expect, atol=1e-5), kind
+        state = State(attrs, cls, torch.ones(B, 2, dtype=torch.bool), agent)
+        action = torch.rand(B, spec.action_size) * 2 - 1
+        with torch.no_grad():
+            before, _, _ = model.predict(state, action, model.start_context(None))
+        again, _ = load_model(save_model(model, tmp_path / f"{kind}.pt", kind), spec)
+        with torch.no_grad():
+            after, _, _ = again.predict(state, action, again.start_context(None))
+        assert torch.allclose(before.attrs, after.attrs, atol=1e-6), kind

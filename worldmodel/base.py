@@ -153,6 +153,18 @@ class Normalizer(nn.Module):
         return (agent - self.agent_mean) / self.agent_std
 
 
+def position_columns(spec: EnvSpec) -> Tensor:
+    """``[C, P]``: where each class keeps its position in the padded row (for ``relative_action``)."""
+    cols = []
+    for c in spec.classes:
+        if "position" not in c.attribute_names():
+            raise ValueError(f"relative_action needs a 'position' attribute in class {c.name!r}")
+        cols.append(torch.arange(c.slices()["position"].start, c.slices()["position"].stop))
+    if len({len(c) for c in cols}) != 1 or spec.agent_size < len(cols[0]):
+        raise ValueError("relative_action needs one position size, and an agent state that starts with one")
+    return torch.stack(cols)
+
+
 class WorldModel(nn.Module, ABC):
     """Base of every world model: one-step prediction in normalised space, and all that follows from it.
 
@@ -171,6 +183,25 @@ class WorldModel(nn.Module, ABC):
         self.spec = spec
         self.tensors = SpecTensors(spec)
         self.norm = Normalizer(spec)
+        self._position_columns: Tensor | None = None
+
+    def relative_agent(self, x: Tensor, cls: Tensor, u: Tensor) -> Tensor:
+        """Where the agent is seen from each object: ``[B, M, P]``, (agent − object position) / agent std.
+
+        For models with ``relative_action``: an object's own frame makes "a push moves what it
+        touches, and nothing 20 cm away" one function everywhere on the table, which a predictor fed
+        the agent's absolute position has to learn place by place (and got wrong where data was thin:
+        predicted lever turns for fast moves far from any switch, which a planner then chased).
+        """
+        if self._position_columns is None:
+            self._position_columns = position_columns(self.spec)
+        cols = self._position_columns[cls.long()]  # [B, M, P]
+        P = cols.shape[-1]
+        mean, std = self.norm.mean[cls.long()].gather(-1, cols), self.norm.std[cls.long()].gather(-1, cols)
+        pos = x.gather(-1, cols) * std + mean
+        A = self.spec.action_size
+        agent = u[:, A : A + P] * self.norm.agent_std[:P] + self.norm.agent_mean[:P]
+        return (agent[:, None] - pos) / self.norm.agent_std[:P]
 
     @abstractmethod
     def step(self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, ctx: Context) -> StepOutput:

@@ -22,7 +22,7 @@ from einops import rearrange, repeat
 from torch import Tensor, nn
 
 from envs.spec import EnvSpec
-from worldmodel.base import Context, StepOutput, WorldModel
+from worldmodel.base import Context, StepOutput, WorldModel, position_columns
 
 
 def mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
@@ -109,11 +109,14 @@ class InteractionWorldModel(WorldModel):
     heads read ``g_i`` and the agent head reads the masked mean of ``g`` with ``u``.
     """
 
-    def __init__(self, spec: EnvSpec, interaction: Interaction, hidden: int = 128, recurrent: int = 128):
+    def __init__(
+        self, spec: EnvSpec, interaction: Interaction, hidden: int = 128, recurrent: int = 128, relative: bool = False
+    ):
         super().__init__(spec)
         C, D, U, G = spec.n_classes, spec.D, spec.action_size + spec.agent_size, spec.agent_size
-        self.hidden_size, self.recurrent_size = hidden, recurrent
-        self.encoder = mlp(D + C + U, hidden, hidden)
+        self.hidden_size, self.recurrent_size, self.relative = hidden, recurrent, relative
+        P = position_columns(spec).shape[1] if relative else 0  # relative_action: the agent seen from i
+        self.encoder = mlp(D + C + U + P, hidden, hidden)
         self.interaction = interaction
         self.update = mlp(2 * hidden, hidden, hidden)
         self.gru = nn.GRUCell(hidden, recurrent)
@@ -125,7 +128,10 @@ class InteractionWorldModel(WorldModel):
         B, M, _ = x.shape
         obj = present[..., None]  # [B, M, 1]
         onehot = nn.functional.one_hot(cls.clamp(0, self.spec.n_classes - 1), self.spec.n_classes).to(x.dtype)
-        inp = torch.cat([x, onehot, repeat(u, "b a -> b m a", m=M)], -1)  # [B, M, D + C + A + G]
+        parts = [x, onehot, repeat(u, "b a -> b m a", m=M)]
+        if self.relative:
+            parts.append(self.relative_agent(x, cls, u))
+        inp = torch.cat(parts, -1)  # [B, M, D + C + A + G (+ P)]
         e = torch.where(obj, self.encoder(inp), 0.0)  # [B, M, H]; absent rows zero, even if x there is not finite
         z = self.update(torch.cat([e, self.interaction(e, present)], -1))  # [B, M, H]
         g = ctx.hidden if ctx.hidden is not None else x.new_zeros(B, M, self.recurrent_size)
@@ -144,22 +150,29 @@ class InteractionWorldModel(WorldModel):
 class GNNWorldModel(InteractionWorldModel):
     """Fully connected message-passing GNN over objects."""
 
-    def __init__(self, spec: EnvSpec, hidden: int = 128, recurrent: int = 128):
-        super().__init__(spec, MessagePassing(hidden), hidden, recurrent)
+    def __init__(self, spec: EnvSpec, hidden: int = 128, recurrent: int = 128, relative: bool = False):
+        super().__init__(spec, MessagePassing(hidden), hidden, recurrent, relative)
 
 
 class SelfAttentionWorldModel(InteractionWorldModel):
     """Objects exchange information by multi-head self-attention."""
 
-    def __init__(self, spec: EnvSpec, hidden: int = 128, recurrent: int = 128, heads: int = 4):
-        super().__init__(spec, SelfAttention(hidden, heads), hidden, recurrent)
+    def __init__(self, spec: EnvSpec, hidden: int = 128, recurrent: int = 128, heads: int = 4, relative: bool = False):
+        super().__init__(spec, SelfAttention(hidden, heads), hidden, recurrent, relative)
 
 
 class DeepSetsWorldModel(InteractionWorldModel):
     """Each object sees only itself and a permutation-invariant pool of all present objects."""
 
-    def __init__(self, spec: EnvSpec, hidden: int = 128, recurrent: int = 128, pool: Literal["mean", "sum"] = "mean"):
-        super().__init__(spec, DeepSet(hidden, pool), hidden, recurrent)
+    def __init__(
+        self,
+        spec: EnvSpec,
+        hidden: int = 128,
+        recurrent: int = 128,
+        pool: Literal["mean", "sum"] = "mean",
+        relative: bool = False,
+    ):
+        super().__init__(spec, DeepSet(hidden, pool), hidden, recurrent, relative)
 
 
 BASELINES: dict[str, type[InteractionWorldModel]] = {
@@ -169,8 +182,9 @@ BASELINES: dict[str, type[InteractionWorldModel]] = {
 }
 
 
-def make_baseline(name: str, spec: EnvSpec, hidden: int = 128) -> WorldModel:
-    """The baseline called ``name`` (a key of :data:`BASELINES`), so configs can pick one by name."""
+def make_baseline(name: str, spec: EnvSpec, hidden: int = 128, relative: bool = False) -> WorldModel:
+    """The baseline called ``name`` (a key of :data:`BASELINES`), so configs can pick one by name;
+    ``relative``: the agent's position seen from each object joins its input (``model.relative_action``)."""
     if name not in BASELINES:
         raise ValueError(f"unknown baseline world model {name!r}; choose one of {sorted(BASELINES)}")
-    return BASELINES[name](spec, hidden=hidden)
+    return BASELINES[name](spec, hidden=hidden, relative=relative)

@@ -40,3 +40,6 @@ class DAFTConfig:
     """ablation VI off: the action reaches every object"""
     hard_binding: bool = False
     """ablation VII on: one-hot (straight-through) attention instead of soft"""
+    relative_action: bool = False
+    """the action input of object i also carries the agent's position relative to i (set by the model
+    stage's ``model.relative_action``, the same for every world model; off in checkpoints from before)"""

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from envs.spec import EnvSpec, ObjectBatch
-from worldmodel.base import Context, StepOutput, WorldModel
+from worldmodel.base import Context, StepOutput, WorldModel, position_columns
 from worldmodel.config import DAFTConfig
 from worldmodel.graphs import ClassTemplateGraphs, InteractionPatterns
 
@@ -129,6 +129,8 @@ class DAFTWorldModel(WorldModel):
         valid = t.valid.any(0, keepdim=True) if cfg.single_class else t.valid  # [Cp, L]
         self.K = len(spec.latent_names) if cfg.latents else 0
         self.d_u = spec.action_size + spec.agent_size
+        # what reaches a bound object: u, and with relative_action where the agent is from the object
+        self.d_act = self.d_u + (position_columns(spec).shape[1] if cfg.relative_action else 0)
         self.template = ClassTemplateGraphs(valid, max(self.K, 1))
         self.patterns = InteractionPatterns(valid)
         if not cfg.factored_template:
@@ -145,7 +147,7 @@ class DAFTWorldModel(WorldModel):
         self.register_buffer("dim_slot", member.argmax(1), persistent=False)  # [Cp, D]
         self.O = int(member.sum(-1).max())
         self.L = L
-        d_in = D + self.d_u + max(self.K, 1) + self.Cp * D
+        d_in = D + self.d_act + max(self.K, 1) + self.Cp * D
         Cp = self.Cp
         self.inp = GroupedLinear(Cp, L, d_in, cfg.mlp)
         # θ and the interaction messages are zero in Step 1, so their input weights would stay at
@@ -153,7 +155,7 @@ class DAFTWorldModel(WorldModel):
         # contact steps (large, unusual neighbour states) got pruned for harming the prediction.
         # Starting them at zero makes a new input harmless until it helps.
         with torch.no_grad():
-            self.inp.weight[:, :, D + self.d_u :] = 0.0
+            self.inp.weight[:, :, D + self.d_act :] = 0.0
         self.gru = GroupedGRUCell(Cp, L, cfg.mlp, cfg.gru)
         self.out1 = GroupedLinear(Cp, L, cfg.gru, cfg.mlp)
         self.out2 = GroupedLinear(Cp, L, cfg.mlp, self.O)
@@ -288,7 +290,10 @@ class DAFTWorldModel(WorldModel):
         else:  # Step 1 (the lone object), or ablation VI (the action reaches every object)
             alpha, value = present.to(x.dtype), u
         own = x[:, :, None, :] * own_mask  # [B, M, L, D]
-        act = alpha[:, :, None, None] * value[:, None, None, :] * G_as[pc][..., None]  # [B, M, L, A+G]
+        value = value[:, None].expand(-1, M, -1)  # [B, M, A+G]
+        if self.config.relative_action:
+            value = torch.cat([value, self.relative_agent(x, cls, u)], -1)
+        act = alpha[:, :, None, None] * value[:, :, None, :] * G_as[pc][..., None]  # [B, M, L, d_act]
         if self.uses_step2 and self.K:
             theta = ctx.latents[:, :, None, :] * T.G_θs.sample(self.config.tau)[pc]  # [B, M, L, K]
         else:

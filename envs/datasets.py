@@ -32,7 +32,7 @@ from envs.registry import make
 from envs.spec import EnvSpec, ObjectBatch
 
 FORMAT_VERSION = 1
-POLICIES = ("random", "scripted", "noisy", "decoy")
+POLICIES = ("random", "scripted", "noisy", "decoy", "explore")
 
 
 @dataclass
@@ -58,6 +58,12 @@ NOISY_RANDOM, NOISY_SIGMA = 0.05, 0.05
 #: noisy, where a box has another object to hit: in this share of episodes the expert pushes one box
 #: straight into another object instead of to its goal, so object–object contacts are in the data
 NOISY_COLLIDE = 0.5
+#: explore: decoy, interrupted by bursts of uniform random actions: each step a burst starts with this
+#: probability and lasts this many steps (uniform, inclusive), about a third of all steps. The expert
+#: alone never moves fast near the table away from an object, nor swipes past a lever, so a model
+#: learned from its data alone predicted lever turns for fast moves 15-20 cm from any switch, and a
+#: planner through that model chased them.
+EXPLORE_BURST, EXPLORE_LENGTH = 0.06, (4, 12)
 
 
 def behaviour_policy(
@@ -97,8 +103,8 @@ def behaviour_policy(
 
         if policy == "noisy":
             return noisy_expert
-        if policy == "decoy":
-            raise LayoutError("the decoy policy draws Push & Switch goals; this env's expert has no decoy mode")
+        if policy in ("decoy", "explore"):
+            raise LayoutError(f"the {policy} policy draws Push & Switch goals; this env's expert has no decoy mode")
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
     from envs.push_switch.scripted import K, scripted_action
     from envs.push_switch.task import GOAL_ANGLE_RANGE, GRID, JITTER
@@ -153,9 +159,15 @@ def behaviour_policy(
                 objects[i, K + 4] = goal[0]
         return {**state, "objects": objects}
 
-    goals = decoyed if policy == "decoy" else (lambda state: state)
+    goals = decoyed if policy in ("decoy", "explore") else (lambda state: state)
+    burst = [0]  # random steps left in the current burst (explore)
 
     def noisy(state: dict) -> np.ndarray:
+        if policy == "explore" and burst[0] == 0 and rng.random() < EXPLORE_BURST:
+            burst[0] = int(rng.integers(EXPLORE_LENGTH[0], EXPLORE_LENGTH[1] + 1))
+        if burst[0] > 0:
+            burst[0] -= 1
+            return random(state)
         if rng.random() < NOISY_RANDOM:
             return random(state)
         state = goals(state)
@@ -166,7 +178,7 @@ def behaviour_policy(
         a = a + rng.normal(0.0, NOISY_SIGMA, action_size)
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
-    if policy in ("noisy", "decoy"):
+    if policy in ("noisy", "decoy", "explore"):
         return noisy
     raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
 

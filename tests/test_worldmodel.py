@@ -334,9 +334,9 @@ def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoi
         assert torch.allclose(model.relative_agent(x, cls, u), expect, atol=1e-5), kind
         state = State(attrs, cls, torch.ones(B, 2, dtype=torch.bool), agent)
         action = torch.rand(B, spec.action_size) * 2 - 1
-        with torch.no_grad():
-            before, _, _ = model.predict(state, action, model.start_context(None))
+        with torch.no_grad():  # eval: the graphs are thresholded, not sampled
+            before, _, _ = model.eval().predict(state, action, model.start_context(None))
         again, _ = load_model(save_model(model, tmp_path / f"{kind}.pt", kind), spec)
         with torch.no_grad():
-            after, _, _ = again.predict(state, action, again.start_context(None))
+            after, _, _ = again.eval().predict(state, action, again.start_context(None))
         assert torch.allclose(before.attrs, after.attrs, atol=1e-6), kind

@@ -170,7 +170,9 @@ class DAFTWorldModel(WorldModel):
             nn.Linear(cfg.mlp, spec.agent_size),
         )
         d_obj = D + C
-        self.binding = ActionBinding(d_obj, self.d_u, cfg.binding_hidden, cfg.hard_binding)
+        # with relative_action the binding's keys see where the agent is from each object, so "the
+        # object being touched" is one comparison rather than a bilinear form in absolute positions
+        self.binding = ActionBinding(d_obj + self.d_act - self.d_u, self.d_u, cfg.binding_hidden, cfg.hard_binding)
         self.latent_encoder = LatentEncoder(d_obj, self.d_u, cfg.latent_hidden, max(self.K, 1))
         from worldmodel.interaction import DynamicInteractionGraph
 
@@ -202,6 +204,11 @@ class DAFTWorldModel(WorldModel):
         """Object features for binding, θ and interactions: normalised attributes and class one-hot."""
         onehot = F.one_hot(cls, self.tensors.n_classes).to(x.dtype)
         return torch.cat([x, onehot.expand(*x.shape[:-1], -1)], -1)
+
+    def binding_keys(self, feats: Tensor, rel: Tensor | None) -> Tensor:
+        """What the action binding's keys read of each object: its features, and with
+        ``relative_action`` where the agent is from it (``rel`` [B, M, P])."""
+        return feats if rel is None else torch.cat([feats, rel], -1)
 
     # ---------------------------------------------------------------- context
     def infer(self, batch: ObjectBatch) -> Context:
@@ -285,14 +292,15 @@ class DAFTWorldModel(WorldModel):
         own_mask = torch.einsum("clj,cjd->cld", G_ss, member).clamp(max=1)[pc]  # [B, M, L, D]
         feats = self.features(x, cls)
         # action binding: α_i and the value f_v(u) (A4); Step 1 (one object) binds it alone, raw
+        rel = self.relative_agent(x, cls, u) if self.config.relative_action else None  # [B, M, P]
         if self.uses_binding:
-            alpha, value = self.binding(feats, present, u)
+            alpha, value = self.binding(self.binding_keys(feats, rel), present, u)
         else:  # Step 1 (the lone object), or ablation VI (the action reaches every object)
             alpha, value = present.to(x.dtype), u
         own = x[:, :, None, :] * own_mask  # [B, M, L, D]
         value = value[:, None].expand(-1, M, -1)  # [B, M, A+G]
-        if self.config.relative_action:
-            value = torch.cat([value, self.relative_agent(x, cls, u)], -1)
+        if rel is not None:
+            value = torch.cat([value, rel], -1)
         act = alpha[:, :, None, None] * value[:, :, None, :] * G_as[pc][..., None]  # [B, M, L, d_act]
         if self.uses_step2 and self.K:
             theta = ctx.latents[:, :, None, :] * T.G_θs.sample(self.config.tau)[pc]  # [B, M, L, K]

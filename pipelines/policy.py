@@ -61,20 +61,13 @@ def check_methods(cfg: Config, methods: list[str]) -> None:
             )
 
 
-def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool = True) -> None:
-    """Train (and collect for) every method's world model that is missing, ``cfg.workers`` at a time,
-    then measure them all (``metrics/model.json``)."""
-    from pipelines.collect import run_collect
+def _model_jobs(cfg: Config, run_dir: Path, missing: list[str], progress: bool) -> list[Job]:
+    """One training job per missing world model (DAFT chains first: they are the longest)."""
     from pipelines.model import run_model
 
-    check_methods(cfg, methods)
-    missing = [m for m in methods if not method_model(run_dir, m).exists()]
-    if not missing:
-        return
-    run_collect(cfg, run_dir, progress=progress)
     shown = progress and cfg.workers <= 1
     jobs: list[Job] = []
-    for m in missing:  # the DAFT chains are the longest jobs: they go first
+    for m in missing:
         if m == "daft":
             jobs.append((run_model, (cfg, run_dir, "all", None, shown, False, [])))
         elif m == "daft-e2e":
@@ -84,7 +77,29 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
     jobs += [
         (run_model, (cfg, run_dir, "baselines", None, shown, False, [m])) for m in missing if m in cfg.model.baselines
     ]
-    run_jobs(jobs, cfg.workers)
+    return jobs
+
+
+def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool = True) -> None:
+    """Train (and collect for) every method's world model that is missing, ``cfg.workers`` at a time,
+    then measure them all (``metrics/model.json``)."""
+    from pipelines.collect import run_collect
+    from pipelines.model import run_model
+
+    check_methods(cfg, methods)
+    missing = [m for m in methods if not method_model(run_dir, m).exists()]
+    if not missing:
+        metrics = Path(run_dir) / "metrics"
+        expected = ["model.json"] if "daft" in methods or any(m in cfg.model.baselines for m in methods) else []
+        expected += [f"model-{m[5:]}.json" for m in methods if m.startswith("daft-") and m != "daft-e2e"]
+        if all((metrics / name).exists() for name in expected):
+            return
+        # trained, but the measurement was interrupted: measure again, train nothing
+        missing_jobs: list[Job] = []
+    else:
+        run_collect(cfg, run_dir, progress=progress)
+        missing_jobs = _model_jobs(cfg, run_dir, missing, progress)
+    run_jobs(missing_jobs, cfg.workers)
     measured = [m for m in methods if m in cfg.model.baselines]
     if "daft" in methods or measured:
         run_model(cfg, run_dir, "all" if "daft" in methods else "baselines", progress=progress, baselines=measured)

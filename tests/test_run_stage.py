@@ -54,6 +54,17 @@ def test_tiny_run_writes_every_stage_and_the_table(modelled, tmp_path):
     assert {p: p.stat().st_mtime_ns for p in run.rglob("*.pt")} == before
 
 
+def test_a_model_stage_interrupted_while_measuring_measures_again_without_training(modelled, tmp_path):
+    run = _copy(modelled, tmp_path / "run")
+    metrics = run / "metrics" / "model.json"
+    kept = json.loads(metrics.read_text())
+    metrics.unlink()
+    before = {p: p.stat().st_mtime_ns for p in (run / "models").rglob("*.pt")}
+    run_all(load_config(CONFIG, "tiny"), run, until="model", progress=False)
+    assert {p: p.stat().st_mtime_ns for p in (run / "models").rglob("*.pt")} == before
+    assert json.loads(metrics.read_text())["one_step_error"] == kept["one_step_error"]
+
+
 def test_an_interrupted_policy_stage_resumes_to_the_same_metrics(modelled, tmp_path):
     cfg = load_config(CONFIG, "tiny", ["policy.methods=[daft, gnn]", "policy.iterations=3"])
     clean = _copy(modelled, tmp_path / "clean")

@@ -39,6 +39,9 @@ defaults:
     envs: 256
     horizon: 20
     ppo: {lr: 0.005, entropy: 0.05, hidden: [256, 128]}
+    # potential-based reach shaping (not in the paper; policy/shaping.py), the same for every method:
+    # with it CEM through the true simulator solves 2-Switch in 10 of 10 episodes, 5 of 10 without
+    reach: 2.0
   # Step 4 and the tables of D.3: every split of Table A3 (training latents) and Table A8
   evaluate:
     episodes: 20

@@ -55,6 +55,8 @@ defaults:
   # goal → velocity (box) and goal angle → angle (switch), the expert's habit rather than physics;
   # `decoy` keeps the contacts and makes the goals exogenous, as a random policy would. (So the
   # logged actions are no demonstrations: `policy.bc_steps` needs `noisy` data.)
+  # `explore` (decoy with bursts of random steps) is there too; MPC through DAFT did no better with
+  # it (README, Policies), so the datasets stay `decoy`.
 
 profiles:
   tiny:

@@ -23,7 +23,15 @@ import torch
 from envs.registry import make
 from pipelines.config import Config
 from pipelines.parallel import run_jobs
-from pipelines.policy import adaptation_context, ensure_models, load_method, load_policy, new_env_latents, run_policy
+from pipelines.policy import (
+    adaptation_context,
+    ensure_models,
+    imagined_env,
+    load_method,
+    load_policy,
+    new_env_latents,
+    run_policy,
+)
 from pipelines.run import check_run
 from policy.deploy import adapt, run_episodes
 from policy.mpc import MPCAgent
@@ -138,23 +146,14 @@ def _evaluate_method(
 
 def finetune(cfg: Config, model, net, env, latents: np.ndarray, seed: int):
     """Refine a policy in imagination in the new env: PPO from the states of its context trajectories."""
-    from policy.imagination import ImaginedEnv, StartPool
+    from policy.imagination import StartPool
     from policy.ppo import PPO
 
     ev, pc = cfg.evaluate, cfg.policy
     batch = adaptation_context(env, latents, seed, cfg.evaluate)
     pool = StartPool(model, [batch], stride=1)
     learner = PPO(net.train(), pc.ppo, pc.horizon, seed=seed)
-    source = ImaginedEnv(
-        model,
-        pool,
-        pc.envs,
-        pc.horizon,
-        seed=seed,
-        reach=pc.reach,
-        reach_threshold=pc.reach_threshold,
-        gamma=pc.ppo.gamma,
-    )
+    source = imagined_env(model, pool, pc, seed)
     for _ in range(ev.finetune_iterations):
         learner.iteration(source)
     return net.eval()

@@ -130,6 +130,20 @@ def start_pool(run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
     return StartPool(model, episodes, pc.start_stride)
 
 
+def imagined_env(model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int) -> ImaginedEnv:
+    """PPO's imagined experience as the policy config asks for it (reach shaping included)."""
+    return ImaginedEnv(
+        model,
+        pool,
+        pc.envs,
+        pc.horizon,
+        seed=seed,
+        reach=pc.reach,
+        reach_threshold=pc.reach_threshold,
+        gamma=pc.ppo.gamma,
+    )
+
+
 def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCritic:
     n = model.norm
     return SetActorCritic(
@@ -222,16 +236,7 @@ def _train_one(
     torch.manual_seed(seed)
     if pc.imagination:
         pool = start_pool(run_dir, model, pc)
-        source: Any = ImaginedEnv(
-            model,
-            pool,
-            pc.envs,
-            pc.horizon,
-            seed=seed,
-            reach=pc.reach,
-            reach_threshold=pc.reach_threshold,
-            gamma=pc.ppo.gamma,
-        )
+        source: Any = imagined_env(model, pool, pc, seed)
         n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
     else:
         ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(pc.envs)]

@@ -302,6 +302,12 @@ class PolicyConfig:
     ppo: PPOSettings = field(default_factory=PPOSettings)
     cem: CEMSettings = field(default_factory=CEMSettings)
 
+    def __post_init__(self) -> None:
+        if self.reach < 0:
+            raise ConfigError(f"policy.reach: a shaping weight must be ≥ 0 (0: off), got {self.reach}")
+        if self.reach_threshold <= 0:
+            raise ConfigError(f"policy.reach_threshold: must be > 0, got {self.reach_threshold}")
+
 
 @dataclass
 class EvaluateConfig:

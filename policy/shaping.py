@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from envs.spec import EnvSpec
+from worldmodel.base import position_columns
 
 
 class ReachPotential:
@@ -26,20 +27,12 @@ class ReachPotential:
     per-object rewards ``[..., M]``; returns ``[...]``."""
 
     def __init__(self, spec: EnvSpec, threshold: float):
-        sizes = {c.slices()["position"].stop - c.slices()["position"].start for c in spec.classes}
-        if len(sizes) != 1:
-            raise ValueError(f"reach shaping needs one position size across classes, got {sorted(sizes)}")
-        self.size = sizes.pop()
-        if spec.agent_size < self.size:
-            raise ValueError(f"the agent state ({spec.agent_size}) must start with a {self.size}-D position")
-        # [C, P] column of each class's position in the padded row
-        self.columns = torch.stack(
-            [torch.arange(c.slices()["position"].start, c.slices()["position"].stop) for c in spec.classes]
-        )
+        self.columns = position_columns(spec)  # [C, P] each class's position in the padded row
+        self.size = self.columns.shape[1]
         self.threshold = float(threshold)
 
     def __call__(self, attrs: Tensor, cls: Tensor, present: Tensor, agent: Tensor, rewards: Tensor) -> Tensor:
-        cols = self.columns[cls.long()]  # [..., M, P], broadcast to the states' batch shape
+        cols = self.columns.to(cls.device)[cls.long()]  # [..., M, P], broadcast to the states' batch shape
         pos = attrs.gather(-1, cols.expand(*attrs.shape[:-1], self.size))
         dist = (pos - agent[..., None, : self.size]).norm(dim=-1)  # [..., M]
         open_ = present.bool() & (rewards < -self.threshold)

@@ -154,14 +154,17 @@ class Normalizer(nn.Module):
 
 
 def position_columns(spec: EnvSpec) -> Tensor:
-    """``[C, P]``: where each class keeps its position in the padded row (for ``relative_action``)."""
+    """``[C, P]``: where each class keeps its position in the padded row, for what compares object
+    positions with the agent's (``relative_action``, reach shaping): the agent state starts with one."""
     cols = []
     for c in spec.classes:
         if "position" not in c.attribute_names():
-            raise ValueError(f"relative_action needs a 'position' attribute in class {c.name!r}")
+            raise ValueError(f"spec {spec.name!r}: class {c.name!r} has no 'position' attribute")
         cols.append(torch.arange(c.slices()["position"].start, c.slices()["position"].stop))
     if len({len(c) for c in cols}) != 1 or spec.agent_size < len(cols[0]):
-        raise ValueError("relative_action needs one position size, and an agent state that starts with one")
+        raise ValueError(
+            f"spec {spec.name!r}: the classes need one position size, and the agent state must start with a position"
+        )
     return torch.stack(cols)
 
 
@@ -183,7 +186,10 @@ class WorldModel(nn.Module, ABC):
         self.spec = spec
         self.tensors = SpecTensors(spec)
         self.norm = Normalizer(spec)
-        self._position_columns: Tensor | None = None
+        try:  # a buffer, so it follows the model to its device; not saved, so checkpoints are unchanged
+            self.register_buffer("position_cols", position_columns(spec), persistent=False)
+        except ValueError:
+            self.position_cols = None  # a spec without positions: relative_agent will say why
 
     def relative_agent(self, x: Tensor, cls: Tensor, u: Tensor) -> Tensor:
         """Where the agent is seen from each object: ``[B, M, P]``, (agent − object position) / agent std.
@@ -193,9 +199,9 @@ class WorldModel(nn.Module, ABC):
         the agent's absolute position has to learn place by place (and got wrong where data was thin:
         predicted lever turns for fast moves far from any switch, which a planner then chased).
         """
-        if self._position_columns is None:
-            self._position_columns = position_columns(self.spec)
-        cols = self._position_columns[cls.long()]  # [B, M, P]
+        if self.position_cols is None:
+            position_columns(self.spec)  # raises, naming what the spec lacks
+        cols = self.position_cols[cls.long()]  # [B, M, P]
         P = cols.shape[-1]
         mean, std = self.norm.mean[cls.long()].gather(-1, cols), self.norm.std[cls.long()].gather(-1, cols)
         pos = x.gather(-1, cols) * std + mean

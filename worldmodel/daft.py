@@ -205,10 +205,14 @@ class DAFTWorldModel(WorldModel):
         onehot = F.one_hot(cls, self.tensors.n_classes).to(x.dtype)
         return torch.cat([x, onehot.expand(*x.shape[:-1], -1)], -1)
 
-    def binding_keys(self, feats: Tensor, rel: Tensor | None) -> Tensor:
-        """What the action binding's keys read of each object: its features, and with
-        ``relative_action`` where the agent is from it (``rel`` [B, M, P])."""
-        return feats if rel is None else torch.cat([feats, rel], -1)
+    def relative(self, x: Tensor, cls: Tensor, u: Tensor) -> Tensor | None:
+        """Where the agent is from each object ``[B, M, P]`` with ``relative_action``; None without."""
+        return self.relative_agent(x, cls, u) if self.config.relative_action else None
+
+    def bind(self, feats: Tensor, rel: Tensor | None, present: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """Action binding α and value (A4); the keys read each object's features and, with
+        ``relative_action``, where the agent is from it."""
+        return self.binding(feats if rel is None else torch.cat([feats, rel], -1), present, u)
 
     # ---------------------------------------------------------------- context
     def infer(self, batch: ObjectBatch) -> Context:
@@ -292,9 +296,9 @@ class DAFTWorldModel(WorldModel):
         own_mask = torch.einsum("clj,cjd->cld", G_ss, member).clamp(max=1)[pc]  # [B, M, L, D]
         feats = self.features(x, cls)
         # action binding: α_i and the value f_v(u) (A4); Step 1 (one object) binds it alone, raw
-        rel = self.relative_agent(x, cls, u) if self.config.relative_action else None  # [B, M, P]
+        rel = self.relative(x, cls, u)  # [B, M, P] or None
         if self.uses_binding:
-            alpha, value = self.binding(self.binding_keys(feats, rel), present, u)
+            alpha, value = self.bind(feats, rel, present, u)
         else:  # Step 1 (the lone object), or ablation VI (the action reaches every object)
             alpha, value = present.to(x.dtype), u
         own = x[:, :, None, :] * own_mask  # [B, M, L, D]

@@ -91,8 +91,8 @@ def binding_accuracy(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> f
             one = touch[:, t].sum(-1) == 1
             if not one.any():
                 continue
-            rel = model.relative_agent(x[:, t], cls, u[:, t]) if model.config.relative_action else None
-            alpha, _ = model.binding(model.binding_keys(model.features(x[:, t], cls), rel), present, u[:, t])
+            rel = model.relative(x[:, t], cls, u[:, t])
+            alpha, _ = model.bind(model.features(x[:, t], cls), rel, present, u[:, t])
             hits += int((alpha.argmax(-1) == touch[:, t].float().argmax(-1))[one].sum())
             total += int(one.sum())
     return hits / total if total else float("nan")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -461,9 +462,14 @@ def _value(tp: Any, v: Any, key: str) -> Any:
         return v
     if tp is float and isinstance(v, int) and not isinstance(v, bool):
         return float(v)
+    if tp is float and isinstance(v, str) and _FLOAT.fullmatch(v.strip()):
+        return float(v)  # YAML 1.1 reads 3e-3 (no dot) as a string
     if tp in (int, float, str, bool) and (not isinstance(v, tp) or (tp is int and isinstance(v, bool))):
         raise ConfigError(f"{key}: expected {tp.__name__}, got {v!r}")
     return v
+
+
+_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
 
 
 def _join(where: str, name: str) -> str:

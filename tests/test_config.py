@@ -111,3 +111,12 @@ def test_a_meaningless_reach_shaping_is_refused_naming_the_key(override):
     config = Path(__file__).resolve().parents[1] / "configs" / "push_switch.yaml"
     with pytest.raises(ConfigError, match=override.split("=")[0].replace(".", r"\.")):
         load_config(config, "tiny", [override])
+
+
+def test_a_float_in_exponent_notation_is_a_float():
+    """YAML 1.1 reads 3e-3 (no dot) as a string; a float field takes it as the number it means."""
+    config = Path(__file__).resolve().parents[1] / "configs" / "push_switch.yaml"
+    cfg = load_config(config, "tiny", ["model.step1.lr=3e-3", "model.step2_1.lr=1E-4"])
+    assert (cfg.model.step1.lr, cfg.model.step2_1.lr) == (0.003, 0.0001)
+    with pytest.raises(ConfigError, match=r"model\.step1\.lr: expected float, got 'e-3'"):
+        load_config(config, "tiny", ["model.step1.lr=e-3"])

@@ -269,6 +269,8 @@ def print_model_metrics(metrics: dict) -> None:
     table.add_column("value", justify="right")
     for name, g in metrics.get("graphs", {}).items():
         table.add_row(f"nSHD {name}", f"{g['nshd']:.3f}  ({g['wrong']} of {g['edges']} edges wrong)")
+    for name, r in metrics.get("action_reach", {}).items():
+        table.add_row(f"action reach {name}", f"{r:.3f} (env units)")
     if "binding_accuracy" in metrics:
         table.add_row("action binding accuracy (contact steps)", f"{metrics['binding_accuracy']:.3f}")
     if "edge_accuracy" in metrics:

@@ -35,3 +35,6 @@ class CEMSettings:
     elite_fraction: float = 0.1
     init_std: float = 0.6
     min_std: float = 0.05
+    memory: int = 9
+    """real steps the model's recurrent state is warmed up on before each search (teacher-forced, as
+    in training windows); 0 starts every imagined rollout from a blank state"""

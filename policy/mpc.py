@@ -8,6 +8,7 @@ one step to warm-start the next search.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 
 import torch
@@ -60,9 +61,19 @@ class MPCAgent:
         self.potential = ReachPotential(model.spec, reach_threshold) if reach else None
         self.generator = torch.Generator().manual_seed(seed)
         self.plan: Tensor | None = None
+        self.memory: deque[tuple[State, Tensor]] = deque(maxlen=settings.memory)
 
     def reset(self) -> None:
         self.plan = None
+        self.memory.clear()
+
+    def warm_context(self, latents: Tensor | None) -> Context:
+        """The model's context after the last real steps, teacher-forced: a recurrent model (DAFT's
+        GRUs) was trained on windows with history, and its first step from a blank state is its worst."""
+        ctx = self.model.start_context(latents)
+        for s, a in self.memory:
+            _, _, ctx = self.model.predict(s, a[None], ctx)
+        return ctx
 
     @torch.no_grad()
     def act(self, state: State, latents: Tensor | None = None) -> Tensor:
@@ -81,8 +92,12 @@ class MPCAgent:
         if self.potential is not None:
             phi0 = self.potential(state.attrs, state.cls, state.present, state.agent, self.model.state_reward(state))
 
+        hidden = self.warm_context(latents).hidden if self.memory else None
+
         def score(actions: Tensor) -> Tensor:
             ctx: Context = self.model.start_context(lat)
+            if hidden is not None:  # [M, ...] rows of the one real state, one copy per candidate
+                ctx.hidden = hidden.repeat(N, *([1] * (hidden.dim() - 1)))
             attrs, rewards, agents = self.model.rollout(tiled, actions, ctx)
             r = (rewards * tiled.present[:, None]).sum(-1)  # [N, H]
             if self.potential is not None:  # r_h + w (γ Φ(s_{h+1}) − Φ(s_h)), policy/shaping.py
@@ -93,4 +108,6 @@ class MPCAgent:
 
         warm = None if self.plan is None else torch.cat([self.plan[1:], torch.zeros(1, A)])
         self.plan = cem(score, H, A, self.s, self.generator, warm)
+        if self.memory.maxlen:
+            self.memory.append((state, self.plan[0]))
         return self.plan[0]

@@ -277,3 +277,47 @@ def test_shaped_imagined_returns_telescope_to_the_potential_difference():
         total += r
     # the reward pays 3 × (−0.6); the shaping 2 × (Φ_end − Φ_start) = 2 × (−0.05 − (−0.1))
     assert torch.allclose(total, torch.full((4,), -1.8 + 0.1), atol=1e-5)
+
+
+class DelayModel(ReachModel):
+    """Reaching where an action takes effect one step late: the pending action is the model's hidden state."""
+
+    def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
+        pending = ctx.hidden if ctx.hidden is not None else torch.zeros_like(action)
+        agent = state.agent.clone()
+        agent[:, :3] = agent[:, :3] + STEP * pending[:, :3].clamp(-1, 1)
+        dist = (agent[:, None, :2] - state.attrs[:, :, K : K + 2]).norm(dim=-1)
+        return replace(state, agent=agent), -dist * state.present, Context(ctx.latents, action.clone(), ctx.extras)
+
+
+def test_mpc_warms_a_recurrent_model_up_on_the_last_real_steps():
+    model = DelayModel(SPEC)
+    state = State.at(reach_starts(1, 3), 0)
+    agent = MPCAgent(model, CEMSettings(horizon=4, memory=2), seed=0)
+    assert agent.warm_context(None).hidden is None  # nothing seen yet: a blank state
+    actions = []
+    for _ in range(3):
+        actions.append(agent.act(state))
+        state, _, _ = model.predict(state, actions[-1][None], Context())
+    assert len(agent.memory) == 2  # only the last two real steps are kept
+    torch.testing.assert_close(agent.warm_context(None).hidden, actions[-1][None])
+    agent.reset()
+    assert len(agent.memory) == 0 and agent.plan is None
+    blank = MPCAgent(model, CEMSettings(horizon=4, memory=0), seed=0)
+    blank.act(state)
+    assert len(blank.memory) == 0
+
+
+def test_a_planner_that_knows_the_pending_action_reaches_closer():
+    model = DelayModel(SPEC)
+
+    def final_distance(memory: int) -> float:
+        start = reach_starts(1, 5)
+        state, ctx = State.at(start, 0), Context()
+        agent = MPCAgent(model, CEMSettings(horizon=5, memory=memory), seed=0)
+        for _ in range(12):
+            a = agent.act(state)
+            state, _, ctx = model.predict(state, a[None], ctx)  # the real env: actions land late
+        return float((state.agent[0, :2] - state.attrs[0, 0, K : K + 2]).norm())
+
+    assert final_distance(1) < 0.2 * final_distance(0)  # 1.5 mm against 4 cm here

@@ -340,3 +340,81 @@ def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoi
         with torch.no_grad():
             after, _, _ = again.eval().predict(state, action, again.start_context(None))
         assert torch.allclose(before.attrs, after.attrs, atol=1e-6), kind
+
+
+def _two_object_state(spec, gap: float):
+    """A box 3 cm from the agent and a switch ``gap`` m away along x."""
+    pos = spec.classes[0].slices()["position"]
+    attrs = torch.zeros(1, 2, spec.D)
+    attrs[0, 0, pos] = torch.tensor([0.0, 0.03, 0.0])
+    attrs[0, 1, pos] = torch.tensor([gap, 0.0, 0.0])
+    agent = torch.zeros(1, spec.agent_size)
+    return State(attrs, torch.tensor([[0, 1]]), torch.ones(1, 2, dtype=torch.bool), agent)
+
+
+def test_null_binding_can_bind_the_action_to_nothing(tmp_path):
+    from dataclasses import replace
+
+    from envs.push_switch.task import SPEC
+
+    spec = SPEC.with_max_objects(2)
+    torch.manual_seed(0)
+    model = DAFTWorldModel(spec, replace(SMALL, null_binding=True))
+    model.set_stage("2.1")
+    s = _two_object_state(spec, 0.2)
+    x = model.norm.states(s.attrs, s.cls)
+    u = torch.cat([torch.zeros(1, spec.action_size), model.norm.agent(s.agent)], -1)
+    alpha, _ = model.bind(model.features(x, s.cls), None, s.present, u)
+    assert alpha.shape == (1, 2) and float(alpha.detach().sum()) < 1.0  # the null key takes a share
+    with torch.no_grad():
+        model.binding.null[-1] = 30.0  # certain that nothing is touched
+    alpha, _ = model.bind(model.features(x, s.cls), None, s.present, u)
+    assert float(alpha.detach().sum()) < 1e-6
+    again, _ = load_model(save_model(model, tmp_path / "null.pt", "daft"), spec)
+    assert again.config.null_binding and torch.equal(again.binding.null, model.binding.null)
+
+
+def test_action_reach_cuts_the_action_off_from_far_objects_and_is_priced():
+    from dataclasses import replace
+
+    from envs.push_switch.task import SPEC
+
+    spec = SPEC.with_max_objects(2)
+    torch.manual_seed(0)
+    model = DAFTWorldModel(spec, replace(SMALL, action_reach=True, reach_price=0.5))
+    n = model.norm
+    n.agent_std.fill_(0.1)  # positions spread 10 cm: reach radii are in these units
+    with torch.no_grad():
+        model.reach_logits.fill_(0.0)  # a radius of 1 unit: 10 cm
+    s = _two_object_state(spec, 0.5)  # the switch 50 cm away, the box beside the gripper
+    x = n.states(s.attrs, s.cls)
+    u = torch.cat([torch.zeros(1, spec.action_size), n.agent(s.agent)], -1)
+    g = model.reach(x, s.cls, u)
+    assert g[0, 0] > 0.95 and g[0, 1] < 1e-3
+    assert model.reach_radii() == pytest.approx({"box": 0.1, "switch": 0.1})
+    # the far switch predicts the same whatever the action; the box beside the gripper does not
+    model.eval()
+    outs = []
+    for a in (-1.0, 1.0):
+        with torch.no_grad():
+            nxt, _, _ = model.predict(s, torch.full((1, spec.action_size), a), model.start_context(None))
+        outs.append(nxt.attrs)
+    assert torch.allclose(outs[0][0, 1], outs[1][0, 1], atol=1e-4)
+    assert not torch.allclose(outs[0][0, 0], outs[1][0, 0], atol=1e-4)
+    # Step 1 trains the radii with the class template graphs, and pays for the share within reach
+    model.train()
+    WorldModelModule(model, "1", lr=1e-3)
+    assert model.reach_logits.requires_grad
+    B, T = 2, 4
+    batch = ObjectBatch(
+        s.attrs[:, None].expand(B, T, -1, -1).clone(),
+        s.cls.expand(B, -1),
+        s.present.expand(B, -1),
+        torch.zeros(B, T, spec.action_size),
+        torch.zeros(B, T, 2),
+        s.agent[:, None].expand(B, T, -1).clone(),
+    )
+    out = model.loss(batch)
+    torch.testing.assert_close(out["reach"], torch.tensor(0.5 * float(g.mean())), atol=1e-4, rtol=1e-4)
+    out["loss"].backward()
+    assert model.reach_logits.grad is not None and model.reach_logits.grad[0] > 0  # the price pulls r in

@@ -43,3 +43,11 @@ class DAFTConfig:
     relative_action: bool = False
     """the action input of object i also carries the agent's position relative to i (set by the model
     stage's ``model.relative_action``, the same for every world model; off in checkpoints from before)"""
+    null_binding: bool = False
+    """action binding may also pick "no object" (a learned null key), so a gripper in free space
+    binds its action to nothing; the paper's α always sums to 1 over the objects"""
+    action_reach: bool = False
+    """the action reaches an object only within a learned distance of the agent (one radius per class,
+    learned with the class template graphs); off in checkpoints from before"""
+    reach_price: float = 0.05
+    """weight of the mean share of objects within reach (with ``action_reach``)"""

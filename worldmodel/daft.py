@@ -29,6 +29,9 @@ from worldmodel.base import Context, StepOutput, WorldModel, position_columns
 from worldmodel.config import DAFTConfig
 from worldmodel.graphs import ClassTemplateGraphs, InteractionPatterns
 
+REACH_START = 3.0  # the action reach's starting radius, in agent position spreads: all in reach
+REACH_WIDTH = 0.2  # the reach gate's width, as a fraction of its radius
+
 
 class GroupedLinear(nn.Module):
     """Independent linear maps, one per (class, slot): ``x [N, L, in]`` of objects with classes ``cls [N]``.
@@ -72,9 +75,12 @@ class ActionBinding(nn.Module):
 
     The value network is a zero-initialised residual on the raw action input, so Step 2.1 starts from
     exactly what the Step-1 predictors were trained on (the lone object always bound, fed ``u``).
+
+    ``null``: one more key that stands for no object, so a gripper that touches nothing need not bind
+    its action to anything (α over the objects then sums to less than 1).
     """
 
-    def __init__(self, d_obj: int, d_u: int, hidden: int, hard: bool = False):
+    def __init__(self, d_obj: int, d_u: int, hidden: int, hard: bool = False, null: bool = False):
         super().__init__()
         self.f_k = nn.Sequential(nn.Linear(d_obj, hidden), nn.ReLU(), nn.Linear(hidden, hidden))
         self.f_q = nn.Sequential(nn.Linear(d_u, hidden), nn.ReLU(), nn.Linear(hidden, hidden))
@@ -83,15 +89,22 @@ class ActionBinding(nn.Module):
         nn.init.zeros_(self.f_v[-1].bias)
         self.hard = hard
         self.scale = 1 / math.sqrt(hidden)
+        # the null key, and a bias: the prior odds of touching nothing
+        self.null = nn.Parameter(torch.zeros(hidden + 1)) if null else None
 
     def forward(self, obj: Tensor, present: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """obj [B, M, d_obj], present [B, M], u [B, d_u] → α [B, M], value [B, d_u]."""
-        scores = torch.einsum("bmh,bh->bm", self.f_k(obj), self.f_q(u)) * self.scale
-        alpha = scores.masked_fill(~present, float("-inf")).softmax(-1)
+        q = self.f_q(u)
+        scores = torch.einsum("bmh,bh->bm", self.f_k(obj), q) * self.scale
+        scores = scores.masked_fill(~present, float("-inf"))
+        if self.null is not None:
+            none = q @ self.null[:-1] * self.scale + self.null[-1]
+            scores = torch.cat([scores, none[:, None]], -1)
+        alpha = scores.softmax(-1)
         if self.hard:
             hot = F.one_hot(alpha.argmax(-1), alpha.shape[-1]).to(alpha.dtype)
             alpha = hot + alpha - alpha.detach()
-        return alpha, u + self.f_v(u)
+        return alpha[:, : obj.shape[1]], u + self.f_v(u)
 
 
 class LatentEncoder(nn.Module):
@@ -172,7 +185,13 @@ class DAFTWorldModel(WorldModel):
         d_obj = D + C
         # with relative_action the binding's keys see where the agent is from each object, so "the
         # object being touched" is one comparison rather than a bilinear form in absolute positions
-        self.binding = ActionBinding(d_obj + self.d_act - self.d_u, self.d_u, cfg.binding_hidden, cfg.hard_binding)
+        self.binding = ActionBinding(
+            d_obj + self.d_act - self.d_u, self.d_u, cfg.binding_hidden, cfg.hard_binding, cfg.null_binding
+        )
+        # action reach: the action reaches object i only within a learned distance r_c of the agent
+        # (log r_c per class, in units of the agent's position spread; trained with the class
+        # template graphs, at their rate, and priced by ``reach_price``), starting with all in reach
+        self.reach_logits = nn.Parameter(torch.full((self.Cp,), math.log(REACH_START))) if cfg.action_reach else None
         self.latent_encoder = LatentEncoder(d_obj, self.d_u, cfg.latent_hidden, max(self.K, 1))
         from worldmodel.interaction import DynamicInteractionGraph
 
@@ -208,6 +227,39 @@ class DAFTWorldModel(WorldModel):
     def relative(self, x: Tensor, cls: Tensor, u: Tensor) -> Tensor | None:
         """Where the agent is from each object ``[B, M, P]`` with ``relative_action``; None without."""
         return self.relative_agent(x, cls, u) if self.config.relative_action else None
+
+    def reach(self, x: Tensor, cls: Tensor, u: Tensor) -> Tensor:
+        """``[B, M]`` in (0, 1): whether the agent is within its class's reach r_c of each object, a
+        sigmoid of r_c − distance of width r_c / 5. Distances are in units of the agent's RMS position
+        spread, so one starting radius suits any table."""
+        P = self.position_cols.shape[1]
+        scale = self.norm.agent_std[:P]
+        d = (self.relative_agent(x, cls, u) * scale).norm(dim=-1) / scale.pow(2).mean().sqrt()
+        r = self.reach_logits.exp()[self.pclass(cls)]
+        return torch.sigmoid((r - d) / (REACH_WIDTH * r))
+
+    def reach_radii(self) -> dict[str, float]:
+        """The learned action reach r_c per class, in env units (empty without ``action_reach``)."""
+        if self.reach_logits is None:
+            return {}
+        P = self.position_cols.shape[1]
+        unit = float(self.norm.agent_std[:P].pow(2).mean().sqrt())
+        names = ["all"] if self.config.single_class else [c.name for c in self.spec.classes]
+        return {n: float(r) * unit for n, r in zip(names, self.reach_logits.detach().exp().cpu())}
+
+    def binding_weights(
+        self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, feats: Tensor, rel: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor | None]:
+        """How much of the action reaches each object: α ``[B, M]`` (times the reach gate, with
+        ``action_reach``), the action's value ``[B, A + G]``, and the gate itself (or None)."""
+        if self.uses_binding:
+            alpha, value = self.bind(feats, rel, present, u)
+        else:  # Step 1 (the lone object), or ablation VI (the action reaches every object)
+            alpha, value = present.to(x.dtype), u
+        if self.reach_logits is None:
+            return alpha, value, None
+        g = self.reach(x, cls, u) * present
+        return alpha * g, value, g
 
     def bind(self, feats: Tensor, rel: Tensor | None, present: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """Action binding α and value (A4); the keys read each object's features and, with
@@ -270,6 +322,10 @@ class DAFTWorldModel(WorldModel):
             terms["sparse"] = self.gamma_sparse * s
         if self.gamma_kl and "kl" in ctx.extras:
             terms["kl"] = self.gamma_kl * ctx.extras["kl"]  # A6
+        if self.reach_logits is not None and self.reach_logits.requires_grad and ctx.extras.get("reach_n"):
+            # not in the paper: the share of objects within the action's reach, so r_c shrinks to
+            # where pushes act (nothing else pulls it in: a far object ignores the action anyway)
+            terms["reach"] = self.config.reach_price * ctx.extras["reach_sum"] / ctx.extras["reach_n"]
         if self.gamma_edge and "edge_rate" in ctx.extras:
             # not in A7: without a price on edges the decoder takes every pair on (it can tell contact
             # from the neighbour's state itself), and G_inter^t says nothing about contacts
@@ -297,10 +353,11 @@ class DAFTWorldModel(WorldModel):
         feats = self.features(x, cls)
         # action binding: α_i and the value f_v(u) (A4); Step 1 (one object) binds it alone, raw
         rel = self.relative(x, cls, u)  # [B, M, P] or None
-        if self.uses_binding:
-            alpha, value = self.bind(feats, rel, present, u)
-        else:  # Step 1 (the lone object), or ablation VI (the action reaches every object)
-            alpha, value = present.to(x.dtype), u
+        alpha, value, g = self.binding_weights(x, cls, present, u, feats, rel)
+        extras: dict = {}
+        if g is not None:  # for the reach price: the mean share of objects within reach
+            n = present.sum().clamp(min=1)
+            extras = {"reach_sum": ctx.extras.get("reach_sum", 0.0) + g.sum() / n, "reach_n": t_idx + 1}
         own = x[:, :, None, :] * own_mask  # [B, M, L, D]
         value = value[:, None].expand(-1, M, -1)  # [B, M, A+G]
         if rel is not None:
@@ -322,7 +379,9 @@ class DAFTWorldModel(WorldModel):
         out = torch.gather(out, 3, dp[..., None]).squeeze(-1)  # [B, M, D]
         bound = (alpha[..., None] * x).sum(1)  # the bound object's state
         agent = self.agent_net(torch.cat([u, bound], -1))
-        new_ctx = Context(latents=ctx.latents, hidden=hidden, extras={**ctx.extras, "t": t_idx + 1, "alpha": alpha})
+        new_ctx = Context(
+            latents=ctx.latents, hidden=hidden, extras={**ctx.extras, **extras, "t": t_idx + 1, "alpha": alpha}
+        )
         return StepOutput(out, agent, new_ctx)
 
     def reward(self, x_next: Tensor, cls: Tensor, present: Tensor) -> Tensor:
@@ -365,7 +424,8 @@ class DAFTWorldModel(WorldModel):
         """The parameters each training step owns (which one trains what: C.1.1)."""
         T = self.template
         return {
-            "template": [T.G_ss.logits, T.G_as.logits, T.G_sr.logits, T.G_ar.logits],
+            "template": [T.G_ss.logits, T.G_as.logits, T.G_sr.logits, T.G_ar.logits]
+            + ([self.reach_logits] if self.reach_logits is not None else []),
             "predictors": [
                 *self.inp.parameters(),
                 *self.gru.parameters(),

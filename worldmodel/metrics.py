@@ -80,7 +80,8 @@ def rollout_error(model: WorldModel, batches: Iterable[ObjectBatch]) -> dict[str
 
 @torch.no_grad()
 def binding_accuracy(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> float:
-    """How often argmax α is the object the gripper touches, over steps where it touches exactly one."""
+    """How often argmax α is the object the gripper touches, over steps where it touches exactly one
+    (α as it reaches the predictors: times the reach gate, with ``action_reach``)."""
     model.eval()
     hits = total = 0
     for b in batches:
@@ -92,7 +93,8 @@ def binding_accuracy(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> f
             if not one.any():
                 continue
             rel = model.relative(x[:, t], cls, u[:, t])
-            alpha, _ = model.bind(model.features(x[:, t], cls), rel, present, u[:, t])
+            feats = model.features(x[:, t], cls)
+            alpha, _, _ = model.binding_weights(x[:, t], cls, present, u[:, t], feats, rel)
             hits += int((alpha.argmax(-1) == touch[:, t].float().argmax(-1))[one].sum())
             total += int(one.sum())
     return hits / total if total else float("nan")

@@ -226,6 +226,11 @@ def test_damaged_or_missing_checkpoints_are_clear_errors(tmp_path):
 
     with pytest.raises(CheckpointError, match="another spec"):
         load_model(path, SPEC)
+    blob = torch.load(path, weights_only=False)
+    blob["config"]["warp_drive"] = True  # a setting from another version of the code
+    torch.save(blob, path)
+    with pytest.raises(CheckpointError, match=r"settings this version does not know.*warp_drive"):
+        load_model(path)
 
 
 def test_new_inputs_start_harmless_theta_and_messages_do_not_move_a_fresh_model():

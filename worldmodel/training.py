@@ -146,13 +146,16 @@ def load_model(path: Path, spec: EnvSpec | None = None) -> tuple[WorldModel, dic
         raise CheckpointError(f"{path} is not a readable model checkpoint: {e}") from e
     if spec is not None and not spec.compatible(file_spec):
         raise CheckpointError(f"{path} was trained for another spec ({file_spec.name}) than {spec.name}")
-    if kind == "daft":
-        model: WorldModel = DAFTWorldModel(file_spec, DAFTConfig(**blob["config"]))
-        model.set_stage(blob["stage"])
-    else:
-        from worldmodel.baselines import make_baseline
+    try:
+        if kind == "daft":
+            model: WorldModel = DAFTWorldModel(file_spec, DAFTConfig(**blob["config"]))
+            model.set_stage(blob["stage"])
+        else:
+            from worldmodel.baselines import make_baseline
 
-        model = make_baseline(kind, file_spec, **blob["config"])
+            model = make_baseline(kind, file_spec, **blob["config"])
+    except TypeError as e:  # a setting this version does not know: saved by another version
+        raise CheckpointError(f"{path} holds {kind} settings this version does not know: {e}") from e
     try:
         model.load_state_dict(blob["state"])
     except RuntimeError as e:

@@ -30,6 +30,10 @@ defaults:
     step2_2: {steps: 10000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.2, gamma_uniform: 1.0, gamma_edge: 0.1, sparse_warmup: 0.3}
     e2e: {steps: 20000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.015, gamma_uniform: 1.0, gamma_edge: 0.1, sparse_warmup: 0.3}
     baseline: {steps: 20000, lr: 2.5e-5, batch_size: 100, window: 10}
+    # action reach (not in the paper; worldmodel/daft.py): the action reaches an object only within a
+    # learned radius of the agent, one per class. Without it CEM through DAFT planned lever turns
+    # 5-25 cm from any switch and never solved 2-Switch (README, Policies)
+    daft: {action_reach: true}
   # Policies (D.2.4): PPO on trajectories imagined by each learned world model from real D_multi
   # states, lr 0.005, entropy 0.05, MLP 256-128; one policy per method and seed.
   policy:

@@ -423,3 +423,22 @@ def test_action_reach_cuts_the_action_off_from_far_objects_and_is_priced():
     torch.testing.assert_close(out["reach"], torch.tensor(0.5 * float(g.mean())), atol=1e-4, rtol=1e-4)
     out["loss"].backward()
     assert model.reach_logits.grad is not None and model.reach_logits.grad[0] > 0  # the price pulls r in
+
+
+def test_a_hard_reach_gate_is_zero_or_one_with_the_soft_gradient():
+    from dataclasses import replace
+
+    from envs.push_switch.task import SPEC
+
+    spec = SPEC.with_max_objects(2)
+    model = DAFTWorldModel(spec, replace(SMALL, action_reach=True, hard_reach=True))
+    model.norm.agent_std.fill_(0.1)
+    s = _two_object_state(spec, 0.12)  # the box at 0.3 radii, the switch at 1.2
+    x = model.norm.states(s.attrs, s.cls)
+    u = torch.cat([torch.zeros(1, spec.action_size), model.norm.agent(s.agent)], -1)
+    with torch.no_grad():
+        model.reach_logits.fill_(0.0)
+    g = model.reach(x, s.cls, u)
+    assert g.tolist() == [[1.0, 0.0]]
+    g.sum().backward()
+    assert model.reach_logits.grad is not None and bool((model.reach_logits.grad > 0).all())

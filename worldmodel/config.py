@@ -49,5 +49,7 @@ class DAFTConfig:
     action_reach: bool = False
     """the action reaches an object only within a learned distance of the agent (one radius per class,
     learned with the class template graphs); off in checkpoints from before"""
+    hard_reach: bool = False
+    """the reach gate is 0 or 1 going forward (straight-through), so it never rescales the action input"""
     reach_price: float = 0.05
     """weight of the mean share of objects within reach (with ``action_reach``)"""

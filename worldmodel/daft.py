@@ -229,14 +229,22 @@ class DAFTWorldModel(WorldModel):
         return self.relative_agent(x, cls, u) if self.config.relative_action else None
 
     def reach(self, x: Tensor, cls: Tensor, u: Tensor) -> Tensor:
-        """``[B, M]`` in (0, 1): whether the agent is within its class's reach r_c of each object, a
-        sigmoid of r_c − distance of width r_c / 5. Distances are in units of the agent's RMS position
-        spread, so one starting radius suits any table."""
+        """``[B, M]``: whether the agent is within its class's reach r_c of each object, a sigmoid of
+        r_c − distance of width r_c / 5. Distances are in units of the agent's RMS position spread, so
+        one starting radius suits any table.
+
+        With ``hard_reach``: 0 or 1 going forward, the sigmoid's gradient going back (straight-through,
+        as the graphs' edges), since the soft gate scales the action input, relative position
+        included, by how far the agent is.
+        """
         P = self.position_cols.shape[1]
         scale = self.norm.agent_std[:P]
         d = (self.relative_agent(x, cls, u) * scale).norm(dim=-1) / scale.pow(2).mean().sqrt()
         r = self.reach_logits.exp()[self.pclass(cls)]
-        return torch.sigmoid((r - d) / (REACH_WIDTH * r))
+        soft = torch.sigmoid((r - d) / (REACH_WIDTH * r))
+        if not self.config.hard_reach:
+            return soft
+        return (soft > 0.5).to(soft.dtype) + soft - soft.detach()
 
     def reach_radii(self) -> dict[str, float]:
         """The learned action reach r_c per class, in env units (empty without ``action_reach``)."""

@@ -3,7 +3,8 @@
 The cross-entropy method (OP3-style settings: 5 iterations, 200 samples, top 10 %) searches action
 sequences of a horizon; each candidate is scored by the world model's imagined return, all candidates
 in one batched ``rollout``. The first action of the final mean is executed and the plan is shifted
-one step to warm-start the next search.
+one step to warm-start the next search. A recurrent model's state is first warmed up on the last
+real steps (``CEMSettings.memory``), so imagination starts from what the real episode has shown.
 """
 
 from __future__ import annotations

@@ -217,8 +217,8 @@ def evaluate(
         metrics["one_step_error"]["daft"] = one_step_error(model, held_out)
         metrics["rollout_error"]["daft"] = rollout_error(model, held_out)
         metrics["graphs"] = {k: {"nshd": v[0], "wrong": v[1], "edges": v[2]} for k, v in graph_scores(model).items()}
-        if model.reach_radii():
-            metrics["action_reach"] = model.reach_radii()
+        if radii := model.reach_radii():
+            metrics["action_reach"] = radii
         if model.stage != "1":
             metrics["binding_accuracy"] = binding_accuracy(model, held_out)
         if model.uses_step2:

@@ -228,18 +228,18 @@ class DAFTWorldModel(WorldModel):
         """Where the agent is from each object ``[B, M, P]`` with ``relative_action``; None without."""
         return self.relative_agent(x, cls, u) if self.config.relative_action else None
 
-    def reach(self, x: Tensor, cls: Tensor, u: Tensor) -> Tensor:
+    def reach(self, x: Tensor, cls: Tensor, u: Tensor, rel: Tensor | None = None) -> Tensor:
         """``[B, M]``: whether the agent is within its class's reach r_c of each object, a sigmoid of
         r_c − distance of width r_c / 5. Distances are in units of the agent's RMS position spread, so
         one starting radius suits any table.
 
         With ``hard_reach``: 0 or 1 going forward, the sigmoid's gradient going back (straight-through,
         as the graphs' edges), since the soft gate scales the action input, relative position
-        included, by how far the agent is.
+        included, by how far the agent is. ``rel``: ``relative_agent``'s answer, when already at hand.
         """
-        P = self.position_cols.shape[1]
-        scale = self.norm.agent_std[:P]
-        d = (self.relative_agent(x, cls, u) * scale).norm(dim=-1) / scale.pow(2).mean().sqrt()
+        rel = self.relative_agent(x, cls, u) if rel is None else rel
+        scale = self.norm.agent_std[: rel.shape[-1]]
+        d = (rel * scale).norm(dim=-1) / self._reach_unit()
         r = self.reach_logits.exp()[self.pclass(cls)]
         soft = torch.sigmoid((r - d) / (REACH_WIDTH * r))
         if not self.config.hard_reach:
@@ -250,10 +250,13 @@ class DAFTWorldModel(WorldModel):
         """The learned action reach r_c per class, in env units (empty without ``action_reach``)."""
         if self.reach_logits is None:
             return {}
-        P = self.position_cols.shape[1]
-        unit = float(self.norm.agent_std[:P].pow(2).mean().sqrt())
+        unit = float(self._reach_unit())
         names = ["all"] if self.config.single_class else [c.name for c in self.spec.classes]
         return {n: float(r) * unit for n, r in zip(names, self.reach_logits.detach().exp().cpu())}
+
+    def _reach_unit(self) -> Tensor:
+        """The reach radii's unit: the RMS spread of the agent's position."""
+        return self.norm.agent_std[: self.position_cols.shape[1]].pow(2).mean().sqrt()
 
     def binding_weights(
         self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, feats: Tensor, rel: Tensor | None
@@ -266,7 +269,7 @@ class DAFTWorldModel(WorldModel):
             alpha, value = present.to(x.dtype), u
         if self.reach_logits is None:
             return alpha, value, None
-        g = self.reach(x, cls, u) * present
+        g = self.reach(x, cls, u, rel) * present  # rel, computed once, when relative_action is on
         return alpha * g, value, g
 
     def bind(self, feats: Tensor, rel: Tensor | None, present: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
@@ -330,10 +333,11 @@ class DAFTWorldModel(WorldModel):
             terms["sparse"] = self.gamma_sparse * s
         if self.gamma_kl and "kl" in ctx.extras:
             terms["kl"] = self.gamma_kl * ctx.extras["kl"]  # A6
-        if self.reach_logits is not None and self.reach_logits.requires_grad and ctx.extras.get("reach_n"):
-            # not in the paper: the share of objects within the action's reach, so r_c shrinks to
-            # where pushes act (nothing else pulls it in: a far object ignores the action anyway)
-            terms["reach"] = self.config.reach_price * ctx.extras["reach_sum"] / ctx.extras["reach_n"]
+        if self.reach_logits is not None and self.reach_logits.requires_grad and "reach_sum" in ctx.extras:
+            # not in the paper: the share of objects within the action's reach (summed over the
+            # window's ``t`` steps), so r_c shrinks to where pushes act (nothing else pulls it in: a
+            # far object ignores the action anyway)
+            terms["reach"] = self.config.reach_price * ctx.extras["reach_sum"] / ctx.extras["t"]
         if self.gamma_edge and "edge_rate" in ctx.extras:
             # not in A7: without a price on edges the decoder takes every pair on (it can tell contact
             # from the neighbour's state itself), and G_inter^t says nothing about contacts
@@ -365,7 +369,7 @@ class DAFTWorldModel(WorldModel):
         extras: dict = {}
         if g is not None:  # for the reach price: the mean share of objects within reach
             n = present.sum().clamp(min=1)
-            extras = {"reach_sum": ctx.extras.get("reach_sum", 0.0) + g.sum() / n, "reach_n": t_idx + 1}
+            extras = {"reach_sum": ctx.extras.get("reach_sum", 0.0) + g.sum() / n}
         own = x[:, :, None, :] * own_mask  # [B, M, L, D]
         value = value[:, None].expand(-1, M, -1)  # [B, M, A+G]
         if rel is not None:

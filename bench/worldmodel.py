@@ -54,7 +54,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "2p2s.h5"
         collect(
-            "daft/PushSwitch-2P2S-v0",
+            "daft/PushSwitch-2P2S-v1",
             episodes=8,
             out=path,
             policy="noisy",

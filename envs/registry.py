@@ -46,31 +46,37 @@ def _spriteworld_grid() -> dict[str, dict[str, Any]]:
     return grid
 
 
-def _grid() -> dict[str, dict[str, Any]]:
-    grid: dict[str, dict[str, Any]] = {"daft/PushSwitch-v0": {}}
+def _grid(version: int, extra: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    v = f"v{version}"
+    grid: dict[str, dict[str, Any]] = {f"daft/PushSwitch-{v}": {**extra}}
     for name, (n, m) in PUSH_SWITCH_TASKS.items():
-        grid[f"daft/PushSwitch-{name}-v0"] = {"n_boxes": n, "n_switches": m}
-        grid[f"daft/PushSwitch-{name}-L-v0"] = {"n_boxes": n, "n_switches": m, "latents": "test"}
-    grid["daft/PushSwitch-Single-v0"] = {"single_object": True}
-    grid["daft/PushSwitch-Single-L-v0"] = {"single_object": True, "latents": "test"}
+        grid[f"daft/PushSwitch-{name}-{v}"] = {"n_boxes": n, "n_switches": m, **extra}
+        grid[f"daft/PushSwitch-{name}-L-{v}"] = {"n_boxes": n, "n_switches": m, "latents": "test", **extra}
+    grid[f"daft/PushSwitch-Single-{v}"] = {"single_object": True, **extra}
+    grid[f"daft/PushSwitch-Single-L-{v}"] = {"single_object": True, "latents": "test", **extra}
     return grid
 
 
 _SPRITEWORLD_IDS = _spriteworld_grid()
-ENV_IDS: dict[str, dict[str, Any]] = {**_grid(), **_SPRITEWORLD_IDS}
+#: the current ids: Push & Switch v1 (the servo target taken from the grip site) and Spriteworld
+ENV_IDS: dict[str, dict[str, Any]] = {**_grid(1, {}), **_SPRITEWORLD_IDS}
+#: earlier versions, made on request but not listed: Push & Switch v0 accumulated the servo target,
+#: which the observation does not show, so its datasets and results are not comparable with v1's
+LEGACY_IDS: dict[str, dict[str, Any]] = _grid(0, {"servo": "accumulate"})
+_ALL_IDS = {**ENV_IDS, **LEGACY_IDS}
 #: env id → the gymnasium entry point of its env class
-ENTRY_POINTS: dict[str, str] = {i: SPRITEWORLD if i in _SPRITEWORLD_IDS else PUSH_SWITCH for i in ENV_IDS}
+ENTRY_POINTS: dict[str, str] = {i: SPRITEWORLD if i in _SPRITEWORLD_IDS else PUSH_SWITCH for i in _ALL_IDS}
 
 
 def register_all() -> None:
-    for env_id, kwargs in ENV_IDS.items():
+    for env_id, kwargs in _ALL_IDS.items():
         if env_id not in gym.registry:
             gym.register(env_id, entry_point=ENTRY_POINTS[env_id], kwargs=kwargs, disable_env_checker=True)
 
 
 def make(env_id: str, **kwargs: Any) -> gym.Env:
     """``gymnasium.make`` for the project's ids, with an error naming the id or argument that is wrong."""
-    if env_id not in ENV_IDS:
+    if env_id not in _ALL_IDS:
         raise LayoutError(f"unknown env id {env_id!r}; known ids: {', '.join(ENV_IDS)}")
     try:
         return gym.make(env_id, **kwargs)

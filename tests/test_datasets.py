@@ -18,7 +18,7 @@ from envs.spec import EnvSpec
 def test_file_carries_spec_and_counts(multi_dataset):
     with open_dataset(multi_dataset, SPEC) as f:
         a = f.attrs
-        assert a["env_id"] == "daft/PushSwitch-2P2S-v0" and a["split"] == "2-P+2-S (S)"
+        assert a["env_id"] == "daft/PushSwitch-2P2S-v1" and a["split"] == "2-P+2-S (S)"
         assert a["seed"] == 3 and a["n_episodes"] == 4 and a["policy"] == "random"
         assert EnvSpec.from_json(a["spec"]).compatible(SPEC)
         assert f["attrs"].shape == (4, 141, 4, SPEC.D)
@@ -31,7 +31,7 @@ def test_stored_steps_replay_in_the_env(multi_dataset):
     """The file is the env's trajectory: resetting with the stored seed and replaying its actions gives it back."""
     from envs.registry import make
 
-    env = make("daft/PushSwitch-2P2S-v0").unwrapped
+    env = make("daft/PushSwitch-2P2S-v1").unwrapped
     with open_dataset(multi_dataset) as f:
         obs, info = env.reset(seed=3 + 1)
         np.testing.assert_array_equal(obs["objects"], f["attrs"][1, 0])
@@ -53,7 +53,7 @@ def test_windows_are_valid_object_batches(multi_dataset):
 
 def test_datamodule_mixes_object_counts_and_splits_by_episode(multi_dataset, tmp_path):
     small = tmp_path / "2p.h5"
-    collect("daft/PushSwitch-2P-v0", episodes=3, out=small, seed=0, progress=False)
+    collect("daft/PushSwitch-2P-v1", episodes=3, out=small, seed=0, progress=False)
     dm = TrajectoryDataModule([multi_dataset, small], window=5, batch_size=16, val_fraction=0.34, seed=1)
     dm.setup()
     train_eps = {e for d in dm.train_set.datasets for e, _ in d.index}
@@ -119,10 +119,10 @@ def test_existing_file_is_not_overwritten_unless_asked(multi_dataset, tmp_path):
     shutil.copy(multi_dataset, path)
     before = path.read_bytes()
     with pytest.raises(DatasetError, match="already exists"):
-        collect("daft/PushSwitch-2P-v0", episodes=1, out=path, progress=False)
+        collect("daft/PushSwitch-2P-v1", episodes=1, out=path, progress=False)
     assert path.read_bytes() == before
-    collect("daft/PushSwitch-2P-v0", episodes=1, out=path, progress=False, overwrite=True)
-    assert summarize(path).env_id == "daft/PushSwitch-2P-v0"
+    collect("daft/PushSwitch-2P-v1", episodes=1, out=path, progress=False, overwrite=True)
+    assert summarize(path).env_id == "daft/PushSwitch-2P-v1"
 
 
 def _interrupt_after(monkeypatch, episodes: int) -> dict:
@@ -147,7 +147,7 @@ def test_interrupted_overwrite_keeps_the_old_file(multi_dataset, tmp_path, monke
     before = path.read_bytes()
     _interrupt_after(monkeypatch, 1)
     with pytest.raises(KeyboardInterrupt):
-        collect("daft/PushSwitch-2P-v0", episodes=3, out=path, progress=False, overwrite=True)
+        collect("daft/PushSwitch-2P-v1", episodes=3, out=path, progress=False, overwrite=True)
     assert path.read_bytes() == before
 
 
@@ -156,15 +156,15 @@ def test_interrupted_collection_resumes_to_the_same_file(tmp_path, monkeypatch):
     path = tmp_path / "new.h5"
     calls = _interrupt_after(monkeypatch, 2)
     with pytest.raises(KeyboardInterrupt):
-        collect("daft/PushSwitch-2P-v0", out=path, **kwargs)
+        collect("daft/PushSwitch-2P-v1", out=path, **kwargs)
     with h5py.File(tmp_path / "new.h5.partial") as f:
         assert f.attrs["episodes_done"] == 2
     with pytest.raises(DatasetError, match="run the same collect again to resume"):
         open_dataset(path)
     monkeypatch.undo()
-    resumed = collect("daft/PushSwitch-2P-v0", out=path, **kwargs)
+    resumed = collect("daft/PushSwitch-2P-v1", out=path, **kwargs)
     assert calls["n"] == 3 and not (tmp_path / "new.h5.partial").exists()
-    whole = collect("daft/PushSwitch-2P-v0", out=tmp_path / "whole.h5", **kwargs)
+    whole = collect("daft/PushSwitch-2P-v1", out=tmp_path / "whole.h5", **kwargs)
     with h5py.File(path) as a, h5py.File(whole.path) as b:
         for name in ("attrs", "actions", "rewards", "length", "latents", "contacts_gripper"):
             np.testing.assert_array_equal(a[name][:], b[name][:])
@@ -174,8 +174,8 @@ def test_interrupted_collection_resumes_to_the_same_file(tmp_path, monkeypatch):
 def test_decoy_policy_pushes_as_often_but_toward_goals_of_its_own(tmp_path):
     """decoy keeps the expert's contacts but not its pull toward the recorded goals."""
     kw = dict(episodes=4, seed=3, progress=False, env_kwargs={"terminate_on_success": False})
-    noisy = collect("daft/PushSwitch-Single-v0", out=tmp_path / "n.h5", policy="noisy", **kw)
-    decoy = collect("daft/PushSwitch-Single-v0", out=tmp_path / "d.h5", policy="decoy", **kw)
+    noisy = collect("daft/PushSwitch-Single-v1", out=tmp_path / "n.h5", policy="noisy", **kw)
+    decoy = collect("daft/PushSwitch-Single-v1", out=tmp_path / "d.h5", policy="decoy", **kw)
     assert decoy.contact_rate > 0.5 * noisy.contact_rate
     with h5py.File(tmp_path / "n.h5") as a, h5py.File(tmp_path / "d.h5") as b:
         np.testing.assert_array_equal(a["attrs"][:, 0], b["attrs"][:, 0])  # the same scenes
@@ -198,7 +198,7 @@ def test_explore_policy_is_decoy_with_bursts_of_random_actions():
     from envs.datasets import EXPLORE_LENGTH, behaviour_policy
     from envs.registry import make
 
-    env = make("daft/PushSwitch-2P-v0")
+    env = make("daft/PushSwitch-2P-v1")
     state, _ = env.reset(seed=0)  # a state in which the expert always has work
 
     def random_steps(policy: str) -> np.ndarray:  # the expert's finger command is -1 (± noise)
@@ -213,12 +213,12 @@ def test_explore_policy_is_decoy_with_bursts_of_random_actions():
 
 
 def test_noisy_policy_touches_objects_more_than_random(tmp_path):
-    rand = collect("daft/PushSwitch-2P-v0", episodes=3, out=tmp_path / "r.h5", policy="random", progress=False)
-    noisy = collect("daft/PushSwitch-2P-v0", episodes=3, out=tmp_path / "n.h5", policy="noisy", progress=False)
+    rand = collect("daft/PushSwitch-2P-v1", episodes=3, out=tmp_path / "r.h5", policy="random", progress=False)
+    noisy = collect("daft/PushSwitch-2P-v1", episodes=3, out=tmp_path / "n.h5", policy="noisy", progress=False)
     assert noisy.contact_rate > 5 * max(rand.contact_rate, 0.01)
     # half the noisy episodes push one box into another: objects touch each other too
     bumps = collect(
-        "daft/PushSwitch-2P-v0",
+        "daft/PushSwitch-2P-v1",
         episodes=6,
         out=tmp_path / "b.h5",
         policy="noisy",

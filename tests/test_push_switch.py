@@ -40,7 +40,7 @@ def rollout(env, seed, actions, options=None):
 def test_same_seed_same_trajectory():
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (60, 4)).astype(np.float32)
-    a, b = make("daft/PushSwitch-2P2S-v0"), make("daft/PushSwitch-2P2S-v0")
+    a, b = make("daft/PushSwitch-2P2S-v1"), make("daft/PushSwitch-2P2S-v1")
     t1 = rollout(a.unwrapped, 5, actions)
     rollout(a.unwrapped, 9, actions)  # another episode in between must not leak into the next
     t2 = rollout(a.unwrapped, 5, actions)
@@ -78,7 +78,7 @@ def push_distance(latents):
 
 def test_a_restored_snapshot_replays_the_same_steps():
     """Planning with the simulator (bench/oracle_mpc.py) plays candidates out from a snapshot."""
-    env = make("daft/PushSwitch-2S-v0")
+    env = make("daft/PushSwitch-2S-v1")
     base = env.unwrapped
     obs, _ = env.reset(seed=3)
     for _ in range(5):
@@ -94,6 +94,34 @@ def test_a_restored_snapshot_replays_the_same_steps():
         np.testing.assert_allclose(o1["objects"], o2["objects"], atol=1e-6)
         np.testing.assert_allclose(o1["agent"], o2["agent"], atol=1e-6)
         assert r1 == pytest.approx(r2, abs=1e-5)
+
+
+@pytest.mark.parametrize("version, hidden", [("v1", False), ("v0", True)])
+def test_only_v0_keeps_the_servo_target_as_hidden_state(version, hidden):
+    """v1 takes each displacement from the grip site, so what follows a state is fixed by the
+    physics alone; v0 adds it to the last target, which a fast move leaves ahead of the gripper."""
+    env = make(f"daft/PushSwitch-2P-{version}")
+    base = env.unwrapped
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.array([1.0, 0.0, 0.0, 0.0], np.float32))
+    snap = base.snapshot()
+    rest = np.zeros(4, np.float32)
+    x_true = [env.step(rest)[0]["agent"][0] for _ in range(3)]
+    base.restore(snap)
+    base._target = base.sim.gripper_state()[0]  # the same physics, with the target where the gripper is
+    x_moved = [env.step(rest)[0]["agent"][0] for _ in range(3)]
+    base.release(snap)
+    gap = float(np.max(np.abs(np.subtract(x_true, x_moved))))
+    assert (gap > 1e-3) if hidden else (gap < 1e-6)
+
+
+def test_the_v0_ids_are_made_but_not_listed():
+    assert "daft/PushSwitch-2S-v0" not in ENV_IDS
+    assert make("daft/PushSwitch-2S-v0").unwrapped.servo == "accumulate"
+    assert make("daft/PushSwitch-2S-v1").unwrapped.servo == "relative"
+    with pytest.raises(LayoutError, match="servo must be one of"):
+        PushSwitchEnv(servo="teleport")
 
 
 def test_latents_act_through_the_physics_of_a_push():
@@ -126,7 +154,7 @@ def test_switch_with_more_joint_friction_turns_less():
 
 
 def test_scripted_push_succeeds_and_rewards_are_right():
-    env = make("daft/PushSwitch-2P-v0").unwrapped
+    env = make("daft/PushSwitch-2P-v1").unwrapped
     obs, info = env.reset(seed=0)
     rewards, total, terminated = [], 0.0, False
     for _ in range(env.task.max_steps):
@@ -145,7 +173,7 @@ def test_scripted_push_succeeds_and_rewards_are_right():
     assert info["contacts_gripper"].dtype == bool
 
 
-@pytest.mark.parametrize("env_id", ["daft/PushSwitch-2P-v0", "daft/PushSwitch-2S-v0", "daft/PushSwitch-Single-v0"])
+@pytest.mark.parametrize("env_id", ["daft/PushSwitch-2P-v1", "daft/PushSwitch-2S-v1", "daft/PushSwitch-Single-v1"])
 def test_scripted_expert_solves_training_tasks(env_id):
     env = make(env_id).unwrapped
     wins = 0
@@ -175,7 +203,7 @@ def test_success_ends_the_episode_unless_told_otherwise():
 
 
 def test_pushing_records_gripper_contacts():
-    env = make("daft/PushSwitch-2P-v0").unwrapped
+    env = make("daft/PushSwitch-2P-v1").unwrapped
     obs, info = env.reset(seed=0)
     touched = np.zeros(2, bool)
     for _ in range(60):
@@ -189,7 +217,7 @@ def test_pushing_records_gripper_contacts():
 
 
 def test_test_latents_come_from_the_unseen_sets():
-    env = make("daft/PushSwitch-2P-L-v0").unwrapped
+    env = make("daft/PushSwitch-2P-L-v1").unwrapped
     seen = np.concatenate([env.reset(seed=s)[1]["latents"] for s in range(20)])
     assert set(seen[:, 0]) <= {1, 2, 3, 5, 7, 9, 11, 13}
     assert set(np.round(seen[:, 1].astype(float), 2)) <= {0.1, 0.2, 0.5, 0.7, 0.9, 1.1, 1.3}
@@ -212,13 +240,13 @@ def test_pixels_come_with_masks_that_cover_the_objects():
 
 
 def test_episode_lengths_and_split_names():
-    assert make("daft/PushSwitch-2P-v0").unwrapped.task.max_steps == 100
-    assert make("daft/PushSwitch-3S-v0").unwrapped.task.max_steps == 60
-    assert make("daft/PushSwitch-3P3S-v0").unwrapped.task.max_steps == 210
+    assert make("daft/PushSwitch-2P-v1").unwrapped.task.max_steps == 100
+    assert make("daft/PushSwitch-3S-v1").unwrapped.task.max_steps == 60
+    assert make("daft/PushSwitch-3P3S-v1").unwrapped.task.max_steps == 210
     assert split_name(2, 0, "train") == "2-P"
     assert split_name(0, 3, "test") == "3-S (L+O)"
     assert split_name(3, 3, "test") == "3-P+3-S (L+O+S)"
-    assert make("daft/PushSwitch-Single-v0").unwrapped.object_spec.max_objects == 1
+    assert make("daft/PushSwitch-Single-v1").unwrapped.object_spec.max_objects == 1
 
 
 @pytest.mark.parametrize(
@@ -248,11 +276,11 @@ def test_unknown_env_id_and_argument():
     with pytest.raises(LayoutError, match="unknown env id 'daft/Nope-v0'"):
         make("daft/Nope-v0")
     with pytest.raises(LayoutError, match="bad argument"):
-        make("daft/PushSwitch-2P-v0", colour_count=3)
+        make("daft/PushSwitch-2P-v1", colour_count=3)
 
 
 def test_observation_is_a_valid_object_batch():
-    env = make("daft/PushSwitch-2P2S-v0").unwrapped
+    env = make("daft/PushSwitch-2P2S-v1").unwrapped
     obs, _ = env.reset(seed=0)
     from envs.spec import ObjectBatch
 

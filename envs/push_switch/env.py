@@ -18,6 +18,8 @@ WORKSPACE_LOW = np.array([-0.35, -0.35, 0.025])  # grip-site bounds: fingertips 
 WORKSPACE_HIGH = np.array([0.35, 0.35, 0.25])
 GRIPPER_START = np.array([0.0, 0.0, 0.1])
 OBS_MODES = ("symbolic", "pixels")
+#: how an action moves the servo target: from where the grip site is now (v1), or from the last target (v0)
+SERVOS = ("relative", "accumulate")
 
 
 @dataclass
@@ -34,6 +36,10 @@ class PushSwitchEnv(gym.Env):
     """Push N boxes onto goals and turn M switches to goal angles with a floating gripper.
 
     Action: 3-D end-effector displacement (× 0.05 m) and a finger command in [-1, 1] (closed → open).
+    With ``servo="relative"`` (the ``-v1`` ids) the displacement is taken from where the grip site
+    is, as in Fetch, so the next state follows from the observed one and the action. ``"accumulate"``
+    (the ``-v0`` ids) adds it to the last servo target instead, which the observation does not show:
+    a gripper lagging behind it keeps moving with no action.
     ``symbolic`` observations are the object batch of the spec (``objects`` [M, D], ``cls``,
     ``present``, ``agent`` [7]); ``pixels`` observations are a TinyRenderer image with the same
     object batch, instance masks and class labels in ``info``. ``info`` always carries per-object
@@ -53,7 +59,10 @@ class PushSwitchEnv(gym.Env):
         render_mode: str | None = None,
         max_steps: int | None = None,
         terminate_on_success: bool = True,
+        servo: str = "relative",
     ):
+        if servo not in SERVOS:
+            raise LayoutError(f"servo must be one of {SERVOS}, got {servo!r}")
         if obs_mode not in OBS_MODES:
             raise LayoutError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
         if not isinstance(image_size, int) or image_size < 8:
@@ -63,6 +72,7 @@ class PushSwitchEnv(gym.Env):
         self.task = PushSwitchTask(n_boxes, n_switches, latents, single_object, max_steps)
         # world-model datasets keep going after success, so every trajectory has its full length
         self.terminate_on_success = bool(terminate_on_success)
+        self.servo = servo
         self.spec_ = self.task.spec
         self.obs_mode, self.image_size, self.render_mode = obs_mode, image_size, render_mode
         self.sim = Simulation()
@@ -109,7 +119,9 @@ class PushSwitchEnv(gym.Env):
         if a.shape != (4,) or not np.isfinite(a).all():
             raise ValueError(f"action must be 4 finite numbers (dx, dy, dz, fingers), got {action!r}")
         a = np.clip(a, -1.0, 1.0)
-        self._target = np.clip(self._target + a[:3] * ACTION_SCALE, WORKSPACE_LOW, WORKSPACE_HIGH)
+        # relative: a target that accumulated commands would run ahead of the gripper unobserved
+        origin = self.sim.gripper_state()[0] if self.servo == "relative" else self._target
+        self._target = np.clip(origin + a[:3] * ACTION_SCALE, WORKSPACE_LOW, WORKSPACE_HIGH)
         self.sim.move_gripper(self._target)
         self.sim.set_fingers((a[3] + 1.0) / 2.0 * GRIPPER_MAX_OPEN)
         touch_gripper, touch_objects = self._contacts(self.sim.step())

@@ -173,7 +173,7 @@ def test_interrupted_collection_resumes_to_the_same_file(tmp_path, monkeypatch):
 
 def test_decoy_policy_pushes_as_often_but_toward_goals_of_its_own(tmp_path):
     """decoy keeps the expert's contacts but not its pull toward the recorded goals."""
-    kw = dict(episodes=4, seed=3, progress=False, env_kwargs={"terminate_on_success": False})
+    kw = dict(episodes=8, seed=3, progress=False, env_kwargs={"terminate_on_success": False})
     noisy = collect("daft/PushSwitch-Single-v1", out=tmp_path / "n.h5", policy="noisy", **kw)
     decoy = collect("daft/PushSwitch-Single-v1", out=tmp_path / "d.h5", policy="decoy", **kw)
     assert decoy.contact_rate > 0.5 * noisy.contact_rate

@@ -38,3 +38,6 @@ class CEMSettings:
     memory: int = 9
     """real steps the model's recurrent state is warmed up on before each search (teacher-forced, as
     in training windows); 0 starts every imagined rollout from a blank state"""
+    disagreement: float = 0.0
+    """with an ensemble of world models: a candidate scores the members' mean return minus this
+    times their spread (std), so plans that only some members believe in lose"""

@@ -5,12 +5,16 @@ sequences of a horizon; each candidate is scored by the world model's imagined r
 in one batched ``rollout``. The first action of the final mean is executed and the plan is shifted
 one step to warm-start the next search. A recurrent model's state is first warmed up on the last
 real steps (``CEMSettings.memory``), so imagination starts from what the real episode has shown.
+
+Given several world models (an ensemble), every candidate is imagined by each, and scores their
+mean return minus ``CEMSettings.disagreement`` times the spread: a planner exploits a model's errors,
+and members trained apart rarely make the same ones.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor
@@ -46,20 +50,23 @@ def cem(
 
 
 class MPCAgent:
-    """Plan with a world model at every real step; ``reset`` at each new episode."""
+    """Plan with a world model (or an ensemble of them) at every real step; ``reset`` at each new episode."""
 
     def __init__(
         self,
-        model: WorldModel,
+        model: WorldModel | Sequence[WorldModel],
         settings: CEMSettings,
         seed: int = 0,
         gamma: float = 1.0,
         reach: float = 0.0,
         reach_threshold: float = 0.05,
     ):
-        self.model, self.s, self.gamma = model.eval(), settings, gamma
+        self.models = [m.eval() for m in ([model] if isinstance(model, WorldModel) else model)]
+        if not self.models:
+            raise ValueError("MPCAgent needs at least one world model")
+        self.model, self.s, self.gamma = self.models[0], settings, gamma
         self.reach = reach
-        self.potential = ReachPotential(model.spec, reach_threshold) if reach else None
+        self.potential = ReachPotential(self.model.spec, reach_threshold) if reach else None
         self.generator = torch.Generator().manual_seed(seed)
         self.plan: Tensor | None = None
         self.memory: deque[tuple[State, Tensor]] = deque(maxlen=settings.memory)
@@ -68,44 +75,55 @@ class MPCAgent:
         self.plan = None
         self.memory.clear()
 
-    def warm_context(self, latents: Tensor | None) -> Context:
+    def warm_context(self, latents: Tensor | None, model: WorldModel | None = None) -> Context:
         """The model's context after the last real steps, teacher-forced: a recurrent model (DAFT's
         GRUs) was trained on windows with history, and its first step from a blank state is its worst."""
-        ctx = self.model.start_context(latents)
+        model = self.model if model is None else model
+        ctx = model.start_context(latents)
         for s, a in self.memory:
-            _, _, ctx = self.model.predict(s, a[None], ctx)
+            _, _, ctx = model.predict(s, a[None], ctx)
         return ctx
 
     @torch.no_grad()
-    def act(self, state: State, latents: Tensor | None = None) -> Tensor:
-        """One action [A] for a batch-of-one ``state``, with θ [1, M, K] where the model uses it."""
+    def act(self, state: State, latents: Tensor | Sequence[Tensor | None] | None = None) -> Tensor:
+        """One action [A] for a batch-of-one ``state``, with θ [1, M, K] where the model uses it
+        (with an ensemble: one θ per member, or one for all)."""
         H, A, N = self.s.horizon, self.model.spec.action_size, self.s.samples
+        per_member = latents if isinstance(latents, (list, tuple)) else [latents] * len(self.models)
+        if len(per_member) != len(self.models):
+            raise ValueError(f"{len(per_member)} latents for an ensemble of {len(self.models)} world models")
         tiled = State(
             state.attrs.expand(N, -1, -1),
             state.cls.expand(N, -1),
             state.present.expand(N, -1),
             state.agent.expand(N, -1),
         )
-        lat = None if latents is None else latents.expand(N, -1, -1)
         discount = self.gamma ** torch.arange(H, dtype=torch.float32)
+        members = []
+        for model, lat in zip(self.models, per_member, strict=True):
+            phi0 = None
+            if self.potential is not None:
+                phi0 = self.potential(state.attrs, state.cls, state.present, state.agent, model.state_reward(state))
+            hidden = self.warm_context(lat, model).hidden if self.memory else None
+            members.append((model, None if lat is None else lat.expand(N, -1, -1), phi0, hidden))
 
-        phi0 = None
-        if self.potential is not None:
-            phi0 = self.potential(state.attrs, state.cls, state.present, state.agent, self.model.state_reward(state))
-
-        hidden = self.warm_context(latents).hidden if self.memory else None
-
-        def score(actions: Tensor) -> Tensor:
-            ctx: Context = self.model.start_context(lat)
+        def imagined_return(actions: Tensor, model: WorldModel, lat, phi0, hidden) -> Tensor:
+            ctx: Context = model.start_context(lat)
             if hidden is not None:  # [M, ...] rows of the one real state, one copy per candidate
                 ctx.hidden = hidden.repeat(N, *([1] * (hidden.dim() - 1)))
-            attrs, rewards, agents = self.model.rollout(tiled, actions, ctx)
+            attrs, rewards, agents = model.rollout(tiled, actions, ctx)
             r = (rewards * tiled.present[:, None]).sum(-1)  # [N, H]
             if self.potential is not None:  # r_h + w (γ Φ(s_{h+1}) − Φ(s_h)), policy/shaping.py
                 phi = self.potential(attrs, tiled.cls[:, None], tiled.present[:, None], agents, rewards)
                 before = torch.cat([phi0.expand(phi.shape[0], 1), phi[:, :-1]], 1)
                 r = r + self.reach * (self.gamma * phi - before)
             return (r * discount).sum(-1)
+
+        def score(actions: Tensor) -> Tensor:
+            J = torch.stack([imagined_return(actions, *m) for m in members])  # [K, N]
+            if len(members) == 1:
+                return J[0]
+            return J.mean(0) - self.s.disagreement * J.std(0, unbiased=False)
 
         warm = None if self.plan is None else torch.cat([self.plan[1:], torch.zeros(1, A)])
         self.plan = cem(score, H, A, self.s, self.generator, warm)

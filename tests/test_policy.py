@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import torch
 from torch import Tensor
 
@@ -321,3 +322,33 @@ def test_a_planner_that_knows_the_pending_action_reaches_closer():
         return float((state.agent[0, :2] - state.attrs[0, 0, K : K + 2]).norm())
 
     assert final_distance(1) < 0.2 * final_distance(0)  # 1.5 mm against 4 cm here
+
+
+class MirageModel(ReachModel):
+    """Reaching, plus a reward the real task does not pay: a bump of 2 around ``MIRAGE`` (x, y)."""
+
+    MIRAGE = torch.tensor([-0.2, 0.0])
+
+    def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
+        nxt, r, ctx = super().predict(state, action, ctx)
+        bump = 2.0 * torch.exp(-((nxt.agent[:, :2] - self.MIRAGE) ** 2).sum(-1) / 0.04)
+        return nxt, r + bump[:, None] * state.present, ctx
+
+
+def test_an_ensembles_disagreement_keeps_the_planner_off_one_members_mirage():
+    start = reach_starts(1, 0)
+    start.attrs[..., K : K + 2] = torch.tensor([0.2, 0.0])  # the goal, and the mirage 0.4 m the other way
+    start.agent[..., :2] = 0.0
+    members = [ReachModel(SPEC), ReachModel(SPEC), MirageModel(SPEC)]
+
+    def final_distance(disagreement: float) -> float:
+        state = State.at(start, 0)
+        agent = MPCAgent(members, CEMSettings(horizon=6, disagreement=disagreement), seed=0)
+        for _ in range(8):
+            state, _, _ = members[0].predict(state, agent.act(state)[None], Context())  # the real env
+        return float((state.agent[0, :2] - state.attrs[0, 0, K : K + 2]).norm())
+
+    assert final_distance(0.0) > 0.3  # the mean return still pays two thirds of the mirage
+    assert final_distance(2.0) < 0.05
+    with pytest.raises(ValueError, match="2 latents for an ensemble of 3"):
+        MPCAgent(members, CEMSettings()).act(State.at(start, 0), [None, None])

@@ -32,7 +32,7 @@ defaults:
     baseline: {steps: 20000, lr: 2.5e-5, batch_size: 100, window: 10}
     # action reach (not in the paper; worldmodel/daft.py): the action reaches an object only within a
     # learned radius of the agent, one per class. Without it CEM through DAFT planned lever turns
-    # 5-25 cm from any switch and never solved 2-Switch (README, Policies)
+    # 5-25 cm from any switch and never solved 2-Switch (v0; README, Policies)
     daft: {action_reach: true}
   # Policies (D.2.4): PPO on trajectories imagined by each learned world model from real D_multi
   # states, lr 0.005, entropy 0.05, MLP 256-128; one policy per method and seed.
@@ -44,7 +44,8 @@ defaults:
     horizon: 20
     ppo: {lr: 0.005, entropy: 0.05, hidden: [256, 128]}
     # potential-based reach shaping (not in the paper; policy/shaping.py), the same for every method:
-    # with it CEM through the true simulator solves 2-Switch in 10 of 10 episodes, 5 of 10 without
+    # with it CEM through the true simulator solves 2-Switch in 17 of 20 episodes (v1; v0: 10 of 10,
+    # and 5 of 10 without)
     reach: 2.0
   # Step 4 and the tables of D.3: every split of Table A3 (training latents) and Table A8
   evaluate:

@@ -120,9 +120,7 @@ class MPCAgent:
             return (r * discount).sum(-1)
 
         def score(actions: Tensor) -> Tensor:
-            J = torch.stack([imagined_return(actions, *m) for m in members])  # [K, N]
-            if len(members) == 1:
-                return J[0]
+            J = torch.stack([imagined_return(actions, *m) for m in members])  # [K, N]; one member: spread 0
             return J.mean(0) - self.s.disagreement * J.std(0, unbiased=False)
 
         warm = None if self.plan is None else torch.cat([self.plan[1:], torch.zeros(1, A)])

@@ -32,7 +32,7 @@ from envs.registry import make
 from envs.spec import EnvSpec, ObjectBatch
 
 FORMAT_VERSION = 1
-POLICIES = ("random", "scripted", "noisy", "decoy", "explore")
+POLICIES = ("random", "scripted", "noisy", "decoy", "explore", "sweep")
 
 
 @dataclass
@@ -64,6 +64,17 @@ NOISY_COLLIDE = 0.5
 #: learned from its data alone predicted lever turns for fast moves 15-20 cm from any switch, and a
 #: planner through that model chased them.
 EXPLORE_BURST, EXPLORE_LENGTH = 0.06, (4, 12)
+#: sweep: decoy, but the fingers push a lever where and as fast as the policy drew for it: a point
+#: this far from the pivot along the arm (m; the arm spans 1.2-4.5 cm, so some pushes meet the post
+#: or pass the tip), a top speed (m per step, up to the gripper's 5 cm) and a gain on the angle
+#: error, redrawn with this probability each step; half the draws are the expert's own push. With
+#: the fingers low within SWEEP_NEAR of a pivot, a burst of swipes starts with probability
+#: SWEEP_SWIPE each step: moves to random points near the pivot at random speeds. The expert alone
+#: pushes slowly at 3.4 cm from the pivot, and a model learned from its data predicted turns for fast
+#: pushes behind the pivot, where the lever never moves; CEM, whose pushes are fast, planned
+#: through them (README, Policies).
+SWEEP_CONTACT, SWEEP_SPEED, SWEEP_GAIN, SWEEP_REDRAW = (-0.02, 0.07), (0.003, 0.05), (0.5, 3.0), 0.1
+SWEEP_NEAR, SWEEP_LOW, SWEEP_SWIPE, SWEEP_BURST = 0.07, 0.07, 0.15, (3, 10)
 
 
 def behaviour_policy(
@@ -103,14 +114,32 @@ def behaviour_policy(
 
         if policy == "noisy":
             return noisy_expert
-        if policy in ("decoy", "explore"):
+        if policy in ("decoy", "explore", "sweep"):
             raise LayoutError(f"the {policy} policy draws Push & Switch goals; this env's expert has no decoy mode")
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
-    from envs.push_switch.scripted import K, scripted_action
+    from envs.push_switch.scripted import LEVER_CONTACT, LEVER_GAIN, LEVER_Z, MAX_TURN, K, scripted_action
+    from envs.push_switch.sim import ACTION_SCALE
     from envs.push_switch.task import GOAL_ANGLE_RANGE, GRID, JITTER
 
+    lever_push: list[np.ndarray] = []  # sweep: per object (contact point, top speed, gain)
+
+    def draw_push(n: int) -> np.ndarray:
+        drawn = np.stack(
+            [rng.uniform(*SWEEP_CONTACT, n), rng.uniform(*SWEEP_SPEED, n), rng.uniform(*SWEEP_GAIN, n)], -1
+        )
+        own = rng.random(n) < 0.5
+        drawn[own] = (LEVER_CONTACT, MAX_TURN, LEVER_GAIN)
+        return drawn
+
     def scripted(state: dict) -> np.ndarray:
-        return scripted_action(state["objects"], state["cls"], state["agent"])
+        if policy != "sweep":
+            return scripted_action(state["objects"], state["cls"], state["agent"])
+        M = len(state["objects"])
+        if not lever_push:
+            lever_push.append(draw_push(M))
+        redraw = rng.random(M) < SWEEP_REDRAW
+        lever_push[0][redraw] = draw_push(int(redraw.sum()))
+        return scripted_action(state["objects"], state["cls"], state["agent"], lever_push[0])
 
     collide: list[int] = []  # [box, target] once drawn for the episode
 
@@ -159,8 +188,28 @@ def behaviour_policy(
                 objects[i, K + 4] = goal[0]
         return {**state, "objects": objects}
 
-    goals = decoyed if policy in ("decoy", "explore") else (lambda state: state)
+    def near_lever(state: dict) -> bool:
+        grip, rows = state["agent"][:3], state["objects"][state["cls"] == 1]
+        if grip[2] > SWEEP_LOW or not len(rows):
+            return False
+        return bool(np.linalg.norm(rows[:, K : K + 2] - grip[:2], axis=1).min() < SWEEP_NEAR)
+
+    def swipe(state: dict) -> np.ndarray:
+        """A move at the lever's height, fingers closed, toward a random point near the nearest pivot
+        at a random speed: swipes cross the lever's neighbourhood from every side, and stay in it."""
+        grip, rows = state["agent"][:3], state["objects"][state["cls"] == 1]
+        pivot = rows[np.linalg.norm(rows[:, K : K + 2] - grip[:2], axis=1).argmin(), K : K + 2]
+        r, phi = SWEEP_NEAR * np.sqrt(rng.random()), rng.uniform(-np.pi, np.pi)
+        to = pivot + r * np.array([np.cos(phi), np.sin(phi)]) - grip[:2]
+        xy = (
+            to / max(float(np.linalg.norm(to)), 1e-6) * min(float(np.linalg.norm(to)), rng.uniform(0.005, ACTION_SCALE))
+        )
+        z = (LEVER_Z - grip[2]) / ACTION_SCALE
+        return np.clip(np.array([*(xy / ACTION_SCALE), z, -1.0]), -1.0, 1.0).astype(np.float32)
+
+    goals = decoyed if policy in ("decoy", "explore", "sweep") else (lambda state: state)
     burst = [0]  # random steps left in the current burst (explore)
+    swiping = [0]  # swipes left in the current burst (sweep)
 
     def noisy(state: dict) -> np.ndarray:
         if policy == "explore" and burst[0] == 0 and rng.random() < EXPLORE_BURST:
@@ -170,6 +219,11 @@ def behaviour_policy(
             return random(state)
         if rng.random() < NOISY_RANDOM:
             return random(state)
+        if policy == "sweep" and swiping[0] == 0 and near_lever(state) and rng.random() < SWEEP_SWIPE:
+            swiping[0] = int(rng.integers(SWEEP_BURST[0], SWEEP_BURST[1] + 1))
+        if swiping[0] > 0:
+            swiping[0] -= 1
+            return swipe(state)
         state = goals(state)
         push = collision(state)
         a = scripted(state) if push is None else push
@@ -178,7 +232,7 @@ def behaviour_policy(
         a = a + rng.normal(0.0, NOISY_SIGMA, action_size)
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
-    if policy in ("noisy", "decoy", "explore"):
+    if policy in ("noisy", "decoy", "explore", "sweep"):
         return noisy
     raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
 

@@ -54,7 +54,7 @@ class DatasetConfig:
     """gymnasium id; ``daft-rl envs`` lists them"""
     episodes: int
     """number of episodes (trajectories)"""
-    policy: Literal["random", "scripted", "noisy", "decoy", "explore"] = "noisy"
+    policy: Literal["random", "scripted", "noisy", "decoy", "explore", "sweep"] = "noisy"
     """behaviour policy; noisy = the scripted expert with random actions and noise mixed in"""
     seed: int = 0
     """episode e is reset with seed + e"""
@@ -338,7 +338,7 @@ class EvaluateConfig:
     adapt_episodes: int = 2
     """context trajectories collected in the new env"""
     adapt_steps: int = 40
-    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "explore"] = "noisy"
+    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "explore", "sweep"] = "noisy"
     refine_steps: int = 0
     """gradient steps refining θ at adaptation (0: the amortised estimate alone)"""
     refine_lr: float = 0.05

@@ -188,7 +188,7 @@ def test_decoy_policy_pushes_as_often_but_toward_goals_of_its_own(tmp_path):
 
 
 def test_decoy_is_refused_where_the_env_has_its_own_expert(tmp_path):
-    for policy in ("decoy", "explore"):
+    for policy in ("decoy", "explore", "sweep"):
         with pytest.raises(LayoutError, match=policy):
             collect("daft/Spriteworld-Single-v0", episodes=1, out=tmp_path / "s.h5", policy=policy, progress=False)
 
@@ -210,6 +210,35 @@ def test_explore_policy_is_decoy_with_bursts_of_random_actions():
     assert 0.2 < bursty.mean() < 0.5, bursty.mean()
     runs = [len(r) for r in "".join("x" if b else "." for b in bursty).split(".") if r]
     assert max(runs) >= EXPLORE_LENGTH[0]
+
+
+def _lever_steps(path) -> dict[str, int]:
+    """Steps with the fingers low within 7 cm of a pivot: on the arm's side, behind it, and fast."""
+    from envs.push_switch.scripted import K
+
+    with h5py.File(path) as f:
+        attrs, agent = f["attrs"][:], f["agent"][:]
+    angle = attrs[..., K + 3]
+    rel = agent[:, :, None, :2] - attrs[..., K : K + 2]
+    along = rel[..., 0] * np.cos(angle) + rel[..., 1] * np.sin(angle)
+    near = (np.linalg.norm(rel, axis=-1) < 0.07) & (agent[:, :, None, 2] < 0.06)
+    fast = np.linalg.norm(agent[:, :, 3:5], axis=-1)[..., None] > 0.3  # m/s: 1.25 cm a step
+    return {
+        "arm": int((near & (along > 0.015)).sum()),
+        "behind": int((near & (along < 0.015)).sum()),
+        "fast": int((near & fast).sum()),
+    }
+
+
+def test_sweep_policy_pushes_levers_where_and_as_fast_as_the_expert_never_does(tmp_path):
+    """sweep: decoy, but the fingers also push behind the pivot and past the tip, and swipe fast."""
+    kw = dict(episodes=10, seed=200000, progress=False, env_kwargs={"max_steps": 50, "terminate_on_success": False})
+    decoy = collect("daft/PushSwitch-2S-v1", out=tmp_path / "d.h5", policy="decoy", **kw)
+    sweep = collect("daft/PushSwitch-2S-v1", out=tmp_path / "s.h5", policy="sweep", **kw)
+    d, s = _lever_steps(tmp_path / "d.h5"), _lever_steps(tmp_path / "s.h5")
+    assert s["behind"] > 5 * max(d["behind"], 1), (s, d)
+    assert s["fast"] > 1.5 * d["fast"], (s, d)
+    assert s["arm"] > 0.5 * d["arm"] and sweep.contact_rate > decoy.contact_rate, (s, d)
 
 
 def test_noisy_policy_touches_objects_more_than_random(tmp_path):

@@ -153,6 +153,24 @@ def test_switch_with_more_joint_friction_turns_less():
     assert loose > 0.02 and loose > stiff + 0.01, (loose, stiff)
 
 
+@pytest.mark.parametrize(
+    ("along", "way", "turns"), [(0.035, 1, True), (0.035, -1, False), (-0.02, 1, False), (0.075, 1, False)]
+)
+def test_a_lever_turns_only_when_a_push_crosses_its_arm(along, way, turns):
+    """Placed 3 cm beside the arm's line, at ``along`` from the pivot, the gripper pushes across it
+    (way 1) or away (-1): only a push that meets the arm (1.2-4.5 cm) turns it (bench/lever_map.py)."""
+    env = make("daft/PushSwitch-2S-v1").unwrapped
+    obs, _ = env.reset(seed=3)
+    env.sim.set_lever_angle(env.task.bodies[0], 0.0)
+    pivot = obs["objects"][0, K : K + 2]
+    env.sim.place_gripper(np.array([pivot[0] + along, pivot[1] + 0.03, 0.03]), 0.01)
+    start = env.symbolic()
+    assert np.allclose(start["agent"][:2], [pivot[0] + along, pivot[1] + 0.03], atol=1e-6)
+    after, *_ = env.step(np.array([0.0, -way, 0.0, -1.0]))
+    turn = float(after["objects"][0, K + 3] - start["objects"][0, K + 3])
+    assert (turn < -0.1) if turns else (abs(turn) < 0.01), turn
+
+
 def test_scripted_push_succeeds_and_rewards_are_right():
     env = make("daft/PushSwitch-2P-v1").unwrapped
     obs, info = env.reset(seed=0)

@@ -158,20 +158,31 @@ def box_action(objects: np.ndarray, cls: np.ndarray, agent: np.ndarray, i: int, 
     return push_action(agent, pos, objects[i, K + 3 : K + 5], via, remaining)
 
 
-def switch_action(agent: np.ndarray, switch: np.ndarray) -> np.ndarray:
-    """Push the lever arm tangentially, by a fraction of the angle error per step."""
+def switch_action(
+    agent: np.ndarray,
+    switch: np.ndarray,
+    contact_at: float = LEVER_CONTACT,
+    max_turn: float = MAX_TURN,
+    gain: float = LEVER_GAIN,
+) -> np.ndarray:
+    """Push the lever arm tangentially, by a fraction (``gain``) of the angle error per step.
+
+    ``contact_at`` (m from the pivot, along the arm; past the tip or behind the post misses) and
+    ``max_turn`` (m per step) are where and how fast the fingers push: data collection varies them
+    (the ``sweep`` policy), the expert keeps its own.
+    """
     grip = agent[:3]
     pivot, angle, goal = switch[K : K + 2], float(switch[K + 3]), float(switch[K + 4])
     err = goal - angle
     radial = np.array([np.cos(angle), np.sin(angle)])
     tangent = np.array([-radial[1], radial[0]]) * np.sign(err)  # the way the arm must move
     standoff = LEVER_HALF_THICKNESS + _pusher_reach(tangent)  # arm centreline to grip site at contact
-    contact = pivot + LEVER_CONTACT * radial - tangent * standoff
+    contact = pivot + contact_at * radial - tangent * standoff
     rel = grip[:2] - contact
     behind, off = float(rel @ tangent), float(rel @ radial)
     low = grip[2] < LEVER_Z + LOW
     if low and -3 * LEVER_GAP < behind < 0.004 and abs(off) < 0.01:
-        turn = float(np.clip(LEVER_GAIN * abs(err) * LEVER_CONTACT, MIN_TURN, MAX_TURN))
+        turn = float(np.clip(gain * abs(err) * max(contact_at, LEVER_HALF_THICKNESS), MIN_TURN, max_turn))
         move = tangent * (turn - behind) - radial * off
         return np.array([*(move / ACTION_SCALE), (LEVER_Z - grip[2]) / ACTION_SCALE])
     return _approach(grip, agent[3:6], np.array([*(contact - tangent * LEVER_GAP), LEVER_Z]))
@@ -190,8 +201,13 @@ def _occupant(objects: np.ndarray, cls: np.ndarray, i: int) -> int | None:
     return None
 
 
-def scripted_action(objects: np.ndarray, cls: np.ndarray, agent: np.ndarray) -> np.ndarray:
-    """The expert's action for one time step of the symbolic observation."""
+def scripted_action(
+    objects: np.ndarray, cls: np.ndarray, agent: np.ndarray, lever_push: np.ndarray | None = None
+) -> np.ndarray:
+    """The expert's action for one time step of the symbolic observation.
+
+    ``lever_push`` [M, 3], if given, is each switch's (contact point, top speed, gain) for :func:`switch_action`.
+    """
     grip = agent[:2]
     boxes = [i for i, c in enumerate(cls) if c == 0 and not _box_done(objects[i])]
     free = [i for i in boxes if _occupant(objects, cls, i) is None]
@@ -204,9 +220,15 @@ def scripted_action(objects: np.ndarray, cls: np.ndarray, agent: np.ndarray) -> 
         move = box_action(objects, cls, agent, i, _park_point(objects[j, K + 6 : K + 8], objects[i, K + 6 : K + 8]))
     else:
         switches = [
-            row
-            for row, c in zip(objects, cls, strict=True)
+            i
+            for i, (row, c) in enumerate(zip(objects, cls, strict=True))
             if c == 1 and abs(row[K + 3] - row[K + 4]) >= SUCCESS_DISTANCE * DONE_FRACTION
         ]
-        move = switch_action(agent, switches[0]) if switches else np.zeros(3)
+        if not switches:
+            move = np.zeros(3)
+        elif lever_push is None:
+            move = switch_action(agent, objects[switches[0]])
+        else:
+            contact_at, max_turn, gain = (float(v) for v in lever_push[switches[0]])
+            move = switch_action(agent, objects[switches[0]], contact_at, max_turn, gain)
     return np.append(np.clip(move, -1.0, 1.0), CLOSED).astype(np.float32)

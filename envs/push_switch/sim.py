@@ -264,6 +264,16 @@ class Simulation:
     def set_lever_angle(self, body: int, angle: float) -> None:
         self.client.resetJointState(body, 0, angle, 0.0)
 
+    def place_gripper(self, position: np.ndarray, opening: float) -> None:
+        """Put the grip site at ``position`` at rest with the fingers ``opening`` apart (probes, tests)."""
+        start = np.asarray(position, float) + [0, 0, PALM_TO_GRIP]
+        for j in range(3):
+            self.client.resetJointState(self.gripper, j, start[j], 0.0)
+        half = float(np.clip(opening, 0.0, GRIPPER_MAX_OPEN)) / 2 + FINGER_HALF_WIDTH
+        for j in (3, 4):
+            self.client.resetJointState(self.gripper, j, half, 0.0)
+        self._target = np.asarray(position, float)
+
     def render(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
         """TinyRenderer RGB image [H, W, 3] uint8 and body-id segmentation [H, W] (-1 background)."""
         c = self.client

@@ -1,7 +1,7 @@
 # Push & Switch (Appendix D.2.2). Profiles overlay `defaults`:
 #   tiny  -- seconds, for the tests
 #   cpu   -- the whole pipeline on this project's 2-core CPU machine (≤ 15 minutes)
-#   cpu-long -- a longer CPU budget (the README's world-model figures)
+#   cpu-long -- a longer CPU budget
 #   paper -- the appendix's data sizes (D.2.3) and, in later stages, its hyperparameters
 # Any field can be overridden on the command line: --set collect.datasets.single.episodes=40
 defaults:
@@ -11,11 +11,11 @@ defaults:
     datasets:
       # D_single (C.1.1, D.2.3): 400 single-object trajectories of 100 steps, boxes and switches
       # (episodes run their full length: success does not end them)
-      single: {env: daft/PushSwitch-Single-v1, episodes: 400, seed: 0, policy: decoy, env_kwargs: {terminate_on_success: false}}
+      single: {env: daft/PushSwitch-Single-v1, episodes: 400, seed: 0, policy: sweep, env_kwargs: {terminate_on_success: false}}
       # D_multi: 500 trajectories of 50 steps, from the two training tasks 2-Push and 2-Switch
-      multi_push: {env: daft/PushSwitch-2P-v1, episodes: 250, max_steps: 50, seed: 100000, policy: decoy,
+      multi_push: {env: daft/PushSwitch-2P-v1, episodes: 250, max_steps: 50, seed: 100000, policy: sweep,
                    env_kwargs: {terminate_on_success: false}}
-      multi_switch: {env: daft/PushSwitch-2S-v1, episodes: 250, max_steps: 50, seed: 200000, policy: decoy,
+      multi_switch: {env: daft/PushSwitch-2S-v1, episodes: 250, max_steps: 50, seed: 200000, policy: sweep,
                      env_kwargs: {terminate_on_success: false}}
   model:
     single: single
@@ -60,8 +60,11 @@ defaults:
   # goal → velocity (box) and goal angle → angle (switch), the expert's habit rather than physics;
   # `decoy` keeps the contacts and makes the goals exogenous, as a random policy would. (So the
   # logged actions are no demonstrations: `policy.bc_steps` needs `noisy` data.)
-  # `explore` (decoy with bursts of random steps) is there too; MPC through DAFT did no better with
-  # it (README, Policies), so the datasets stay `decoy`.
+  # The datasets use `sweep`: `decoy` pushing levers where and as fast as it draws for itself (behind
+  # the post, past the tip, at up to 5 cm a step) and swiping near them. The expert alone pushes slowly
+  # at one point of the arm, and DAFT learned from its data predicted turns for pushes away from the
+  # arm (bench/lever_map.py: 38 false turns of 52 cells for the main job's model, cpu profile).
+  # `explore` (decoy with bursts of random steps) is there too; MPC through DAFT did no better with it.
 
 profiles:
   tiny:
@@ -97,7 +100,7 @@ profiles:
   cpu:
     workers: 2
     model:
-      step1: {steps: 600, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
+      step1: {steps: 1500, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
       step2_1: {steps: 300, lr: 1.0e-3}
       # 20-step windows: θ is read off the first half, which then holds a few pushes
       step2_2: {steps: 150, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
@@ -108,12 +111,12 @@ profiles:
       iterations: 100
       ppo: {lr: 1.0e-3, entropy: 0.0}
     evaluate: {episodes: 10}
-  # cpu-long: the world-model budget the model figures in the README were measured with (about
-  # 19 minutes for the model stage alone), and three policy seeds
+  # cpu-long: a longer world-model budget (the README's cpu-long column was measured on v0 with Step 1
+  # at 1,200 steps, about 19 minutes for the model stage alone), and three policy seeds
   cpu-long:
     workers: 2
     model:
-      step1: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
+      step1: {steps: 3000, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
       step2_1: {steps: 800, lr: 1.0e-3}
       step2_2: {steps: 500, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
       e2e: {steps: 1200, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}

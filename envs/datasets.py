@@ -246,20 +246,26 @@ def collect(
     overwrite: bool = False,
     env_kwargs: dict[str, Any] | None = None,
     progress: bool = True,
+    actor: Callable[[], Callable[[dict], np.ndarray]] | None = None,
 ) -> DatasetSummary:
     """Run ``episodes`` episodes of ``env_id`` with ``policy`` and write them to the HDF5 file ``out``.
 
     Episode ``e`` is reset with seed ``seed + e`` and its policy draws from its own generator, so
     every episode is reproducible on its own. Work goes to ``out.partial``, which records how many
     episodes are done: an interrupted collection, asked again for the same thing, resumes there.
+
+    ``actor``, if given, makes the caller's own policy for each episode (a planner through a world
+    model, say) in place of a named one; ``policy`` is then only the name the file records for it.
     """
     out = Path(out)
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes <= 0:
         raise LayoutError(f"--episodes must be a positive integer, got {episodes!r}")
     if not isinstance(seed, int) or seed < 0:
         raise LayoutError(f"--seed must be a non-negative integer, got {seed!r}")
-    if policy not in POLICIES:
+    if actor is None and policy not in POLICIES:
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
+    if actor is not None and policy in POLICIES:
+        raise LayoutError(f"a caller's actor needs a name of its own, not the built-in policy {policy!r}")
     if out.exists() and not overwrite:
         raise DatasetError(f"{out} already exists; pass --overwrite to replace it")
     env_kwargs = dict(env_kwargs or {})
@@ -293,7 +299,7 @@ def collect(
             start = int(f.attrs["episodes_done"])
             bar = _progress(progress, E, f"collect {env_id}", start)
             for e in range(start, E):
-                _write_episode(f, e, env, seed, policy, spec, S, M, D, pixels)
+                _write_episode(f, e, env, seed, policy, spec, S, M, D, pixels, actor)
                 f.attrs["episodes_done"] = e + 1
                 f.flush()
                 bar.advance()
@@ -364,13 +370,26 @@ def _create_arrays(f: h5py.File, E: int, S: int, M: int, D: int, spec: EnvSpec, 
 
 
 def _write_episode(
-    f: h5py.File, e: int, env, seed: int, policy: str, spec: EnvSpec, S: int, M: int, D: int, pixels: bool
+    f: h5py.File,
+    e: int,
+    env,
+    seed: int,
+    policy: str,
+    spec: EnvSpec,
+    S: int,
+    M: int,
+    D: int,
+    pixels: bool,
+    actor: Callable[[], Callable[[dict], np.ndarray]] | None = None,
 ) -> None:
     base = env.unwrapped
     expert = getattr(base, "expert_action", None)  # an env with a scripted expert of its own
-    act = behaviour_policy(
-        policy, spec.action_size, np.random.default_rng([seed, e]), expert, continuous=spec.continuous_actions
-    )
+    if actor is not None:
+        act = actor()
+    else:
+        act = behaviour_policy(
+            policy, spec.action_size, np.random.default_rng([seed, e]), expert, continuous=spec.continuous_actions
+        )
     obs, info = env.reset(seed=seed + e)
     state = info["objects"] if pixels else obs
     ep = _Episode(S, M, D, spec, pixels, base.image_size)

@@ -149,18 +149,14 @@ def run_model(
         if prev is None:
             model = DAFTWorldModel(spec, dcfg)
             _fit_normaliser(model, cfg, run_dir, s, spec)
-            dm = _datamodule(cfg, run_dir, data, s, spec)
         else:
             if not path[prev].exists():
                 raise CheckpointError(
                     f"step {step} needs step {prev} first: {path[prev]} is missing (run `daft-rl model --stage {prev}`)"
                 )
             model, _ = load_model(path[prev], spec)
-            dm = _datamodule(cfg, run_dir, data, s, spec)
-        t0 = time.perf_counter()
-        _fit(_module(model, step, s), dm, s, mc, mdir / "lightning" / step, progress)
-        timings[step] = time.perf_counter() - t0
-        model.set_stage(step)
+        paths = [dataset_path(run_dir, n) for n in data]
+        timings[step] = train_daft_step(cfg, model, step, paths, spec, mdir / "lightning" / step, progress)
         save_model(model, path[step], "daft", {"seconds": timings[step], "steps": s.steps})
 
     # a single step needs the one before it to exist; "all" runs whatever is missing, in order
@@ -182,6 +178,23 @@ def run_model(
     if final is None and not trained:
         raise CheckpointError(f"no trained model in {mdir}")
     return evaluate(cfg, run_dir, spec, final, trained, variant)
+
+
+def train_daft_step(
+    cfg: Config, model: DAFTWorldModel, step: str, paths: list[Path], spec, work: Path, progress: bool = True
+) -> float:
+    """Train ``model`` through DAFT step ``step`` on the datasets at ``paths`` (a file listed twice
+    counts twice), with the config's settings for that step; resumes from ``work``. Returns seconds."""
+    mc = cfg.model
+    s = {"1": mc.step1, "2.1": mc.step2_1, "2.2": mc.step2_2, "e2e": mc.e2e}[step]
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    dm = TrajectoryDataModule(
+        paths, window=s.window, batch_size=s.batch_size, val_fraction=mc.val_fraction, seed=cfg.seed, spec=spec
+    )
+    t0 = time.perf_counter()
+    _fit(_module(model, step, s), dm, s, mc, work, progress)
+    model.set_stage(step)
+    return time.perf_counter() - t0
 
 
 def train_baseline(cfg: Config, run_dir: Path, spec, b: str, progress: bool = True) -> WorldModel:

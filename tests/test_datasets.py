@@ -255,3 +255,21 @@ def test_noisy_policy_touches_objects_more_than_random(tmp_path):
         env_kwargs={"max_steps": 50, "terminate_on_success": False},
     )
     assert bumps.object_contact_rate > 0.02 and bumps.steps == 300
+
+
+def test_a_callers_actor_collects_under_a_name_of_its_own(tmp_path):
+    """A planner (here a fixed push) can write a dataset; it may not pose as a built-in policy."""
+    made = []
+
+    def actor():
+        made.append(1)
+        return lambda state: np.array([0.5, -0.5, 0.0, -1.0], np.float32)
+
+    kw = dict(episodes=2, seed=4, progress=False, env_kwargs={"max_steps": 5})
+    s = collect("daft/PushSwitch-2S-v1", out=tmp_path / "a.h5", policy="mpc", actor=actor, **kw)
+    assert len(made) == 2 and s.steps == 10
+    with h5py.File(tmp_path / "a.h5") as f:
+        assert f.attrs["policy"] == "mpc"
+        np.testing.assert_allclose(f["actions"][:], np.broadcast_to([0.5, -0.5, 0.0, -1.0], (2, 5, 4)))
+    with pytest.raises(LayoutError, match="decoy"):
+        collect("daft/PushSwitch-2S-v1", out=tmp_path / "b.h5", policy="decoy", actor=actor, **kw)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 _here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
@@ -91,11 +90,8 @@ def main() -> None:
     rows, collected = [], []
     for k in range(1, args.rounds + 1):
         out = work / f"mpc_r{k}.h5"
-        t0 = time.perf_counter()
         summary = plan_episodes(cfg, model, args.env, args.episodes, out, k)
-        rows.append(
-            (k, planned_with, summary.success_rate, summary.mean_return, summary.contact_rate, time.perf_counter() - t0)
-        )
+        rows.append((k, planned_with, summary.success_rate, summary.mean_return, summary.contact_rate, summary.seconds))
         print(rows[-1], flush=True)
         collected.append(out)
         model, _ = load_model(step1)

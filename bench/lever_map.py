@@ -32,7 +32,6 @@ from pipelines.config import load_config  # noqa: E402
 from pipelines.policy import adaptation_context, load_method, new_env_latents  # noqa: E402
 from policy.deploy import adapt  # noqa: E402
 from policy.imagination import observation  # noqa: E402
-from worldmodel.base import State  # noqa: E402
 
 ALONG = np.round(np.arange(-0.04, 0.081, 0.01), 3)
 
@@ -60,12 +59,8 @@ def lever_map(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray]:
             base.sim.place_gripper(np.array([pivot[0] + along, pivot[1] + side * args.across, args.z]), 0.01)
             start = base.symbolic()
             o = observation(start, theta)
-            with torch.no_grad():
-                nxt, _, _ = model.predict(
-                    State(o.attrs, o.cls, o.present, o.agent),
-                    torch.from_numpy(action)[None],
-                    model.start_context(o.latents),
-                )
+            with torch.no_grad():  # an Observation is the model's State, θ beside it
+                nxt, _, _ = model.predict(o, torch.from_numpy(action)[None], model.start_context(o.latents))
             pred[r, c] = float(nxt.attrs[0, 0, K + 3]) - float(start["objects"][0, K + 3])
             after, *_ = env.step(action)
             true[r, c] = float(after["objects"][0, K + 3]) - float(start["objects"][0, K + 3])

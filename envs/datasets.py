@@ -188,17 +188,22 @@ def behaviour_policy(
                 objects[i, K + 4] = goal[0]
         return {**state, "objects": objects}
 
+    def nearest_pivot(state: dict) -> tuple[np.ndarray, float] | None:
+        """The nearest switch's pivot and its distance from the grip site (xy), or None without switches."""
+        grip, rows = state["agent"][:2], state["objects"][state["cls"] == 1, K : K + 2]
+        if not len(rows):
+            return None
+        d = np.linalg.norm(rows - grip, axis=1)
+        return rows[d.argmin()], float(d.min())
+
     def near_lever(state: dict) -> bool:
-        grip, rows = state["agent"][:3], state["objects"][state["cls"] == 1]
-        if grip[2] > SWEEP_LOW or not len(rows):
-            return False
-        return bool(np.linalg.norm(rows[:, K : K + 2] - grip[:2], axis=1).min() < SWEEP_NEAR)
+        near = nearest_pivot(state)
+        return near is not None and state["agent"][2] <= SWEEP_LOW and near[1] < SWEEP_NEAR
 
     def swipe(state: dict) -> np.ndarray:
         """A move at the lever's height, fingers closed, toward a random point near the nearest pivot
         at a random speed: swipes cross the lever's neighbourhood from every side, and stay in it."""
-        grip, rows = state["agent"][:3], state["objects"][state["cls"] == 1]
-        pivot = rows[np.linalg.norm(rows[:, K : K + 2] - grip[:2], axis=1).argmin(), K : K + 2]
+        grip, (pivot, _) = state["agent"][:3], nearest_pivot(state)
         r, phi = SWEEP_NEAR * np.sqrt(rng.random()), rng.uniform(-np.pi, np.pi)
         to = pivot + r * np.array([np.cos(phi), np.sin(phi)]) - grip[:2]
         xy = (

@@ -142,9 +142,10 @@ def run_model(
     path["e2e"] = mdir / "e2e.pt"
     timings: dict[str, float] = {}
 
-    def train_daft(step: str, prev: str | None, data: list[str], s: StageConfig) -> None:
+    def train_daft(step: str, prev: str | None, data: list[str]) -> None:
         if path[step].exists():
             return
+        s = daft_stage(mc, step)
         L.seed_everything(cfg.seed, workers=True, verbose=False)
         if prev is None:
             model = DAFTWorldModel(spec, dcfg)
@@ -161,13 +162,13 @@ def run_model(
 
     # a single step needs the one before it to exist; "all" runs whatever is missing, in order
     if stage in ("1", "all"):
-        train_daft("1", None, [mc.single], mc.step1)
+        train_daft("1", None, [mc.single])
     if stage in ("2.1", "all"):
-        train_daft("2.1", "1", mc.multi, mc.step2_1)
+        train_daft("2.1", "1", mc.multi)
     if stage in ("2.2", "all"):
-        train_daft("2.2", "2.1", mc.multi, mc.step2_2)
+        train_daft("2.2", "2.1", mc.multi)
     if stage == "e2e":
-        train_daft("e2e", None, mc.multi, mc.e2e)
+        train_daft("e2e", None, mc.multi)
     trained: dict[str, WorldModel] = {}
     if stage in ("all", "baselines"):
         for b in mc.baselines if baselines is None else baselines:
@@ -180,13 +181,18 @@ def run_model(
     return evaluate(cfg, run_dir, spec, final, trained, variant)
 
 
+def daft_stage(mc: ModelConfig, step: str) -> StageConfig:
+    """The config's settings for DAFT step ``step`` ("1", "2.1", "2.2", "e2e")."""
+    return {"1": mc.step1, "2.1": mc.step2_1, "2.2": mc.step2_2, "e2e": mc.e2e}[step]
+
+
 def train_daft_step(
     cfg: Config, model: DAFTWorldModel, step: str, paths: list[Path], spec, work: Path, progress: bool = True
 ) -> float:
     """Train ``model`` through DAFT step ``step`` on the datasets at ``paths`` (a file listed twice
     counts twice), with the config's settings for that step; resumes from ``work``. Returns seconds."""
     mc = cfg.model
-    s = {"1": mc.step1, "2.1": mc.step2_1, "2.2": mc.step2_2, "e2e": mc.e2e}[step]
+    s = daft_stage(mc, step)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     dm = TrajectoryDataModule(
         paths, window=s.window, batch_size=s.batch_size, val_fraction=mc.val_fraction, seed=cfg.seed, spec=spec

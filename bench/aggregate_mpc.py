@@ -4,8 +4,9 @@ A planner finds the actions for which its model is most wrong: CEM through the c
 DAFT model pushed levers from where they never move (bench/lever_map.py), in states the
 behaviour policy's data never showed. Each round here
 
-1. plans ``--episodes`` episodes of ``--env`` with CEM through the current DAFT model, θ̂ adapted
-   as in Step 4, and writes them to ``WORK/mpc_rK.h5`` (their success is the round's row);
+1. plans ``--episodes`` episodes of ``--env`` with CEM through the current DAFT model (all of them
+   in one lockstep batch), θ̂ adapted as in Step 4, and writes them to ``WORK/mpc_rK.h5`` (their
+   success is the round's row);
 2. trains Steps 2.1 and 2.2 again from the run's Step 1, on D_multi plus every round's episodes so
    far, each file counted ``--weight`` times, into ``WORK/rK/step2.2.pt``: the next round's model.
 
@@ -35,8 +36,7 @@ from pipelines.collect import dataset_path  # noqa: E402
 from pipelines.config import load_config  # noqa: E402
 from pipelines.model import train_daft_step  # noqa: E402
 from pipelines.policy import adaptation_context, load_method, new_env_latents  # noqa: E402
-from policy.deploy import adapt  # noqa: E402
-from policy.imagination import observation  # noqa: E402
+from policy.deploy import LockstepPlanner, adapt  # noqa: E402
 from policy.mpc import MPCAgent  # noqa: E402
 from worldmodel.training import load_model, save_model  # noqa: E402
 
@@ -44,17 +44,13 @@ SEED = 700_000  # round k's episodes are reset with seeds SEED + 1000 k + e
 
 
 def plan_episodes(cfg, model, env_id: str, episodes: int, out: Path, k: int):
-    """Round ``k``'s episodes, planned through ``model``; their summary (success, return, contacts)."""
+    """Round ``k``'s episodes, planned through ``model`` in one lockstep batch; their summary
+    (success, return, contacts)."""
     ev, pc = cfg.evaluate, cfg.policy
     env = make(env_id)
     latents = new_env_latents(env, k)
     theta, _ = adapt(model, adaptation_context(env, latents, k, ev), refine_steps=ev.refine_steps, lr=ev.refine_lr)
     agent = MPCAgent(model, pc.cem, seed=k, reach=pc.reach, reach_threshold=pc.reach_threshold)
-
-    def actor():
-        agent.reset()
-        return lambda state: agent.act(observation(state, theta), theta).numpy()
-
     return collect(
         env_id,
         episodes,
@@ -64,7 +60,8 @@ def plan_episodes(cfg, model, env_id: str, episodes: int, out: Path, k: int):
         overwrite=True,
         env_kwargs={"obs_mode": "symbolic", "terminate_on_success": False},
         progress=False,
-        actor=actor,
+        lockstep=LockstepPlanner(agent, theta),
+        together=episodes,
     )
 
 

@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import h5py
 import numpy as np
@@ -33,6 +33,19 @@ from envs.spec import EnvSpec, ObjectBatch
 
 FORMAT_VERSION = 1
 POLICIES = ("random", "scripted", "noisy", "decoy", "explore", "sweep")
+
+
+class LockstepActor(Protocol):
+    """A caller's policy for several episodes at once (a planner batching its searches)."""
+
+    def reset(self) -> None:
+        """New episodes begin."""
+
+    def __call__(self, states: list[dict]) -> np.ndarray:
+        """One action per running episode, [len(states), A]."""
+
+    def keep(self, rows: list[int]) -> None:
+        """Only the episodes at ``rows`` of the last call run on."""
 
 
 @dataclass
@@ -252,6 +265,8 @@ def collect(
     env_kwargs: dict[str, Any] | None = None,
     progress: bool = True,
     actor: Callable[[], Callable[[dict], np.ndarray]] | None = None,
+    lockstep: LockstepActor | None = None,
+    together: int = 1,
 ) -> DatasetSummary:
     """Run ``episodes`` episodes of ``env_id`` with ``policy`` and write them to the HDF5 file ``out``.
 
@@ -267,9 +282,14 @@ def collect(
         raise LayoutError(f"--episodes must be a positive integer, got {episodes!r}")
     if not isinstance(seed, int) or seed < 0:
         raise LayoutError(f"--seed must be a non-negative integer, got {seed!r}")
-    if actor is None and policy not in POLICIES:
+    if actor is not None and lockstep is not None:
+        raise LayoutError("pass a caller's actor or a lockstep actor, not both")
+    if not isinstance(together, int) or together < 1:
+        raise LayoutError(f"together must be a positive integer, got {together!r}")
+    actor_given = actor is not None or lockstep is not None
+    if not actor_given and policy not in POLICIES:
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
-    if actor is not None and policy in POLICIES:
+    if actor_given and policy in POLICIES:
         raise LayoutError(f"a caller's actor needs a name of its own, not the built-in policy {policy!r}")
     if out.exists() and not overwrite:
         raise DatasetError(f"{out} already exists; pass --overwrite to replace it")
@@ -303,7 +323,22 @@ def collect(
                 f.attrs.update({"request": request, "episodes_done": 0})
             start = int(f.attrs["episodes_done"])
             bar = _progress(progress, E, f"collect {env_id}", start)
-            for e in range(start, E):
+            if lockstep is not None:
+                if pixels:
+                    raise LayoutError("a lockstep actor runs symbolic envs only")
+                envs = [env] + [make(env_id, **env_kwargs) for _ in range(min(together, E - start) - 1)]
+                try:
+                    for e in range(start, E, together):
+                        n = min(together, E - e)
+                        _write_episodes_together(f, e, envs[:n], seed, spec, S, M, D, lockstep)
+                        f.attrs["episodes_done"] = e + n
+                        f.flush()
+                        for _ in range(n):
+                            bar.advance()
+                finally:
+                    for other in envs[1:]:
+                        other.close()
+            for e in range(start if lockstep is None else E, E):
                 _write_episode(f, e, env, seed, policy, spec, S, M, D, pixels, actor)
                 f.attrs["episodes_done"] = e + 1
                 f.flush()
@@ -410,6 +445,51 @@ def _write_episode(
         ret += r
         if terminated or truncated:
             break
+    _store(f, e, ep, state, info, t, ret, pixels)
+
+
+def _write_episodes_together(
+    f: h5py.File,
+    start: int,
+    envs: Sequence[Any],
+    seed: int,
+    spec: EnvSpec,
+    S: int,
+    M: int,
+    D: int,
+    actor: LockstepActor,
+) -> None:
+    """Episodes ``start … start + len(envs) - 1``, one per env, in lockstep: one batched decision of
+    ``actor`` per step for the episodes still running (symbolic observations)."""
+    n = len(envs)
+    states = [env.reset(seed=seed + start + i)[0] for i, env in enumerate(envs)]
+    eps = [_Episode(S, M, D, spec, False, 0) for _ in range(n)]
+    infos: list[dict] = [{} for _ in range(n)]
+    for ep, state in zip(eps, states, strict=True):
+        ep.record_state(0, state, None, {})
+    t, ret = np.zeros(n, int), np.zeros(n)
+    actor.reset()
+    active = list(range(n))
+    while active:
+        actions = np.asarray(actor([states[i] for i in active]), np.float32)
+        still = []
+        for row, i in enumerate(active):
+            states[i], r, terminated, truncated, infos[i] = envs[i].step(actions[row])
+            eps[i].record_step(t[i], actions[row], infos[i])
+            t[i] += 1
+            eps[i].record_state(t[i], states[i], None, infos[i])
+            ret[i] += r
+            if not (terminated or truncated):
+                still.append(row)
+        if len(still) < len(active):
+            actor.keep(still)
+            active = [active[row] for row in still]
+    for i in range(n):
+        _store(f, start + i, eps[i], states[i], infos[i], int(t[i]), float(ret[i]), False)
+
+
+def _store(f: h5py.File, e: int, ep: _Episode, state: dict, info: dict, t: int, ret: float, pixels: bool) -> None:
+    """Episode ``e``'s buffers into the file; ``state``/``info`` are its last step's."""
     f["attrs"][e], f["agent"][e], f["actions"][e], f["rewards"][e] = ep.attrs, ep.agent, ep.actions, ep.rewards
     f["contacts_gripper"][e], f["contacts_objects"][e] = ep.cg, ep.co
     f["cls"][e], f["present"][e], f["latents"][e] = state["cls"], state["present"], info["latents"]

@@ -33,7 +33,7 @@ from pipelines.policy import (
     run_policy,
 )
 from pipelines.run import check_run
-from policy.deploy import adapt, run_episodes
+from policy.deploy import adapt, run_episodes, run_episodes_together
 from policy.mpc import MPCAgent
 
 
@@ -123,13 +123,12 @@ def _evaluate_method(
                 model = model or load_method(run_dir, method)
                 env = make(env_id)
                 t0 = time.perf_counter()
-                if pc.learner == "mpc":
+                if pc.learner == "mpc":  # every episode's search in one batch (policy/mpc.py)
                     agent = MPCAgent(model, pc.cem, seed=seed, reach=pc.reach, reach_threshold=pc.reach_threshold)
-
-                    def act(obs, agent=agent):
-                        return agent.act(obs, obs.latents)[None]
-
-                    r = run_episodes(env, act, ev.episodes, seed, latents, theta, on_reset=agent.reset)
+                    envs = [env] + [make(env_id) for _ in range(ev.episodes - 1)]
+                    r = run_episodes_together(envs, agent, seed, latents, theta)
+                    for other in envs[1:]:
+                        other.close()
                 else:
                     net = load_policy(run_dir / "policies" / method / f"seed{seed}" / "policy.pt", model)
                     if ev.finetune_iterations:

@@ -10,8 +10,9 @@ is, with the adapted θ as its latent input.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -22,6 +23,14 @@ from envs.spec import ObjectBatch
 from policy.imagination import observation
 from policy.networks import Observation
 from worldmodel.base import WorldModel
+
+
+class BatchActor(Protocol):
+    """What plans for a batch of episodes at once (``policy.mpc.MPCAgent``)."""
+
+    def reset(self) -> None: ...
+    def act_batch(self, state: Observation, latents: Tensor | None) -> Tensor: ...
+    def keep(self, rows: Tensor) -> None: ...
 
 
 @dataclass
@@ -118,3 +127,56 @@ def run_episodes(
         returns.append(total)
         lengths.append(n)
     return {"success": float(np.mean(successes)), "return": float(np.mean(returns)), "length": float(np.mean(lengths))}
+
+
+def run_episodes_together(
+    envs: Sequence[Any],
+    agent: BatchActor,
+    seed: int,
+    latents: np.ndarray,
+    theta: Tensor | None,
+) -> dict[str, float]:
+    """``run_episodes`` for a batch actor (CEM-MPC): episode ``e`` runs in ``envs[e]``, all of them in
+    lockstep, one batched decision per step; an episode that ends leaves the batch.
+
+    Episode ``e`` is reset with the same seed as in ``run_episodes``, so both meet the same episodes.
+    """
+    E = len(envs)
+    obs = [env.reset(seed=seed * 1_000 + 500 + e, options={"latents": latents})[0] for e, env in enumerate(envs)]
+    agent.reset()
+    active = list(range(E))
+    total, length, success = np.zeros(E), np.zeros(E, int), np.zeros(E)
+    while active:
+        batch = Observation.cat([observation(obs[e], theta) for e in active])
+        actions = agent.act_batch(batch, batch.latents).numpy()
+        still = []
+        for row, e in enumerate(active):
+            obs[e], r, te, tr, info = envs[e].step(actions[row])
+            total[e] += r
+            length[e] += 1
+            if te or tr:
+                success[e] = float(info["is_success"])
+            else:
+                still.append(row)
+        if len(still) < len(active):
+            agent.keep(torch.tensor(still, dtype=torch.long))
+            active = [active[row] for row in still]
+    return {"success": float(success.mean()), "return": float(total.mean()), "length": float(length.mean())}
+
+
+class LockstepPlanner:
+    """A batch actor (``MPCAgent``) as ``envs.datasets.collect``'s lockstep actor: env dicts in,
+    actions out, every running episode's search in one batch, θ̂ the same for all."""
+
+    def __init__(self, agent: BatchActor, theta: Tensor | None):
+        self.agent, self.theta = agent, theta
+
+    def reset(self) -> None:
+        self.agent.reset()
+
+    def __call__(self, states: list[dict]) -> np.ndarray:
+        batch = Observation.cat([observation(s, self.theta) for s in states])
+        return self.agent.act_batch(batch, batch.latents).numpy()
+
+    def keep(self, rows: list[int]) -> None:
+        self.agent.keep(torch.tensor(rows, dtype=torch.long))

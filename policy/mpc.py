@@ -35,17 +35,36 @@ def cem(
     high: float = 1.0,
 ) -> Tensor:
     """Maximise ``score(actions [N, H, A]) -> [N]`` over action sequences in [low, high]; returns the mean [H, A]."""
-    mu = torch.zeros(horizon, action_size) if mean is None else mean.clone()
-    std = torch.full((horizon, action_size), settings.init_std)
-    n_elite = max(1, round(settings.samples * settings.elite_fraction))
+    start = None if mean is None else mean[None]
+    return cem_batch(lambda c: score(c[0])[None], 1, horizon, action_size, settings, generator, start, low, high)[0]
+
+
+def cem_batch(
+    score: Callable[[Tensor], Tensor],
+    batch: int,
+    horizon: int,
+    action_size: int,
+    settings: CEMSettings,
+    generator: torch.Generator,
+    mean: Tensor | None = None,
+    low: float = -1.0,
+    high: float = 1.0,
+) -> Tensor:
+    """``batch`` independent searches at once: ``score(actions [E, N, H, A]) -> [E, N]``; returns the
+    means [E, H, A]. One scoring call per iteration for all of them, so a world model imagines the
+    candidates of every episode in one rollout."""
+    E, N = batch, settings.samples
+    mu = torch.zeros(E, horizon, action_size) if mean is None else mean.clone()
+    std = torch.full((E, horizon, action_size), settings.init_std)
+    n_elite = max(1, round(N * settings.elite_fraction))
     for _ in range(settings.iterations):
-        eps = torch.randn(settings.samples, horizon, action_size, generator=generator)
-        cand = (mu + std * eps).clamp(low, high)
-        cand[0] = mu.clamp(low, high)  # the current mean always competes
-        values = score(cand)
-        elite = cand[values.topk(n_elite).indices]
-        mu = elite.mean(0)
-        std = elite.std(0, unbiased=False).clamp(min=settings.min_std) if n_elite > 1 else std
+        eps = torch.randn(E, N, horizon, action_size, generator=generator)
+        cand = (mu[:, None] + std[:, None] * eps).clamp(low, high)
+        cand[:, 0] = mu.clamp(low, high)  # the current mean always competes
+        top = score(cand).topk(n_elite, dim=1).indices  # [E, n_elite]
+        elite = cand.gather(1, top[..., None, None].expand(-1, -1, horizon, action_size))
+        mu = elite.mean(1)
+        std = elite.std(1, unbiased=False).clamp(min=settings.min_std) if n_elite > 1 else std
     return mu
 
 
@@ -81,50 +100,68 @@ class MPCAgent:
         model = self.model if model is None else model
         ctx = model.start_context(latents)
         for s, a in self.memory:
-            _, _, ctx = model.predict(s, a[None], ctx)
+            _, _, ctx = model.predict(s, a, ctx)
         return ctx
+
+    def keep(self, rows: Tensor) -> None:
+        """Go on planning only for the episodes ``rows`` of the batch (the others have ended)."""
+        if self.plan is not None:
+            self.plan = self.plan[rows]
+        self.memory = deque(((_rows(s, rows), a[rows]) for s, a in self.memory), maxlen=self.memory.maxlen)
 
     @torch.no_grad()
     def act(self, state: State, latents: Tensor | Sequence[Tensor | None] | None = None) -> Tensor:
         """One action [A] for a batch-of-one ``state``, with θ [1, M, K] where the model uses it
         (with an ensemble: one θ per member, or one for all)."""
+        return self.act_batch(state, latents)[0]
+
+    @torch.no_grad()
+    def act_batch(self, state: State, latents: Tensor | Sequence[Tensor | None] | None = None) -> Tensor:
+        """One action per episode [E, A] for a batch of ``E`` states, θ [E, M, K]: ``E`` searches,
+        every candidate of every episode imagined in one rollout per CEM iteration."""
+        E = state.attrs.shape[0]
         H, A, N = self.s.horizon, self.model.spec.action_size, self.s.samples
         per_member = latents if isinstance(latents, (list, tuple)) else [latents] * len(self.models)
         if len(per_member) != len(self.models):
             raise ValueError(f"{len(per_member)} latents for an ensemble of {len(self.models)} world models")
-        tiled = State(
-            state.attrs.expand(N, -1, -1),
-            state.cls.expand(N, -1),
-            state.present.expand(N, -1),
-            state.agent.expand(N, -1),
-        )
+        if self.plan is not None and self.plan.shape[0] != E:
+            raise ValueError(f"{E} states for a plan of {self.plan.shape[0]} episodes; call keep() when episodes end")
+        tiled = State(*(x.repeat_interleave(N, 0) for x in (state.attrs, state.cls, state.present, state.agent)))
         discount = self.gamma ** torch.arange(H, dtype=torch.float32)
         members = []
         for model, lat in zip(self.models, per_member, strict=True):
             phi0 = None
             if self.potential is not None:
                 phi0 = self.potential(state.attrs, state.cls, state.present, state.agent, model.state_reward(state))
-            hidden = self.warm_context(lat, model).hidden if self.memory else None
-            members.append((model, None if lat is None else lat.expand(N, -1, -1), phi0, hidden))
+                phi0 = phi0.repeat_interleave(N)[:, None]
+            hidden = h = self.warm_context(lat, model).hidden if self.memory else None
+            if h is not None:  # [E · rows, ...] per real state, one copy per candidate
+                rows = h.shape[0] // E
+                hidden = h.reshape(E, 1, rows, *h.shape[1:]).expand(E, N, rows, *h.shape[1:]).reshape(-1, *h.shape[1:])
+            members.append((model, None if lat is None else lat.repeat_interleave(N, 0), phi0, hidden))
 
         def imagined_return(actions: Tensor, model: WorldModel, lat, phi0, hidden) -> Tensor:
             ctx: Context = model.start_context(lat)
-            if hidden is not None:  # [M, ...] rows of the one real state, one copy per candidate
-                ctx.hidden = hidden.repeat(N, *([1] * (hidden.dim() - 1)))
+            ctx.hidden = hidden
             attrs, rewards, agents = model.rollout(tiled, actions, ctx)
-            r = (rewards * tiled.present[:, None]).sum(-1)  # [N, H]
+            r = (rewards * tiled.present[:, None]).sum(-1)  # [E·N, H]
             if self.potential is not None:  # r_h + w (γ Φ(s_{h+1}) − Φ(s_h)), policy/shaping.py
                 phi = self.potential(attrs, tiled.cls[:, None], tiled.present[:, None], agents, rewards)
-                before = torch.cat([phi0.expand(phi.shape[0], 1), phi[:, :-1]], 1)
+                before = torch.cat([phi0, phi[:, :-1]], 1)
                 r = r + self.reach * (self.gamma * phi - before)
             return (r * discount).sum(-1)
 
-        def score(actions: Tensor) -> Tensor:
-            J = torch.stack([imagined_return(actions, *m) for m in members])  # [K, N]; one member: spread 0
-            return J.mean(0) - self.s.disagreement * J.std(0, unbiased=False)
+        def score(actions: Tensor) -> Tensor:  # [E, N, H, A] -> [E, N]
+            flat = actions.reshape(E * N, H, A)
+            J = torch.stack([imagined_return(flat, *m) for m in members])  # [K, E·N]; one member: spread 0
+            return (J.mean(0) - self.s.disagreement * J.std(0, unbiased=False)).reshape(E, N)
 
-        warm = None if self.plan is None else torch.cat([self.plan[1:], torch.zeros(1, A)])
-        self.plan = cem(score, H, A, self.s, self.generator, warm)
+        warm = None if self.plan is None else torch.cat([self.plan[:, 1:], torch.zeros(E, 1, A)], 1)
+        self.plan = cem_batch(score, E, H, A, self.s, self.generator, warm)
         if self.memory.maxlen:
-            self.memory.append((state, self.plan[0]))
-        return self.plan[0]
+            self.memory.append((state, self.plan[:, 0]))
+        return self.plan[:, 0]
+
+
+def _rows(state: State, rows: Tensor) -> State:
+    return State(state.attrs[rows], state.cls[rows], state.present[rows], state.agent[rows])

@@ -273,3 +273,37 @@ def test_a_callers_actor_collects_under_a_name_of_its_own(tmp_path):
         np.testing.assert_allclose(f["actions"][:], np.broadcast_to([0.5, -0.5, 0.0, -1.0], (2, 5, 4)))
     with pytest.raises(LayoutError, match="decoy"):
         collect("daft/PushSwitch-2S-v1", out=tmp_path / "b.h5", policy="decoy", actor=actor, **kw)
+
+
+def test_a_lockstep_actor_writes_the_episodes_a_per_episode_actor_writes(tmp_path):
+    """Episodes decided in one batch are the same episodes, step for step, as those run one by one
+    (the same seeds; a policy that depends on the state alone); ended episodes leave the batch."""
+
+    def push(state: dict) -> np.ndarray:  # toward the first object, at a speed set by the gripper's height
+        d = state["objects"][0, :2] - state["agent"][:2]
+        return np.array([*np.clip(8 * d, -1, 1), -1.0, 1.0 - 2 * state["agent"][2]], np.float32)
+
+    class Lockstep:
+        def __init__(self):
+            self.resets, self.kept = 0, []
+
+        def reset(self):
+            self.resets += 1
+
+        def __call__(self, states):
+            return np.stack([push(s) for s in states])
+
+        def keep(self, rows):
+            self.kept.append(list(rows))
+
+    kw = dict(episodes=5, seed=11, progress=False, policy="push", env_kwargs={"max_steps": 12})
+    collect("daft/PushSwitch-2S-v1", out=tmp_path / "one.h5", actor=lambda: push, **kw)
+    lock = Lockstep()
+    collect("daft/PushSwitch-2S-v1", out=tmp_path / "all.h5", lockstep=lock, together=3, **kw)
+    assert lock.resets == 2  # batches of 3 and 2
+    with h5py.File(tmp_path / "one.h5") as a, h5py.File(tmp_path / "all.h5") as b:
+        for key in ("attrs", "agent", "actions", "rewards", "length", "success", "latents", "contacts_gripper"):
+            np.testing.assert_array_equal(a[key][:], b[key][:], err_msg=key)
+    assert lock.kept[-1] == [] and len(lock.kept) >= 2  # each batch ran until its last episode ended
+    with pytest.raises(LayoutError, match="not both"):
+        collect("daft/PushSwitch-2S-v1", out=tmp_path / "c.h5", actor=lambda: push, lockstep=lock, **kw)

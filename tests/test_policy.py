@@ -14,7 +14,7 @@ from envs.spec import ObjectBatch
 from policy.config import CEMSettings, PPOSettings
 from policy.deploy import adapt
 from policy.imagination import ImaginedEnv, StartPool
-from policy.mpc import MPCAgent, cem
+from policy.mpc import MPCAgent, cem, cem_batch
 from policy.networks import Observation, SetActorCritic
 from policy.ppo import PPO
 from worldmodel.base import Context, State, StepOutput, WorldModel
@@ -105,6 +105,65 @@ def test_mpc_plans_a_reach_through_the_model():
         state, _, _ = model.predict(state, a[None], Context())
     d1 = float((state.agent[0, :2] - state.attrs[0, 0, K : K + 2]).norm())
     assert d1 < 0.3 * d0
+
+
+def test_batched_cem_finds_each_searchs_own_optimum():
+    targets = torch.tensor([[[0.3, -0.5]], [[-0.7, 0.2]], [[0.0, 0.9]]])  # [E, H, A]
+
+    def score(a: Tensor) -> Tensor:  # [E, N, H, A] -> [E, N]
+        return -((a - targets[:, None]) ** 2).sum((-1, -2))
+
+    best = cem_batch(score, 3, 1, 2, CEMSettings(iterations=8, samples=200), torch.Generator().manual_seed(0))
+    assert best.shape == (3, 1, 2) and torch.allclose(best, targets, atol=0.05)
+
+
+def test_batched_mpc_plans_every_episode_and_drops_ended_ones():
+    model = ReachModel(SPEC)
+    start = reach_starts(3, 5)
+    state = State(start.attrs[:, 0], start.cls, start.present, start.agent[:, 0])
+    agent = MPCAgent(model, CEMSettings(horizon=5, memory=2), seed=0)
+
+    def dist(s: State) -> Tensor:
+        return (s.agent[:, :2] - s.attrs[:, 0, K : K + 2]).norm(dim=-1)
+
+    d0 = dist(state)
+    for t in range(10):
+        if t == 4:  # the second episode ends
+            rows = torch.tensor([0, 2])
+            agent.keep(rows)
+            state, d0 = State(*(x[rows] for x in (state.attrs, state.cls, state.present, state.agent))), d0[rows]
+        a = agent.act_batch(state)
+        assert a.shape == (state.attrs.shape[0], 4)
+        state, _, _ = model.predict(state, a, Context())
+    assert (dist(state) < 0.3 * d0).all()
+    with pytest.raises(ValueError, match="keep"):
+        agent.act_batch(State(*(x[:1] for x in (state.attrs, state.cls, state.present, state.agent))))
+
+
+def test_episodes_in_lockstep_score_as_episodes_one_by_one():
+    """``run_episodes_together`` meets the episodes ``run_episodes`` meets (a state-only policy)."""
+    from envs.registry import make
+    from policy.deploy import run_episodes, run_episodes_together
+
+    def push(obs: Observation) -> Tensor:  # toward each episode's first object
+        d = obs.attrs[:, 0, :2] - obs.agent[:, :2]
+        return torch.cat([(8 * d).clamp(-1, 1), -torch.ones(len(d), 1), 1 - 2 * obs.agent[:, 2:3]], -1)
+
+    class Lockstep:
+        def reset(self):
+            pass
+
+        def act_batch(self, obs, latents):
+            return push(obs)
+
+        def keep(self, rows):
+            pass
+
+    latents = np.array([[1.0, 0.5], [2.0, 0.5]])
+    envs = [make("daft/PushSwitch-2S-v1", max_steps=15) for _ in range(3)]
+    one = run_episodes(envs[0], push, 3, seed=2, latents=latents, theta=None)
+    together = run_episodes_together(envs, Lockstep(), seed=2, latents=latents, theta=None)
+    assert one == together
 
 
 class DragModel(WorldModel):

@@ -47,11 +47,14 @@ class GroupedLinear(nn.Module):
         self.bias = nn.Parameter(torch.empty(C, L, d_out).uniform_(-bound, bound))
 
     def forward(self, x: Tensor, groups: list[tuple[int, Tensor]]) -> Tensor:
-        out = x.new_empty(*x.shape[:-1], self.weight.shape[-1])  # [N, L, out]
+        if len(groups) == 1 and groups[0][1].numel() == x.shape[0]:  # one class: no gather, no scatter
+            c = groups[0][0]
+            return torch.baddbmm(self.bias[c][:, None], x.transpose(0, 1), self.weight[c]).transpose(0, 1)
+        out = x.new_empty(x.shape[1], x.shape[0], self.weight.shape[-1])  # [L, N, out]
         for c, rows in groups:
             xc = x.index_select(0, rows).transpose(0, 1)  # [L, n_c, in]
-            out[rows] = (torch.bmm(xc, self.weight[c]) + self.bias[c][:, None]).transpose(0, 1)
-        return out
+            out = out.index_copy(1, rows, torch.baddbmm(self.bias[c][:, None], xc, self.weight[c]))
+        return out.transpose(0, 1)
 
 
 class GroupedGRUCell(nn.Module):

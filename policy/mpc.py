@@ -5,6 +5,8 @@ sequences of a horizon; each candidate is scored by the world model's imagined r
 in one batched ``rollout``. The first action of the final mean is executed and the plan is shifted
 one step to warm-start the next search. A recurrent model's state is first warmed up on the last
 real steps (``CEMSettings.memory``), so imagination starts from what the real episode has shown.
+``act_batch`` runs one search per episode for a batch of episodes, every candidate of every episode
+in the same rollout; ``act`` is its batch of one and draws what it drew before batching existed.
 
 Given several world models (an ensemble), every candidate is imagined by each, and scores their
 mean return minus ``CEMSettings.disagreement`` times the spread: a planner exploits a model's errors,
@@ -33,26 +35,17 @@ def cem(
     mean: Tensor | None = None,
     low: float = -1.0,
     high: float = 1.0,
+    batch: int | None = None,
 ) -> Tensor:
-    """Maximise ``score(actions [N, H, A]) -> [N]`` over action sequences in [low, high]; returns the mean [H, A]."""
-    start = None if mean is None else mean[None]
-    return cem_batch(lambda c: score(c[0])[None], 1, horizon, action_size, settings, generator, start, low, high)[0]
+    """Maximise ``score(actions [N, H, A]) -> [N]`` over action sequences in [low, high]; returns the mean [H, A].
 
-
-def cem_batch(
-    score: Callable[[Tensor], Tensor],
-    batch: int,
-    horizon: int,
-    action_size: int,
-    settings: CEMSettings,
-    generator: torch.Generator,
-    mean: Tensor | None = None,
-    low: float = -1.0,
-    high: float = 1.0,
-) -> Tensor:
-    """``batch`` independent searches at once: ``score(actions [E, N, H, A]) -> [E, N]``; returns the
-    means [E, H, A]. One scoring call per iteration for all of them, so a world model imagines the
-    candidates of every episode in one rollout."""
+    With ``batch=E``: ``E`` independent searches at once, ``score(actions [E, N, H, A]) -> [E, N]``,
+    ``mean [E, H, A]`` in and out. One scoring call per iteration for all of them, so a world model
+    imagines the candidates of every episode in one rollout. A single search is the batch of one.
+    """
+    if batch is None:
+        start = None if mean is None else mean[None]
+        return cem(lambda c: score(c[0])[None], horizon, action_size, settings, generator, start, low, high, 1)[0]
     E, N = batch, settings.samples
     mu = torch.zeros(E, horizon, action_size) if mean is None else mean.clone()
     std = torch.full((E, horizon, action_size), settings.init_std)
@@ -157,7 +150,7 @@ class MPCAgent:
             return (J.mean(0) - self.s.disagreement * J.std(0, unbiased=False)).reshape(E, N)
 
         warm = None if self.plan is None else torch.cat([self.plan[:, 1:], torch.zeros(E, 1, A)], 1)
-        self.plan = cem_batch(score, E, H, A, self.s, self.generator, warm)
+        self.plan = cem(score, H, A, self.s, self.generator, warm, batch=E)
         if self.memory.maxlen:
             self.memory.append((state, self.plan[:, 0]))
         return self.plan[:, 0]

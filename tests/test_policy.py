@@ -14,7 +14,7 @@ from envs.spec import ObjectBatch
 from policy.config import CEMSettings, PPOSettings
 from policy.deploy import adapt
 from policy.imagination import ImaginedEnv, StartPool
-from policy.mpc import MPCAgent, cem, cem_batch
+from policy.mpc import MPCAgent, cem
 from policy.networks import Observation, SetActorCritic
 from policy.ppo import PPO
 from worldmodel.base import Context, State, StepOutput, WorldModel
@@ -113,7 +113,7 @@ def test_batched_cem_finds_each_searchs_own_optimum():
     def score(a: Tensor) -> Tensor:  # [E, N, H, A] -> [E, N]
         return -((a - targets[:, None]) ** 2).sum((-1, -2))
 
-    best = cem_batch(score, 3, 1, 2, CEMSettings(iterations=8, samples=200), torch.Generator().manual_seed(0))
+    best = cem(score, 1, 2, CEMSettings(iterations=8, samples=200), torch.Generator().manual_seed(0), batch=3)
     assert best.shape == (3, 1, 2) and torch.allclose(best, targets, atol=0.05)
 
 

@@ -1,0 +1,94 @@
+"""Planning speed: one CEM-MPC decision through each world model, one episode at a time or many at once.
+
+    python bench/mpc.py [--env daft/PushSwitch-2S-v1] [--batches 1,5,20] [--threads 1] [--repeats 3]
+        [--config configs/push_switch.yaml] [--profile cpu]
+
+The models are built as the config's ``model`` section builds them (DAFT at Step 2.2, with binding,
+θ and the dynamic interaction graph; the baselines), untrained: a decision costs the same whatever
+the weights. CEM settings are the config's ``policy.cem`` (5 iterations × 200 samples × horizon 10
+by default). ``E`` episodes planned together (``MPCAgent.act_batch``) make one rollout of E × 200
+candidates per CEM iteration; the table gives milliseconds per decision per episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+
+import torch  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from envs.registry import make  # noqa: E402
+from pipelines.config import load_config  # noqa: E402
+from pipelines.model import daft_config  # noqa: E402
+from policy.imagination import observation  # noqa: E402
+from policy.mpc import MPCAgent  # noqa: E402
+from policy.networks import Observation  # noqa: E402
+from worldmodel.baselines import make_baseline  # noqa: E402
+from worldmodel.daft import DAFTWorldModel  # noqa: E402
+
+
+def time_decision(agent: MPCAgent, obs: Observation, repeats: int) -> float:
+    """Median seconds of one ``act_batch`` over ``obs`` (the first call warms up)."""
+    times = []
+    for i in range(repeats + 1):
+        agent.reset()
+        t0 = time.perf_counter()
+        agent.act_batch(obs, obs.latents)
+        if i:
+            times.append(time.perf_counter() - t0)
+    return sorted(times)[len(times) // 2]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="daft/PushSwitch-2S-v1")
+    ap.add_argument("--batches", default="1,5,20", help="episodes planned together, comma-separated")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--config", default="configs/push_switch.yaml")
+    ap.add_argument("--profile", default="cpu")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    cfg = load_config(args.config, args.profile, [])
+    mc, pc = cfg.model, cfg.policy
+    batches = [int(b) for b in args.batches.split(",")]
+    env = make(args.env)
+    states = [env.reset(seed=e)[0] for e in range(max(batches))]
+    env.close()
+    spec = env.unwrapped.object_spec.with_max_objects(states[0]["objects"].shape[0])
+    daft = DAFTWorldModel(spec, daft_config(mc, None))
+    daft.set_stage("2.2")
+    models = {"daft": daft} | {
+        b: make_baseline(b, spec, hidden=mc.baseline_hidden, relative=mc.relative_action) for b in mc.baselines
+    }
+    K = len(spec.latent_names)
+    table = Table(
+        title=f"one CEM decision on {args.env}: {pc.cem.iterations} iterations × {pc.cem.samples} samples × "
+        f"horizon {pc.cem.horizon}, {args.threads} thread(s); ms per episode"
+    )
+    table.add_column("world model")
+    for E in batches:
+        table.add_column(f"{E} at once", justify="right")
+    for name, model in models.items():
+        row = [name]
+        for E in batches:
+            theta = torch.zeros(1, spec.max_objects, K) if name == "daft" else None
+            obs = Observation.cat([observation(s, theta) for s in states[:E]])
+            obs = replace(obs, latents=None) if theta is None else obs
+            agent = MPCAgent(model, pc.cem, seed=0, reach=pc.reach, reach_threshold=pc.reach_threshold)
+            row.append(f"{1000 * time_decision(agent, obs, args.repeats) / E:.0f}")
+        table.add_row(*row)
+    Console().print(table)
+
+
+if __name__ == "__main__":
+    main()

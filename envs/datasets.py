@@ -300,6 +300,9 @@ def collect(
     task = base.task
     S, M, D = task.max_steps + 1, task.n_objects, spec.D
     pixels = base.obs_mode == "pixels"
+    if lockstep is not None and pixels:
+        env.close()
+        raise LayoutError("a lockstep actor runs symbolic envs only (obs_mode='symbolic')")
     request = json.dumps(
         {
             "env_id": env_id,
@@ -324,8 +327,6 @@ def collect(
             start = int(f.attrs["episodes_done"])
             bar = _progress(progress, E, f"collect {env_id}", start)
             if lockstep is not None:
-                if pixels:
-                    raise LayoutError("a lockstep actor runs symbolic envs only")
                 envs = [env] + [make(env_id, **env_kwargs) for _ in range(min(together, E - start) - 1)]
                 try:
                     for e in range(start, E, together):
@@ -338,11 +339,12 @@ def collect(
                 finally:
                     for other in envs[1:]:
                         other.close()
-            for e in range(start if lockstep is None else E, E):
-                _write_episode(f, e, env, seed, policy, spec, S, M, D, pixels, actor)
-                f.attrs["episodes_done"] = e + 1
-                f.flush()
-                bar.advance()
+            else:
+                for e in range(start, E):
+                    _write_episode(f, e, env, seed, policy, spec, S, M, D, pixels, actor)
+                    f.attrs["episodes_done"] = e + 1
+                    f.flush()
+                    bar.advance()
             bar.close()
             f.attrs.update(
                 {

@@ -307,3 +307,7 @@ def test_a_lockstep_actor_writes_the_episodes_a_per_episode_actor_writes(tmp_pat
     assert lock.kept[-1] == [] and len(lock.kept) >= 2  # each batch ran until its last episode ended
     with pytest.raises(LayoutError, match="not both"):
         collect("daft/PushSwitch-2S-v1", out=tmp_path / "c.h5", actor=lambda: push, lockstep=lock, **kw)
+    pixels = {**kw, "env_kwargs": {"max_steps": 12, "obs_mode": "pixels", "image_size": 32}}
+    with pytest.raises(LayoutError, match="symbolic"):
+        collect("daft/PushSwitch-2S-v1", out=tmp_path / "d.h5", lockstep=lock, **pixels)
+    assert not list(tmp_path.glob("d.h5*"))  # refused before any work

@@ -143,12 +143,12 @@ def run_episodes_together(
     """
     E = len(envs)
     obs = [env.reset(seed=seed * 1_000 + 500 + e, options={"latents": latents})[0] for e, env in enumerate(envs)]
-    agent.reset()
+    planner = LockstepPlanner(agent, theta)
+    planner.reset()
     active = list(range(E))
     total, length, success = np.zeros(E), np.zeros(E, int), np.zeros(E)
     while active:
-        batch = Observation.cat([observation(obs[e], theta) for e in active])
-        actions = agent.act_batch(batch, batch.latents).numpy()
+        actions = planner([obs[e] for e in active])
         still = []
         for row, e in enumerate(active):
             obs[e], r, te, tr, info = envs[e].step(actions[row])
@@ -159,7 +159,7 @@ def run_episodes_together(
             else:
                 still.append(row)
         if len(still) < len(active):
-            agent.keep(torch.tensor(still, dtype=torch.long))
+            planner.keep(still)
             active = [active[row] for row in still]
     return {"success": float(success.mean()), "return": float(total.mean()), "length": float(length.mean())}
 

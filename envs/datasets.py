@@ -639,6 +639,8 @@ class TrajectoryWindows:
     ``cls [M]``, ``present [M]``, ``latents [M, K]``, ``contacts_gripper [T, M]``, ``contacts_objects
     [T, M, M]`` and, for pixel files, ``frames [T, H, W, 3]`` and ``masks [T, H, W]``. Every state in a
     window has its action, so the model pairs (s^t, a^t) → s^{t+1} inside a window of T states.
+    The symbolic arrays are read into memory on first use (each process its own copy); frames and
+    masks are read from the file per window.
     """
 
     def __init__(
@@ -663,17 +665,22 @@ class TrajectoryWindows:
     def __len__(self) -> int:
         return len(self.index)
 
+    _STEPWISE = ("attrs", "agent", "actions", "rewards", "contacts_gripper", "contacts_objects")
+    _PER_EPISODE = ("cls", "present", "latents")
+
     def __getitem__(self, k: int) -> dict[str, np.ndarray]:
         if self._f is None:  # opened lazily, so each DataLoader worker has its own handle
             self._f = h5py.File(self.path, "r")
-        f, (e, t) = self._f, self.index[k]
+            # the symbolic arrays are small: read once, since an h5py read per field and window cost
+            # more than the model's training step (Step 1: 0.36 s of reads against 0.23 s a batch)
+            self._cache = {name: self._f[name][:] for name in (*self._STEPWISE, *self._PER_EPISODE)}
+        f, c, (e, t) = self._f, self._cache, self.index[k]
+        assert c is not None
         sl = slice(t, t + self.window)
-        item = {
-            name: f[name][e, sl]
-            for name in ("attrs", "agent", "actions", "rewards", "contacts_gripper", "contacts_objects")
-        }
-        item.update({name: f[name][e] for name in ("cls", "present", "latents")})
-        if self.pixels:
+        # copies, so a caller that edits an item in place cannot change the cache
+        item = {name: c[name][e, sl].copy() for name in self._STEPWISE}
+        item.update({name: c[name][e].copy() for name in self._PER_EPISODE})
+        if self.pixels:  # frames stay on disk: they are the large part
             item["frames"], item["masks"] = f["frames"][e, sl], f["masks"][e, sl]
         return item
 
@@ -688,6 +695,8 @@ def collate(items: Sequence[dict[str, np.ndarray]]) -> ObjectBatch:
     M = max(it["cls"].shape[0] for it in items)
 
     def pad(x: np.ndarray, axes: Sequence[int], fill: float = 0) -> np.ndarray:
+        if all(x.shape[ax] == M for ax in axes):
+            return x
         widths = [(0, 0)] * x.ndim
         for ax in axes:
             widths[ax] = (0, M - x.shape[ax])

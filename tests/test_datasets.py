@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import shutil
 
 import h5py
@@ -49,6 +50,23 @@ def test_windows_are_valid_object_batches(multi_dataset):
     assert tuple(batch.attrs.shape) == (2, 8, 4, SPEC.D)
     assert tuple(batch.actions.shape) == (2, 8, 4) and tuple(batch.extras["contacts_objects"].shape) == (2, 8, 4, 4)
     SPEC.with_max_objects(4).validate(batch)
+
+
+def test_windows_hold_the_files_steps_and_survive_edits_and_pickling(multi_dataset):
+    """Windows are read from an in-memory copy of the file: the same numbers, and edits stay local."""
+    ds = TrajectoryWindows(multi_dataset, window=5)
+    e, t = ds.index[7]
+    item = ds[7]
+    with h5py.File(multi_dataset, "r") as f:
+        for name in ("attrs", "agent", "actions", "rewards", "contacts_gripper", "contacts_objects"):
+            np.testing.assert_array_equal(item[name], f[name][e, t : t + 5])
+        for name in ("cls", "present", "latents"):
+            np.testing.assert_array_equal(item[name], f[name][e])
+    item["attrs"][:] = 99.0
+    assert not (ds[7]["attrs"] == 99.0).any()
+    clone = pickle.loads(pickle.dumps(ds))  # what a DataLoader worker receives: no handle, no cache
+    assert clone._f is None and clone._cache is None
+    np.testing.assert_array_equal(clone[7]["attrs"], ds[7]["attrs"])
 
 
 def test_datamodule_mixes_object_counts_and_splits_by_episode(multi_dataset, tmp_path):

@@ -31,6 +31,7 @@ from policy.deploy import adapt, context_trajectories, run_episodes
 from policy.imagination import ImaginedEnv, RealEnv, StartPool
 from policy.networks import SetActorCritic
 from policy.ppo import PPO, behaviour_cloning
+from policy.shaping import ReachPotential
 from worldmodel.base import WorldModel
 from worldmodel.training import CheckpointError, load_model
 
@@ -240,7 +241,8 @@ def _train_one(
         n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
     else:
         ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(pc.envs)]
-        source = RealEnv([lambda i=i: make(i) for i in ids], seed=seed)
+        potential = ReachPotential(model.spec, pc.reach_threshold) if pc.reach else None
+        source = RealEnv([lambda i=i: make(i) for i in ids], seed, potential, pc.reach, pc.ppo.gamma)
         n_latents = 0  # no model in the loop, no θ
     net = make_net(model, pc, n_latents)
     out.mkdir(parents=True, exist_ok=True)

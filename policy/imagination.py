@@ -149,29 +149,57 @@ def observation(sym: dict[str, np.ndarray], latents: Tensor | None = None) -> Ob
 
 
 class RealEnv:
-    """``n`` real envs stepped in turn, reset when an episode ends (no imagination, Table A9)."""
+    """``n`` real envs stepped in turn, reset when an episode ends (no imagination, Table A9).
 
-    def __init__(self, make_env: list[Any], seed: int = 0):
+    ``potential`` and ``reach``: the same reach shaping as :class:`ImaginedEnv`'s, on the env's own
+    per-object rewards, so "no imagination" differs from imagination in where experience comes from
+    and in nothing else.
+    """
+
+    def __init__(
+        self,
+        make_env: list[Any],
+        seed: int = 0,
+        potential: ReachPotential | None = None,
+        reach: float = 0.0,
+        gamma: float = 1.0,
+    ):
         self.envs = [m() for m in make_env]
         self.n = len(self.envs)
         self.seed = seed
         self.episodes = 0
+        self.potential = potential if reach else None
+        self.reach, self.gamma = reach, gamma
         self._obs: list[Observation] = []
+        self._phi: list[float] = []
+
+    def _phi_of(self, obs: Observation, rewards: np.ndarray) -> float:
+        assert self.potential is not None
+        r = torch.as_tensor(np.asarray(rewards, np.float32))[None]
+        return float(self.potential(obs.attrs, obs.cls, obs.present, obs.agent, r)[0])
 
     def _reset(self, k: int) -> Observation:
-        obs, _ = self.envs[k].reset(seed=self.seed * 100_003 + self.episodes)
+        sym, info = self.envs[k].reset(seed=self.seed * 100_003 + self.episodes)
         self.episodes += 1
-        return observation(obs)
+        obs = observation(sym)
+        if self.potential is not None:
+            self._phi[k] = self._phi_of(obs, info["rewards"])
+        return obs
 
     def reset(self) -> Observation:
+        self._phi = [0.0] * self.n
         self._obs = [self._reset(k) for k in range(self.n)]
         return Observation.cat(self._obs)
 
     def step(self, action: Tensor) -> tuple[Observation, Tensor, Tensor, Tensor]:
         rewards, term, trunc, finals = [], [], [], []
         for k, env in enumerate(self.envs):
-            obs, r, te, tr, _ = env.step(action[k].numpy())
-            finals.append(observation(obs))
+            sym, r, te, tr, info = env.step(action[k].numpy())
+            finals.append(observation(sym))
+            if self.potential is not None:  # potential-based reach shaping (policy/shaping.py)
+                phi = self._phi_of(finals[-1], info["rewards"])
+                r = r + self.reach * (self.gamma * phi - self._phi[k])
+                self._phi[k] = phi
             rewards.append(r)
             term.append(te)
             trunc.append(tr)

@@ -411,3 +411,39 @@ def test_an_ensembles_disagreement_keeps_the_planner_off_one_members_mirage():
     assert final_distance(2.0) < 0.05
     with pytest.raises(ValueError, match="2 latents for an ensemble of 3"):
         MPCAgent(members, CEMSettings()).act(State.at(start, 0), [None, None])
+
+
+def test_real_env_adds_the_same_reach_shaping_as_imagination():
+    """No imagination (Table A9) shapes the env's own reward as ImaginedEnv shapes the model's."""
+    from envs.registry import make
+    from policy.imagination import RealEnv, observation
+    from policy.shaping import ReachPotential
+
+    def env():
+        return make("daft/PushSwitch-2S-v1", max_steps=6)
+
+    phi = ReachPotential(SPEC, threshold=0.05)
+
+    def potential(sym: dict, info: dict) -> float:
+        o = observation(sym)
+        return float(phi(o.attrs, o.cls, o.present, o.agent, torch.as_tensor(info["rewards"])[None]))
+
+    shaped = RealEnv([env], seed=3, potential=phi, reach=2.0)
+    plain = RealEnv([env], seed=3)
+    twin = env()  # replays the same episode, to read Φ independently
+    start = before = potential(*twin.reset(seed=3 * 100_003))
+    shaped.reset(), plain.reset()
+    gen = torch.Generator().manual_seed(0)
+    shaping = 0.0
+    for _ in range(6):
+        a = torch.rand(1, 4, generator=gen) * 2 - 1
+        _, r_shaped, _, trunc = shaped.step(a)
+        _, r_plain, _, _ = plain.step(a)
+        sym, r, *_, info = twin.step(a[0].numpy())
+        after = potential(sym, info)
+        assert r_plain.item() == pytest.approx(r, abs=1e-6)  # without reach: the env's reward
+        assert (r_shaped - r_plain).item() == pytest.approx(2.0 * (after - before), abs=1e-5)
+        shaping += (r_shaped - r_plain).item()
+        before = after
+    assert bool(trunc[0]) and start != after
+    assert shaping == pytest.approx(2.0 * (after - start), abs=1e-4)  # over the episode it telescopes

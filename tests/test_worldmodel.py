@@ -442,3 +442,23 @@ def test_a_hard_reach_gate_is_zero_or_one_with_the_soft_gradient():
     assert g.tolist() == [[1.0, 0.0]]
     g.sum().backward()
     assert model.reach_logits.grad is not None and bool((model.reach_logits.grad > 0).all())
+
+
+@pytest.mark.parametrize("classes", [[0, 1, 1, 0, 2, 1], [1, 1, 1, 1, 1, 1]])
+def test_grouped_linear_is_each_objects_own_class_maps(classes):
+    """The batched per-class matmuls (and their gradients) equal one matmul per object with its class's maps."""
+    from worldmodel.daft import GroupedLinear
+
+    torch.manual_seed(0)
+    lin = GroupedLinear(3, 4, 5, 7)
+    cls = torch.tensor(classes)
+    groups = [(c, rows) for c in range(3) if (rows := (cls == c).nonzero().squeeze(1)).numel()]
+    x = torch.randn(len(classes), 4, 5, requires_grad=True)
+    out = lin(x, groups)
+    ref = torch.stack([torch.einsum("li,lio->lo", x[n], lin.weight[c]) + lin.bias[c] for n, c in enumerate(classes)])
+    torch.testing.assert_close(out, ref)
+    w = torch.randn_like(out)
+    grads = torch.autograd.grad((out * w).sum(), (x, lin.weight, lin.bias))
+    ref_grads = torch.autograd.grad((ref * w).sum(), (x, lin.weight, lin.bias))
+    for g, r in zip(grads, ref_grads):
+        torch.testing.assert_close(g, r)

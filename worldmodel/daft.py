@@ -53,7 +53,7 @@ class GroupedLinear(nn.Module):
         out = x.new_empty(x.shape[1], x.shape[0], self.weight.shape[-1])  # [L, N, out]
         for c, rows in groups:
             xc = x.index_select(0, rows).transpose(0, 1)  # [L, n_c, in]
-            out = out.index_copy(1, rows, torch.baddbmm(self.bias[c][:, None], xc, self.weight[c]))
+            out.index_copy_(1, rows, torch.baddbmm(self.bias[c][:, None], xc, self.weight[c]))  # rows only
         return out.transpose(0, 1)
 
 

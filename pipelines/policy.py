@@ -226,6 +226,38 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     return summary
 
 
+def _method_chain(cfg: Config, run_dir: Path, method: str, progress: bool) -> None:
+    """One method's whole chain in one worker: its world model (if missing), then its policies."""
+    if not method_model(run_dir, method).exists():
+        run_jobs(_model_jobs(cfg, run_dir, [method], progress), 1)
+    for s in cfg.policy.seeds:
+        out = run_dir / "policies" / method / f"seed{s}"
+        if not (out / "policy.pt").exists():
+            _train_one(cfg, run_dir, method, s, out, progress, None)
+
+
+def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, Any]:
+    """The model and policy stages side by side, for ``run`` with several workers and PPO.
+
+    Each method's chain (world model, then policies) is one job, so a worker done with the baselines'
+    models goes on to their policies while DAFT's steps still train, instead of waiting for them (the
+    stages in turn leave one of two workers idle for most of DAFT's Steps 2.1-2.2). Each job seeds
+    itself as in the stages, so the models, policies and metrics are the same.
+    """
+    from pipelines.collect import run_collect
+
+    pc = cfg.policy
+    if pc is None or cfg.model is None:
+        raise ConfigError("training models and policies together needs the config's 'model' and 'policy' sections")
+    check_methods(cfg, pc.methods)
+    run_dir = Path(run_dir)
+    run_collect(cfg, run_dir, progress=progress)
+    shown = progress and cfg.workers <= 1
+    run_jobs([(_method_chain, (cfg, run_dir, m, shown)) for m in pc.methods], cfg.workers)
+    ensure_models(cfg, run_dir, pc.methods, progress)  # everything is trained: this measures the models
+    return run_policy(cfg, run_dir, progress)
+
+
 def _train_one(
     cfg: Config, run_dir: Path, method: str, seed: int, out: Path, progress: bool, stop_after: int | None
 ) -> None:

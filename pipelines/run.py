@@ -2,6 +2,8 @@
 
 collect → model → policy → adapt → evaluate → report. ``until`` stops after the named stage. The
 resolved config is written to ``RUN_DIR/config.yaml`` first, so a run directory says how it was made.
+With several workers and PPO, ``model`` and ``policy`` run as one step, ``model+policy``: each
+method's policies start as soon as its own world model is trained.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ def run_all(cfg: Config, run_dir: Path, until: str = "report", progress: bool = 
     """Run the stages up to ``until``; returns what each produced and the wall time of each."""
     from pipelines.collect import run_collect
     from pipelines.evaluate import run_adapt, run_evaluate
-    from pipelines.policy import ensure_models, run_policy
+    from pipelines.policy import ensure_models, run_models_and_policies, run_policy
     from pipelines.report import run_report
 
     if until not in RUN_STAGES:
@@ -56,11 +58,18 @@ def run_all(cfg: Config, run_dir: Path, until: str = "report", progress: bool = 
         "evaluate": lambda: run_evaluate(cfg, run_dir, progress),
         "report": lambda: run_report(cfg, run_dir),
     }
+    stages: list[str] = list(RUN_STAGES[: RUN_STAGES.index(until) + 1])
+    if "policy" in stages and cfg.policy.learner == "ppo" and cfg.workers > 1:
+        # each method's world model, then its policies, in one job: see run_models_and_policies
+        stages[stages.index("model") : stages.index("policy") + 1] = ["model+policy"]
+        steps["model+policy"] = lambda: run_models_and_policies(cfg, run_dir, progress)
     out: dict[str, Any] = {"seconds": {}}
-    for name in RUN_STAGES:
+    for name in stages:
         t0 = time.perf_counter()
-        out[name] = steps[name]()
+        result = steps[name]()
         out["seconds"][name] = time.perf_counter() - t0
-        if name == until:
-            break
+        if name == "model+policy":
+            out["model"], out["policy"] = None, result
+        else:
+            out[name] = result
     return out

@@ -142,6 +142,32 @@ def test_two_workers_give_the_same_numbers_as_one(modelled, tmp_path):
     assert ta == tb
 
 
+def test_models_and_policies_trained_side_by_side_match_the_stages_in_turn(modelled, tmp_path):
+    """With two workers ``run`` trains each method's model and then its policies in one job: the
+    models, their metrics, the curves and the table are those of one worker running the stages in
+    turn (``modelled``: the model stage alone, one worker)."""
+    import torch
+
+    base = ["policy.methods=[daft, gnn]", "evaluate.splits=[daft/PushSwitch-2S-v1]"]
+    one, two = _copy(modelled, tmp_path / "one"), tmp_path / "two"
+    out_one = run_all(load_config(CONFIG, "tiny", [*base, "workers=1"]), one, progress=False)
+    out_two = run_all(load_config(CONFIG, "tiny", [*base, "workers=2"]), two, progress=False)
+    assert "model" in out_one["seconds"] and "policy" in out_one["seconds"]
+    assert "model+policy" in out_two["seconds"] and "policy" not in out_two["seconds"]
+    for path in ("models/daft/step2.2.pt", "models/baseline-gnn.pt"):
+        a, b = torch.load(one / path, weights_only=False)["state"], torch.load(two / path, weights_only=False)["state"]
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), path
+    ma, mb = (json.loads((d / "metrics" / "model.json").read_text())["one_step_error"] for d in (one, two))
+    assert {m: ma[m] for m in ("daft", "gnn")} == mb
+    for method in ("daft", "gnn"):
+        a = (one / "policies" / method / "seed0" / "curve.json").read_text()
+        b = (two / "policies" / method / "seed0" / "curve.json").read_text()
+        assert json.loads(a)["curve"] == json.loads(b)["curve"]
+    ta = json.loads((one / "metrics" / "evaluate.json").read_text())["table"]
+    tb = json.loads((two / "metrics" / "evaluate.json").read_text())["table"]
+    assert ta == tb
+
+
 def test_mpc_learner_plans_through_each_world_model(modelled, tmp_path):
     run = _copy(modelled, tmp_path / "mpc")
     cfg = load_config(

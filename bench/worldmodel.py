@@ -2,7 +2,8 @@
 
     python bench/worldmodel.py [--batch 100] [--window 10] [--threads 1] [--repeats 10]
 
-Same data for every model: windows of a 2-Push + 2-Switch dataset collected on the fly.
+Same data for every model: windows of a 2-Push + 2-Switch dataset collected on the fly. The last
+row is the data side of a step: the batch's windows read and stacked.
 """
 
 from __future__ import annotations
@@ -64,6 +65,13 @@ def main() -> None:
         ds = TrajectoryWindows(path, args.window)
         batch = collate([ds[i % len(ds)] for i in range(args.batch)])
         spec = ds.spec.with_max_objects(ds.n_objects)
+        # what a training step waits for before the model runs: reading and stacking its windows
+        draw = []
+        for r in range(args.repeats):
+            t0 = time.perf_counter()
+            collate([ds[(37 * i + r) % len(ds)] for i in range(args.batch)])
+            draw.append(time.perf_counter() - t0)
+        draw_ms = 1000 * sorted(draw)[len(draw) // 2]
     table = Table(
         title=f"one training step, batch {args.batch} × window {args.window}, 4 objects, {args.threads} thread(s)"
     )
@@ -78,6 +86,7 @@ def main() -> None:
         m = DAFTWorldModel(spec)
         m.norm.fit([batch], m.tensors)
         rows.append((f"DAFT step {stage}", time_step(m, stage, batch, args.repeats)))
+    rows.append(("a batch of windows (read + collate)", draw_ms))
     gnn = rows[0][1]
     for name, ms in rows:
         table.add_row(name, f"{ms:.0f}", f"{ms / gnn:.2f}")

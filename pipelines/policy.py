@@ -254,8 +254,7 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     run_collect(cfg, run_dir, progress=progress)
     shown = progress and cfg.workers <= 1
     run_jobs([(_method_chain, (cfg, run_dir, m, shown)) for m in pc.methods], cfg.workers)
-    ensure_models(cfg, run_dir, pc.methods, progress)  # everything is trained: this measures the models
-    return run_policy(cfg, run_dir, progress)
+    return run_policy(cfg, run_dir, progress)  # everything is trained: this measures the models
 
 
 def _train_one(

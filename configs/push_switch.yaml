@@ -43,9 +43,10 @@ defaults:
     envs: 256
     horizon: 20
     ppo: {lr: 0.005, entropy: 0.05, hidden: [256, 128]}
-    # potential-based reach shaping (not in the paper; policy/shaping.py), the same for every method:
-    # with it CEM through the true simulator solves 2-Switch in 17 of 20 episodes (v1; v0: 10 of 10,
-    # and 5 of 10 without)
+    # reach shaping (not in the paper; policy/shaping.py), the same for every method. CEM sums its
+    # potential form over the plan: with it CEM through the true simulator solves 2-Switch in 17 of 20
+    # episodes (v1; v0: 10 of 10, and 5 of 10 without). PPO is paid it dense (policy.ppo_reach): with
+    # the potential form its gripper moved away from the objects.
     reach: 2.0
   # Step 4 and the tables of D.3: every split of Table A3 (training latents) and Table A8
   evaluate:

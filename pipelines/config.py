@@ -293,7 +293,11 @@ class PolicyConfig:
     """behaviour-cloning steps on the start states' logged actions before PPO (not in the paper; 0: off)"""
     bc_lr: float = 1.0e-3
     reach: float = 0.0
-    """weight of potential-based reach shaping in imagination and MPC (policy/shaping.py; not in the paper; 0: off)"""
+    """weight of the reach shaping of PPO's experience and MPC's plans (policy/shaping.py; not in the paper; 0: off)"""
+    ppo_reach: Literal["dense", "potential"] = "dense"
+    """how PPO is paid the reach shaping: dense, w·Φ(s′) every step; potential, w(γΦ(s′) − Φ(s)), which
+    leaves PPO's optimum unchanged (with it the gripper moved away from the objects). CEM sums the
+    potential form over its plan: w(Φ(s_H) − Φ(s_0))"""
     reach_threshold: float = 0.05
     """an object counts as off its goal, for the reach shaping, while its reward is below minus this"""
     checkpoint_every: int = 10

@@ -142,6 +142,7 @@ def imagined_env(model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int
         reach=pc.reach,
         reach_threshold=pc.reach_threshold,
         gamma=pc.ppo.gamma,
+        form=pc.ppo_reach,
     )
 
 
@@ -273,7 +274,7 @@ def _train_one(
     else:
         ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(pc.envs)]
         potential = ReachPotential(model.spec, pc.reach_threshold) if pc.reach else None
-        source = RealEnv([lambda i=i: make(i) for i in ids], seed, potential, pc.reach, pc.ppo.gamma)
+        source = RealEnv([lambda i=i: make(i) for i in ids], seed, potential, pc.reach, pc.ppo.gamma, pc.ppo_reach)
         n_latents = 0  # no model in the loop, no θ
     net = make_net(model, pc, n_latents)
     out.mkdir(parents=True, exist_ok=True)

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from envs.spec import ObjectBatch
 from policy.networks import Observation
-from policy.shaping import ReachPotential
+from policy.shaping import ReachForm, ReachPotential, shape
 from worldmodel.base import Context, State, WorldModel
 
 
@@ -71,7 +71,7 @@ class ImaginedEnv:
     one imagined episode per start and a resumed run replays the same starts.
 
     The reward is the sum of the model's per-object rewards over present objects (r = Σ r_i, A1),
-    plus ``reach`` × the potential-based reach shaping of :mod:`policy.shaping` where that is on;
+    plus ``reach`` × the reach shaping of :mod:`policy.shaping` (of form ``form``) where that is on;
     an imagined episode is truncated at the horizon, so the learner bootstraps from its value there.
     """
 
@@ -87,10 +87,11 @@ class ImaginedEnv:
         reach: float = 0.0,
         reach_threshold: float = 0.05,
         gamma: float = 1.0,
+        form: ReachForm = "potential",
     ):
         self.model, self.pool, self.n, self.horizon = model.eval(), pool, n, horizon
         self.generator = torch.Generator().manual_seed(seed)
-        self.reach, self.gamma = reach, gamma
+        self.reach, self.gamma, self.form = reach, gamma, form
         self.potential = ReachPotential(model.spec, reach_threshold) if reach else None
         self._state: State | None = None
         self._latents: Tensor | None = None
@@ -121,9 +122,9 @@ class ImaginedEnv:
         self._state = state
         self._t += 1
         reward = (rewards * state.present).sum(-1)
-        if self.potential is not None:  # potential-based reach shaping (policy/shaping.py)
+        if self.potential is not None:  # reach shaping (policy/shaping.py)
             phi = self._potential(state, rewards)
-            reward = reward + self.reach * (self.gamma * phi - self._phi)
+            reward = shape(reward, phi, self._phi, self.reach, self.gamma, self.form)
             self._phi = phi
         done = torch.full((self.n,), self._t >= self.horizon)
         obs = Observation(state.attrs, state.cls, state.present, state.agent, self._latents)
@@ -151,9 +152,9 @@ def observation(sym: dict[str, np.ndarray], latents: Tensor | None = None) -> Ob
 class RealEnv:
     """``n`` real envs stepped in turn, reset when an episode ends (no imagination, Table A9).
 
-    ``potential`` and ``reach``: the same reach shaping as :class:`ImaginedEnv`'s, on the env's own
-    per-object rewards, so "no imagination" differs from imagination in where experience comes from
-    and in nothing else.
+    ``potential``, ``reach`` and ``form``: the same reach shaping as :class:`ImaginedEnv`'s, on the env's
+    own per-object rewards, so "no imagination" differs from imagination in where experience comes
+    from and in nothing else.
     """
 
     def __init__(
@@ -163,13 +164,14 @@ class RealEnv:
         potential: ReachPotential | None = None,
         reach: float = 0.0,
         gamma: float = 1.0,
+        form: ReachForm = "potential",
     ):
         self.envs = [m() for m in make_env]
         self.n = len(self.envs)
         self.seed = seed
         self.episodes = 0
         self.potential = potential if reach else None
-        self.reach, self.gamma = reach, gamma
+        self.reach, self.gamma, self.form = reach, gamma, form
         self._obs: list[Observation] = []
         self._phi: list[float] = []
 
@@ -196,9 +198,9 @@ class RealEnv:
         for k, env in enumerate(self.envs):
             sym, r, te, tr, info = env.step(action[k].numpy())
             finals.append(observation(sym))
-            if self.potential is not None:  # potential-based reach shaping (policy/shaping.py)
+            if self.potential is not None:  # reach shaping (policy/shaping.py)
                 phi = self._phi_of(finals[-1], info["rewards"])
-                r = r + self.reach * (self.gamma * phi - self._phi[k])
+                r = shape(float(r), phi, self._phi[k], self.reach, self.gamma, self.form)
                 self._phi[k] = phi
             rewards.append(r)
             term.append(te)

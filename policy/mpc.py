@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from policy.config import CEMSettings
-from policy.shaping import ReachPotential
+from policy.shaping import ReachPotential, shape
 from worldmodel.base import Context, State, WorldModel
 
 
@@ -141,7 +141,7 @@ class MPCAgent:
             if self.potential is not None:  # r_h + w (γ Φ(s_{h+1}) − Φ(s_h)), policy/shaping.py
                 phi = self.potential(attrs, tiled.cls[:, None], tiled.present[:, None], agents, rewards)
                 before = torch.cat([phi0, phi[:, :-1]], 1)
-                r = r + self.reach * (self.gamma * phi - before)
+                r = shape(r, phi, before, self.reach, self.gamma, "potential")
             return (r * discount).sum(-1)
 
         def score(actions: Tensor) -> Tensor:  # [E, N, H, A] -> [E, N]

@@ -1,19 +1,31 @@
-"""Potential-based reach shaping (Ng, Harada & Russell 1999): get the agent to the objects it must move.
+"""Reach shaping: get the agent to the objects it must move.
 
 The dense object-goal reward of Push & Switch says nothing until the gripper touches an object, so
-neither PPO in imagination nor CEM finds the objects in a short budget. The potential
+neither PPO in imagination nor CEM finds the objects in a short budget. Both read the potential
 
     Φ(s) = −min_i ‖agent position − position_i‖   over the objects i still off their goal,
 
-(0 once every object is on its goal) adds ``w · (γ Φ(s') − Φ(s))`` to each step's reward. Shaping
-of this form leaves the optimal policies unchanged; over an undiscounted plan it telescopes to
-``w · (Φ(s_H) − Φ(s_0))``, which is how the planner uses it. Whether an object is off its goal is read
-off the model's own per-object reward (r_i < −``threshold``), so the same shaping serves any world
-model, imagined or real states alike. Not part of DAFT-RL: an option (``policy.reach``), the same for
-every method.
+(0 once every object is on its goal), in one of two forms (:func:`shape`):
+
+* ``potential`` (Ng, Harada & Russell 1999) adds ``w · (γ Φ(s') − Φ(s))``. Over an undiscounted plan it
+  telescopes to ``w · (Φ(s_H) − Φ(s_0))``: a reward for where the plan ends, which leads CEM to the
+  objects. For a discounted learner it leaves the optimal policies unchanged, so it does not
+  outweigh what the task reward teaches an unskilled policy: a push in a random direction moves an
+  object away from its goal on average (the distance is convex), so keeping off the objects pays.
+  PPO on Push & Switch, with it, moved the gripper away from them (README, *Policies*).
+* ``dense`` adds ``w · Φ(s')``: minus the distance the step leaves the gripper from the nearest
+  object still off its goal, every step. It changes what is optimal (staying near an open object
+  pays), which is the point for PPO. When an object reaches its goal the target moves to the next
+  open one, so the term drops by ``w`` × their distance: the task reward has to outweigh that.
+
+Whether an object is off its goal is read off the model's own per-object reward (r_i <
+−``threshold``), so the same shaping serves any world model, imagined or real states alike. Not part
+of DAFT-RL: an option (``policy.reach``, ``policy.ppo_reach``), the same for every method.
 """
 
 from __future__ import annotations
+
+from typing import Literal, TypeVar
 
 import torch
 from torch import Tensor
@@ -38,3 +50,14 @@ class ReachPotential:
         open_ = present.bool() & (rewards < -self.threshold)
         nearest = dist.masked_fill(~open_, float("inf")).min(-1).values
         return -torch.where(open_.any(-1), nearest, torch.zeros_like(nearest))
+
+
+ReachForm = Literal["potential", "dense"]
+T = TypeVar("T", Tensor, float)
+
+
+def shape(reward: T, phi: T, phi_before: T, weight: float, gamma: float, form: ReachForm) -> T:
+    """``reward`` plus the reach shaping of a step from Φ = ``phi_before`` to Φ = ``phi``."""
+    if form == "dense":
+        return reward + weight * phi
+    return reward + weight * (gamma * phi - phi_before)

@@ -339,6 +339,56 @@ def test_shaped_imagined_returns_telescope_to_the_potential_difference():
     assert torch.allclose(total, torch.full((4,), -1.8 + 0.1), atol=1e-5)
 
 
+def far_starts(n: int, seed: int) -> ObjectBatch:
+    """Two boxes as in :func:`two_boxes`, the gripper anywhere within 0.3 m of the centre."""
+    g = torch.Generator().manual_seed(seed)
+    attrs = two_boxes().attrs[:, None].expand(n, 2, -1, -1).clone()
+    agent = torch.zeros(n, 2, SPEC.agent_size)
+    agent[..., :2] = torch.rand(n, 1, 2, generator=g) * 0.6 - 0.3
+    ones = torch.ones(n, 2, dtype=torch.bool)
+    return ObjectBatch(
+        attrs, torch.zeros(n, 2, dtype=torch.long), ones, torch.zeros(n, 2, 4), torch.zeros(n, 2, 2), agent
+    )
+
+
+def test_dense_reach_shaping_pays_minus_the_distance_the_step_leaves():
+    model = FarObjectModel(SPEC)
+    starts = far_starts(1, 0)
+    starts.agent[:] = 0.0  # 0.1 m from box 1 (x = −0.1), 0.2 m from box 0
+    starts.agent[:, 1, 0] = 0.3  # the real gripper went to x = 0.3: imagined ones may too
+    env = ImaginedEnv(model, StartPool(model, [starts], stride=1), n=2, horizon=3, reach=2.0, gamma=0.9, form="dense")
+    env.reset()
+    for x in (0.05, 0.10, 0.15):  # +x: box 0 (x = 0.2) becomes the nearer one after the second step
+        _, r, _, _ = env.step(torch.tensor([[1.0, 0.0, 0.0, 0.0]]).expand(2, -1))
+        nearest = min(abs(x - 0.2), abs(x + 0.1))
+        assert torch.allclose(r, torch.full((2,), -0.6 - 2.0 * nearest), atol=1e-5)
+
+
+def test_ppo_with_dense_reach_shaping_goes_to_an_object_the_reward_is_silent_about():
+    """The object reward is constant; only the shaping says where to go, and in its dense form PPO follows it."""
+    torch.manual_seed(0)
+    model = FarObjectModel(SPEC)
+    pool = StartPool(model, [far_starts(512, 0)], stride=1)
+
+    def final_distance(net: SetActorCritic) -> float:
+        env = ImaginedEnv(model, pool, 256, 10, seed=1)
+        obs = env.reset()
+        for _ in range(10):
+            obs, *_ = env.step(net.act(obs))
+        boxes = obs.attrs[:, :, POS : POS + 3]
+        return float((obs.agent[:, None, :3] - boxes).norm(dim=-1).min(-1).values.mean())
+
+    env = ImaginedEnv(model, pool, n=128, horizon=10, seed=0, reach=2.0, gamma=0.97, form="dense")
+    net = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32)
+    before = final_distance(net)
+    learner = PPO(net, PPOSettings(lr=3e-3, entropy=0.0, minibatch=256, epochs=4), horizon=10, seed=0)
+    for _ in range(60):
+        learner.iteration(env)
+    after = final_distance(net)
+    assert before > 0.1
+    assert after < 0.04, (before, after)
+
+
 class DelayModel(ReachModel):
     """Reaching where an action takes effect one step late: the pending action is the model's hidden state."""
 
@@ -429,20 +479,23 @@ def test_real_env_adds_the_same_reach_shaping_as_imagination():
         return float(phi(o.attrs, o.cls, o.present, o.agent, torch.as_tensor(info["rewards"])[None]))
 
     shaped = RealEnv([env], seed=3, potential=phi, reach=2.0)
+    dense = RealEnv([env], seed=3, potential=phi, reach=2.0, form="dense")
     plain = RealEnv([env], seed=3)
     twin = env()  # replays the same episode, to read Φ independently
     start = before = potential(*twin.reset(seed=3 * 100_003))
-    shaped.reset(), plain.reset()
+    shaped.reset(), dense.reset(), plain.reset()
     gen = torch.Generator().manual_seed(0)
     shaping = 0.0
     for _ in range(6):
         a = torch.rand(1, 4, generator=gen) * 2 - 1
         _, r_shaped, _, trunc = shaped.step(a)
         _, r_plain, _, _ = plain.step(a)
+        _, r_dense, _, _ = dense.step(a)
         sym, r, *_, info = twin.step(a[0].numpy())
         after = potential(sym, info)
         assert r_plain.item() == pytest.approx(r, abs=1e-6)  # without reach: the env's reward
         assert (r_shaped - r_plain).item() == pytest.approx(2.0 * (after - before), abs=1e-5)
+        assert (r_dense - r_plain).item() == pytest.approx(2.0 * after, abs=1e-5)  # minus 2 × the distance
         shaping += (r_shaped - r_plain).item()
         before = after
     assert bool(trunc[0]) and start != after

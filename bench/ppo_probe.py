@@ -1,0 +1,138 @@
+"""What PPO in imagination does in the real env as it trains: does the gripper go to the objects, touch
+them, move them?
+
+PPO learns through a run's world model exactly as the policy stage does (`policy.*` of the config,
+overridable with --set); every --every iterations the deterministic policy plays --episodes real
+episodes of each training env (θ̂ from Step 4's context, as the learning curve does). Per env:
+
+* distance -- mean over the steps of the x-y distance from the gripper to the nearest object;
+* touching -- share of steps in which the gripper touched an object (pybullet contacts);
+* moving   -- share of steps in which a lever turned by more than 0.005 rad or a box moved more than 5 mm;
+* worst    -- median over the episodes of the largest per-object goal error at the end;
+* success.
+
+    python bench/ppo_probe.py --run-dir runs/demo [--method daft] [--iterations 100] [--every 10]
+        [--set policy.ppo_reach=potential ...]
+
+Nothing is written to the run directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from envs.push_switch.scripted import K  # noqa: E402
+from envs.registry import make  # noqa: E402
+from pipelines.config import load_config  # noqa: E402
+from pipelines.policy import (  # noqa: E402
+    adaptation_context,
+    imagined_env,
+    load_method,
+    make_net,
+    new_env_latents,
+    start_pool,
+)
+from policy.deploy import adapt  # noqa: E402
+from policy.imagination import observation  # noqa: E402
+from policy.networks import SetActorCritic  # noqa: E402
+from policy.ppo import PPO  # noqa: E402
+
+TURN, SHIFT = 0.005, 0.005  # rad, m: a lever turn, a box displacement, that counts as moving it
+
+
+def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) -> dict[str, float]:
+    """The probe's measures over ``episodes`` deterministic episodes (seeds 500, 501, …)."""
+    dist, touch, moving, worst, success = [], [], [], [], []
+    for e in range(episodes):
+        sym, info = env.reset(seed=500 + e, options={"latents": latents})
+        cls = sym["cls"]
+        prev = sym["objects"][:, K : K + 4].copy()
+        d, c, m = [], [], []
+        done = False
+        while not done:
+            sym, _, te, tr, info = env.step(net.act(observation(sym, theta))[0].numpy())
+            done = te or tr
+            now = sym["objects"][:, K : K + 4]
+            turned = np.abs(now[:, 3] - prev[:, 3]) > TURN
+            shifted = np.linalg.norm(now[:, :2] - prev[:, :2], axis=1) > SHIFT
+            m.append(bool(np.any(np.where(cls == 1, turned, shifted) & sym["present"])))
+            prev = now.copy()
+            d.append(float(np.min(np.linalg.norm(now[:, :2] - sym["agent"][:2], axis=1))))
+            c.append(bool(np.any(info["contacts_gripper"])))
+        dist.append(np.mean(d))
+        touch.append(np.mean(c))
+        moving.append(np.mean(m))
+        worst.append(float(np.max(-np.asarray(info["rewards"]))))
+        success.append(float(info["is_success"]))
+    return {
+        "distance": float(np.mean(dist)),
+        "touching": float(np.mean(touch)),
+        "moving": float(np.mean(moving)),
+        "worst": float(np.median(worst)),
+        "success": float(np.mean(success)),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--run-dir", required=True)
+    ap.add_argument("--method", default="daft")
+    ap.add_argument("--config", default="configs/push_switch.yaml")
+    ap.add_argument("--profile", default="cpu")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
+    ap.add_argument("--iterations", type=int, default=100)
+    ap.add_argument("--every", type=int, default=10)
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0, help="PPO's seed and the probe envs' latents")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
+    cfg = load_config(args.config, args.profile, args.set)
+    pc = cfg.policy
+    run_dir = Path(args.run_dir)
+    model = load_method(run_dir, args.method)
+    pool = start_pool(run_dir, model, pc)
+    source = imagined_env(model, pool, pc, args.seed)
+    n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
+    net = make_net(model, pc, n_latents)
+    learner = PPO(net, pc.ppo, pc.horizon, seed=args.seed)
+    probes = []
+    for env_id in pc.real_envs:
+        env = make(env_id)
+        latents = new_env_latents(env, args.seed)
+        theta = adapt(model, adaptation_context(env, latents, args.seed, cfg.evaluate))[0] if n_latents else None
+        probes.append((env_id, env, latents, theta))
+
+    table = Table(title=f"PPO in imagination through {args.method} (policy.ppo_reach={pc.ppo_reach}, reach {pc.reach})")
+    for col in ("it", "imagined r", "env", "distance", "touching", "moving", "worst", "success"):
+        table.add_column(col, justify="right")
+    console = Console()
+    t0 = time.perf_counter()
+    reward = float("nan")
+    for it in range(args.iterations + 1):
+        if it:
+            reward = learner.iteration(source)["reward"]
+        if it % args.every and it != args.iterations:
+            continue
+        for k, (env_id, env, latents, theta) in enumerate(probes):
+            p = play(env, net, latents, theta, args.episodes)
+            cells = [f"{p['distance'] * 100:.1f} cm", f"{p['touching']:.2f}", f"{p['moving']:.2f}", f"{p['worst']:.2f}"]
+            head = [str(it), f"{reward:.3f}"] if k == 0 else ["", ""]
+            table.add_row(*head, env_id.removeprefix("daft/PushSwitch-"), *cells, f"{p['success']:.2f}")
+        console.print(f"iteration {it}: {time.perf_counter() - t0:.0f} s", highlight=False)
+    console.print(table)
+
+
+if __name__ == "__main__":
+    main()

@@ -33,17 +33,8 @@ from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from envs.push_switch.scripted import K  # noqa: E402
-from envs.registry import make  # noqa: E402
 from pipelines.config import load_config  # noqa: E402
-from pipelines.policy import (  # noqa: E402
-    adaptation_context,
-    imagined_env,
-    load_method,
-    make_net,
-    new_env_latents,
-    start_pool,
-)
-from policy.deploy import adapt  # noqa: E402
+from pipelines.policy import CurveProbe, imagined_env, load_method, make_net, start_pool  # noqa: E402
 from policy.imagination import observation  # noqa: E402
 from policy.networks import SetActorCritic  # noqa: E402
 from policy.ppo import PPO  # noqa: E402
@@ -107,12 +98,7 @@ def main() -> None:
     n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
     net = make_net(model, pc, n_latents)
     learner = PPO(net, pc.ppo, pc.horizon, seed=args.seed)
-    probes = []
-    for env_id in pc.real_envs:
-        env = make(env_id)
-        latents = new_env_latents(env, args.seed)
-        theta = adapt(model, adaptation_context(env, latents, args.seed, cfg.evaluate))[0] if n_latents else None
-        probes.append((env_id, env, latents, theta))
+    probes = CurveProbe(cfg, model, args.seed, n_latents)  # the learning curve's envs, each adapted once
 
     table = Table(title=f"PPO in imagination through {args.method} (policy.ppo_reach={pc.ppo_reach}, reach {pc.reach})")
     for col in ("it", "imagined r", "env", "distance", "touching", "moving", "worst", "success"):
@@ -125,12 +111,13 @@ def main() -> None:
             reward = learner.iteration(source)["reward"]
         if it % args.every and it != args.iterations:
             continue
-        for k, (env_id, env, latents, theta) in enumerate(probes):
+        for k, (env_id, env, latents, theta) in enumerate(probes.items):
             p = play(env, net, latents, theta, args.episodes)
             cells = [f"{p['distance'] * 100:.1f} cm", f"{p['touching']:.2f}", f"{p['moving']:.2f}", f"{p['worst']:.2f}"]
             head = [str(it), f"{reward:.3f}"] if k == 0 else ["", ""]
             table.add_row(*head, env_id.removeprefix("daft/PushSwitch-"), *cells, f"{p['success']:.2f}")
         console.print(f"iteration {it}: {time.perf_counter() - t0:.0f} s", highlight=False)
+    probes.close()
     console.print(table)
 
 

@@ -11,7 +11,7 @@ behaviour policy's data never showed. Each round here
    far, each file counted ``--weight`` times, into ``WORK/rK/step2.2.pt``: the next round's model.
 
     python bench/aggregate_mpc.py --run-dir runs/demo --work runs/demo/aggregate [--rounds 3]
-        [--episodes 20] [--weight 4] [--env daft/PushSwitch-2S-v1] [--profile cpu] [--set key=value ...]
+        [--episodes 20] [--weight 4] [--env daft/PushSwitch-2S-v2] [--profile cpu] [--set key=value ...]
 
 ``--config/--profile/--set`` must be those the run directory was made with. Not part of DAFT-RL,
 whose world model learns from the behaviour policy's data alone.
@@ -75,7 +75,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--weight", type=int, default=4, help="how many times each round's file counts")
-    ap.add_argument("--env", default="daft/PushSwitch-2S-v1")
+    ap.add_argument("--env", default="daft/PushSwitch-2S-v2")
     args = ap.parse_args()
     torch.set_num_threads(1)
     cfg = load_config(args.config, args.profile, args.sets)

@@ -48,7 +48,7 @@ def push_switch(args: argparse.Namespace) -> Table:
     table = Table(title=f"Push & Switch env steps/s ({args.steps} random steps, resets included)")
     for col in ("env id", "objects", "symbolic", f"pixels {args.image_size}×{args.image_size}"):
         table.add_column(col, justify="right")
-    ids = [f"daft/PushSwitch-{name}-v1" for name in PUSH_SWITCH_TASKS] + ["daft/PushSwitch-Single-v1"]
+    ids = [f"daft/PushSwitch-{name}-v2" for name in PUSH_SWITCH_TASKS] + ["daft/PushSwitch-Single-v2"]
     for env_id in ids:
         sym = steps_per_second(env_id, args.steps)
         pix = steps_per_second(env_id, max(args.steps // 4, 100), obs_mode="pixels", image_size=args.image_size)

@@ -55,7 +55,7 @@ def main() -> None:
     ap.add_argument("--run", help="run directory with D_multi: also print the supervised bound on θ R²")
     ap.add_argument("--steps", type=int, default=600)
     args = ap.parse_args()
-    env = make("daft/PushSwitch-Single-v1", terminate_on_success=False)
+    env = make("daft/PushSwitch-Single-v2", terminate_on_success=False)
     train = LATENT_SETS["train"]
     mid = np.array([train["mass"][1], train["friction"][1]], float)
     ends = {0: (min(train["mass"]), max(train["mass"])), 1: (min(train["friction"]), max(train["friction"]))}

@@ -41,7 +41,7 @@ def lever_map(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray]:
     pushing toward the line, then away, then the same on the −y side."""
     cfg = load_config(args.config, args.profile, [])
     model = load_method(Path(args.run_dir), args.method)
-    env = make("daft/PushSwitch-2S-v1")
+    env = make("daft/PushSwitch-2S-v2")
     base = env.unwrapped
     latents = new_env_latents(env, args.seed)
     theta, _ = adapt(model, adaptation_context(env, latents, args.seed, cfg.evaluate))

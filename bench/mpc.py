@@ -1,6 +1,6 @@
 """Planning speed: one CEM-MPC decision through each world model, one episode at a time or many at once.
 
-    python bench/mpc.py [--env daft/PushSwitch-2S-v1] [--batches 1,5,20] [--threads 1] [--repeats 3]
+    python bench/mpc.py [--env daft/PushSwitch-2S-v2] [--batches 1,5,20] [--threads 1] [--repeats 3]
         [--config configs/push_switch.yaml] [--profile cpu]
 
 The models are built as the config's ``model`` section builds them (DAFT at Step 2.2, with binding,
@@ -49,7 +49,7 @@ def time_decision(agent: MPCAgent, obs: Observation, repeats: int) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--env", default="daft/PushSwitch-2S-v1")
+    ap.add_argument("--env", default="daft/PushSwitch-2S-v2")
     ap.add_argument("--batches", default="1,5,20", help="episodes planned together, comma-separated")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)

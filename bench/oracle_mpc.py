@@ -5,7 +5,7 @@ Every candidate action sequence is played out in the env itself from a snapshot 
 learned world model (5 iterations × 200 samples, top 10 %, the plan shifted to warm-start the next
 step). What this solves, MPC through a perfect world model would; what it does not, no model helps.
 
-python bench/oracle_mpc.py [--envs daft/PushSwitch-2S-v1 ...] [--episodes 4] [--horizon 10] [--samples 200] [--reach 2]
+python bench/oracle_mpc.py [--envs daft/PushSwitch-2S-v2 ...] [--episodes 4] [--horizon 10] [--samples 200] [--reach 2]
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def episode(env_id: str, seed: int, settings: CEMSettings, reach: float = 0.0) -
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--envs", nargs="+", default=["daft/PushSwitch-2S-v1"])
+    ap.add_argument("--envs", nargs="+", default=["daft/PushSwitch-2S-v2"])
     ap.add_argument("--episodes", type=int, default=4)
     ap.add_argument("--seed", type=int, default=500, help="episode e is reset with seed + e")
     ap.add_argument("--horizon", type=int, default=10)

@@ -8,7 +8,8 @@ episodes of each training env (θ̂ from Step 4's context, as the learning curve
 * distance -- mean over the steps of the x-y distance from the gripper to the nearest object;
 * touching -- share of steps in which the gripper touched an object (pybullet contacts);
 * moving   -- share of steps in which a lever turned by more than 0.005 rad or a box moved more than 5 mm;
-* worst    -- median over the episodes of the largest per-object goal error at the end;
+* worst    -- median over the episodes of the largest per-object goal error at the end, and the
+              (on goal) the share of objects within the success tolerance (0.05) of their goal then;
 * success.
 
     python bench/ppo_probe.py --run-dir runs/demo [--method daft] [--iterations 100] [--every 10]
@@ -44,7 +45,7 @@ TURN, SHIFT = 0.005, 0.005  # rad, m: a lever turn, a box displacement, that cou
 
 def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) -> dict[str, float]:
     """The probe's measures over ``episodes`` deterministic episodes (seeds 500, 501, …)."""
-    dist, touch, moving, worst, success = [], [], [], [], []
+    dist, touch, moving, worst, success, solved = [], [], [], [], [], []
     for e in range(episodes):
         sym, info = env.reset(seed=500 + e, options={"latents": latents})
         cls = sym["cls"]
@@ -65,6 +66,7 @@ def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) ->
         touch.append(np.mean(c))
         moving.append(np.mean(m))
         worst.append(float(np.max(-np.asarray(info["rewards"]))))
+        solved.append(float(np.mean(-np.asarray(info["rewards"]) < 0.05)))
         success.append(float(info["is_success"]))
     return {
         "distance": float(np.mean(dist)),
@@ -72,6 +74,7 @@ def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) ->
         "moving": float(np.mean(moving)),
         "worst": float(np.median(worst)),
         "success": float(np.mean(success)),
+        "solved": float(np.mean(solved)),
     }
 
 
@@ -101,9 +104,9 @@ def main() -> None:
     probes = CurveProbe(cfg, model, args.seed, n_latents)  # the learning curve's envs, each adapted once
 
     table = Table(title=f"PPO in imagination through {args.method} (policy.ppo_reach={pc.ppo_reach}, reach {pc.reach})")
-    for col in ("it", "imagined r", "env", "distance", "touching", "moving", "worst", "success"):
+    for col in ("it", "imagined r", "env", "distance", "touching", "moving", "worst", "on goal", "success"):
         table.add_column(col, justify="right")
-    console = Console()
+    console = Console(width=120)  # the table's nine columns, also when printed to a file
     t0 = time.perf_counter()
     reward = float("nan")
     for it in range(args.iterations + 1):
@@ -113,7 +116,13 @@ def main() -> None:
             continue
         for k, (env_id, env, latents, theta) in enumerate(probes.items):
             p = play(env, net, latents, theta, args.episodes)
-            cells = [f"{p['distance'] * 100:.1f} cm", f"{p['touching']:.2f}", f"{p['moving']:.2f}", f"{p['worst']:.2f}"]
+            cells = [
+                f"{p['distance'] * 100:.1f} cm",
+                f"{p['touching']:.2f}",
+                f"{p['moving']:.2f}",
+                f"{p['worst']:.2f}",
+                f"{p['solved']:.2f}",
+            ]
             head = [str(it), f"{reward:.3f}"] if k == 0 else ["", ""]
             table.add_row(*head, env_id.removeprefix("daft/PushSwitch-"), *cells, f"{p['success']:.2f}")
         console.print(f"iteration {it}: {time.perf_counter() - t0:.0f} s", highlight=False)

@@ -44,7 +44,7 @@ def main() -> None:
     table = Table(title=f"scripted expert, {args.episodes} seeded episodes per variant")
     for col in ("env id", "split", "success", "mean steps", "episode length", "time"):
         table.add_column(col, justify="right")
-    for env_id in (i for i in ENV_IDS if i.startswith("daft/PushSwitch-") and i != "daft/PushSwitch-v1"):
+    for env_id in (i for i in ENV_IDS if i.startswith("daft/PushSwitch-") and i != "daft/PushSwitch-v2"):
         t0 = time.perf_counter()
         rate, steps = success_rate(env_id, args.episodes)
         task = make(env_id).unwrapped.task

@@ -55,7 +55,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "2p2s.h5"
         collect(
-            "daft/PushSwitch-2P2S-v1",
+            "daft/PushSwitch-2P2S-v2",
             episodes=8,
             out=path,
             policy="noisy",

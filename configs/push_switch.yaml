@@ -11,11 +11,11 @@ defaults:
     datasets:
       # D_single (C.1.1, D.2.3): 400 single-object trajectories of 100 steps, boxes and switches
       # (episodes run their full length: success does not end them)
-      single: {env: daft/PushSwitch-Single-v1, episodes: 400, seed: 0, policy: sweep, env_kwargs: {terminate_on_success: false}}
+      single: {env: daft/PushSwitch-Single-v2, episodes: 400, seed: 0, policy: sweep, env_kwargs: {terminate_on_success: false}}
       # D_multi: 500 trajectories of 50 steps, from the two training tasks 2-Push and 2-Switch
-      multi_push: {env: daft/PushSwitch-2P-v1, episodes: 250, max_steps: 50, seed: 100000, policy: sweep,
+      multi_push: {env: daft/PushSwitch-2P-v2, episodes: 250, max_steps: 50, seed: 100000, policy: sweep,
                    env_kwargs: {terminate_on_success: false}}
-      multi_switch: {env: daft/PushSwitch-2S-v1, episodes: 250, max_steps: 50, seed: 200000, policy: sweep,
+      multi_switch: {env: daft/PushSwitch-2S-v2, episodes: 250, max_steps: 50, seed: 200000, policy: sweep,
                      env_kwargs: {terminate_on_success: false}}
   model:
     single: single

@@ -77,6 +77,9 @@ NOISY_COLLIDE = 0.5
 #: learned from its data alone predicted lever turns for fast moves 15-20 cm from any switch, and a
 #: planner through that model chased them.
 EXPLORE_BURST, EXPLORE_LENGTH = 0.06, (4, 12)
+#: decoy: the share of switches whose own goal is a mid-swing angle (±0.2-0.6 rad) rather than a stop,
+#: so the data holds levers at rest anywhere in their swing, not only at the ends the task asks for
+DECOY_MID_SWING = 0.5
 #: sweep: decoy, but the fingers push a lever where and as fast as the policy drew for it: a point
 #: this far from the pivot along the arm (m; the arm spans 1.2-4.5 cm, so some pushes meet the post
 #: or pass the tip), a top speed (m per step, up to the gripper's 5 cm) and a gain on the angle
@@ -131,7 +134,7 @@ def behaviour_policy(
             raise LayoutError(f"the {policy} policy draws Push & Switch goals; this env's expert has no decoy mode")
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
     from envs.push_switch.scripted import LEVER_CONTACT, LEVER_GAIN, LEVER_Z, MAX_TURN, K, scripted_action
-    from envs.push_switch.sim import ACTION_SCALE
+    from envs.push_switch.sim import ACTION_SCALE, ANGLE_LIMIT
     from envs.push_switch.task import GOAL_ANGLE_RANGE, GRID, JITTER
 
     lever_push: list[np.ndarray] = []  # sweep: per object (contact point, top speed, gain)
@@ -192,8 +195,9 @@ def behaviour_policy(
                     far = np.linalg.norm(GRID - row[K : K + 2], axis=1) > 0.05
                     goal = GRID[rng.choice(np.flatnonzero(far))] + rng.uniform(-JITTER, JITTER, 2)
                     decoys.append(np.array([*goal, row[K + 8]]))
-                else:
-                    decoys.append(np.array([rng.choice([-1, 1]) * rng.uniform(*GOAL_ANGLE_RANGE)]))
+                else:  # a stop, as the task draws goals, or (DECOY_MID_SWING) a mid-swing angle
+                    size = rng.uniform(*GOAL_ANGLE_RANGE) if rng.random() < DECOY_MID_SWING else ANGLE_LIMIT
+                    decoys.append(np.array([rng.choice([-1, 1]) * size]))
         for i, (goal, c) in enumerate(zip(decoys, cls, strict=True)):
             if c == 0:
                 objects[i, K + 6 : K + 9] = goal

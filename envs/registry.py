@@ -58,11 +58,13 @@ def _grid(version: int, extra: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 
 _SPRITEWORLD_IDS = _spriteworld_grid()
-#: the current ids: Push & Switch v1 (the servo target taken from the grip site) and Spriteworld
-ENV_IDS: dict[str, dict[str, Any]] = {**_grid(1, {}), **_SPRITEWORLD_IDS}
-#: earlier versions, made on request but not listed: Push & Switch v0 accumulated the servo target,
-#: which the observation does not show, so its datasets and results are not comparable with v1's
-LEGACY_IDS: dict[str, dict[str, Any]] = _grid(0, {"servo": "accumulate"})
+#: the current ids: Push & Switch v2 (switch goals at the lever's stops, held exactly) and Spriteworld
+ENV_IDS: dict[str, dict[str, Any]] = {**_grid(2, {}), **_SPRITEWORLD_IDS}
+#: earlier versions, made on request but not listed, whose datasets and results are not comparable
+#: with v2's: v1 drew switch goals anywhere in ±(0.2–0.6) rad and let a hard push overrun a lever's
+#: stop; v0 also accumulated the servo target, which the observation does not show
+_V1 = {"switch_goals": "range", "lever_stops": "soft"}
+LEGACY_IDS: dict[str, dict[str, Any]] = {**_grid(1, _V1), **_grid(0, {"servo": "accumulate", **_V1})}
 _ALL_IDS = {**ENV_IDS, **LEGACY_IDS}
 #: env id → the gymnasium entry point of its env class
 ENTRY_POINTS: dict[str, str] = {i: SPRITEWORLD if i in _SPRITEWORLD_IDS else PUSH_SWITCH for i in _ALL_IDS}

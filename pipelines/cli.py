@@ -81,8 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="pixels also stores frames and instance masks",
     )
     c.add_argument("--image-size", type=_positive_int, default=64)
-    c.add_argument("--boxes", type=_non_negative_int, help="number of boxes (daft/PushSwitch-v1)")
-    c.add_argument("--switches", type=_non_negative_int, help="number of switches (daft/PushSwitch-v1)")
+    c.add_argument("--boxes", type=_non_negative_int, help="number of boxes (daft/PushSwitch-v2)")
+    c.add_argument("--switches", type=_non_negative_int, help="number of switches (daft/PushSwitch-v2)")
     c.add_argument(
         "--latents",
         choices=("train", "test", "test-extrapolate", "test-interpolate"),

@@ -287,7 +287,7 @@ class PolicyConfig:
     """imagined rollouts start every this many steps of the real episodes (θ from the whole episode)"""
     starts: list[str] = field(default_factory=lambda: ["multi_push", "multi_switch"])
     """datasets whose states start the imagined rollouts"""
-    real_envs: list[str] = field(default_factory=lambda: ["daft/PushSwitch-2P-v1", "daft/PushSwitch-2S-v1"])
+    real_envs: list[str] = field(default_factory=lambda: ["daft/PushSwitch-2P-v2", "daft/PushSwitch-2S-v2"])
     """training envs of the no-imagination option, used in turn"""
     bc_steps: int = 0
     """behaviour-cloning steps on the start states' logged actions before PPO (not in the paper; 0: off)"""
@@ -322,18 +322,18 @@ class EvaluateConfig:
 
     splits: list[str] = field(
         default_factory=lambda: [
-            "daft/PushSwitch-2P-v1",
-            "daft/PushSwitch-2S-v1",
-            "daft/PushSwitch-3P-v1",
-            "daft/PushSwitch-3S-v1",
-            "daft/PushSwitch-2P2S-v1",
-            "daft/PushSwitch-3P3S-v1",
-            "daft/PushSwitch-2P-L-v1",
-            "daft/PushSwitch-2S-L-v1",
-            "daft/PushSwitch-3P-L-v1",
-            "daft/PushSwitch-3S-L-v1",
-            "daft/PushSwitch-2P2S-L-v1",
-            "daft/PushSwitch-3P3S-L-v1",
+            "daft/PushSwitch-2P-v2",
+            "daft/PushSwitch-2S-v2",
+            "daft/PushSwitch-3P-v2",
+            "daft/PushSwitch-3S-v2",
+            "daft/PushSwitch-2P2S-v2",
+            "daft/PushSwitch-3P3S-v2",
+            "daft/PushSwitch-2P-L-v2",
+            "daft/PushSwitch-2S-L-v2",
+            "daft/PushSwitch-3P-L-v2",
+            "daft/PushSwitch-3S-L-v2",
+            "daft/PushSwitch-2P2S-L-v2",
+            "daft/PushSwitch-3P3S-L-v2",
         ]
     )
     """env ids; each is one column of the report"""

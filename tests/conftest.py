@@ -20,7 +20,7 @@ warnings.filterwarnings("ignore", message=".*observation space (minimum|maximum)
 @pytest.fixture(scope="session")
 def multi_dataset(tmp_path_factory):
     path = tmp_path_factory.mktemp("data") / "2p2s.h5"
-    collect("daft/PushSwitch-2P2S-v1", episodes=4, out=path, policy="random", seed=3, progress=False)
+    collect("daft/PushSwitch-2P2S-v2", episodes=4, out=path, policy="random", seed=3, progress=False)
     return path
 
 
@@ -28,7 +28,7 @@ def multi_dataset(tmp_path_factory):
 def pixel_dataset(tmp_path_factory):
     path = tmp_path_factory.mktemp("data") / "2p_pixels.h5"
     collect(
-        "daft/PushSwitch-2P-v1",
+        "daft/PushSwitch-2P-v2",
         episodes=2,
         out=path,
         policy="scripted",

@@ -19,7 +19,7 @@ def batch(tmp_path_factory) -> ObjectBatch:
     """Eight 6-step windows spread over three short noisy-expert episodes of 2 boxes + 2 switches."""
     path = tmp_path_factory.mktemp("baselines") / "2p2s.h5"
     collect(
-        "daft/PushSwitch-2P2S-v1", episodes=3, out=path, policy="noisy", progress=False, env_kwargs={"max_steps": 30}
+        "daft/PushSwitch-2P2S-v2", episodes=3, out=path, policy="noisy", progress=False, env_kwargs={"max_steps": 30}
     )
     ds = TrajectoryWindows(path, window=6)
     return collate([ds[i] for i in range(0, len(ds), len(ds) // 8)][:8])

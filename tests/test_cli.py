@@ -18,7 +18,7 @@ def test_collect_writes_and_summarises(tmp_path, capsys):
             [
                 "collect",
                 "--env",
-                "daft/PushSwitch-Single-v1",
+                "daft/PushSwitch-Single-v2",
                 "--episodes",
                 "3",
                 "--policy",
@@ -39,10 +39,10 @@ def test_collect_writes_and_summarises(tmp_path, capsys):
     "args, message",
     [
         (["--env", "daft/Nope-v0", "--episodes", "2"], "unknown env id 'daft/Nope-v0'"),
-        (["--env", "daft/PushSwitch-v1", "--episodes", "0"], "argument --episodes"),
-        (["--env", "daft/PushSwitch-v1", "--episodes", "2", "--boxes", "40"], "do not fit on the table"),
-        (["--env", "daft/PushSwitch-v1", "--episodes", "2", "--policy", "greedy"], "argument --policy"),
-        (["--env", "daft/PushSwitch-v1", "--episodes", "2", "--boxes", "-1"], "argument --boxes"),
+        (["--env", "daft/PushSwitch-v2", "--episodes", "0"], "argument --episodes"),
+        (["--env", "daft/PushSwitch-v2", "--episodes", "2", "--boxes", "40"], "do not fit on the table"),
+        (["--env", "daft/PushSwitch-v2", "--episodes", "2", "--policy", "greedy"], "argument --policy"),
+        (["--env", "daft/PushSwitch-v2", "--episodes", "2", "--boxes", "-1"], "argument --boxes"),
     ],
 )
 def test_bad_usage_is_one_clear_line_and_exit_2(tmp_path, args, message):
@@ -63,7 +63,7 @@ def test_existing_output_is_refused(tmp_path):
         "pipelines.cli",
         "collect",
         "--env",
-        "daft/PushSwitch-2P-v1",
+        "daft/PushSwitch-2P-v2",
         "--episodes",
         "1",
         "--out",

@@ -24,7 +24,7 @@ def write(tmp_path, data) -> Path:
 BASE = {
     "defaults": {
         "benchmark": "b",
-        "collect": {"datasets": {"single": {"env": "daft/PushSwitch-Single-v1", "episodes": 10}}},
+        "collect": {"datasets": {"single": {"env": "daft/PushSwitch-Single-v2", "episodes": 10}}},
     },
     "profiles": {"tiny": {"collect": {"datasets": {"single": {"episodes": 2, "max_steps": 5}}}}},
 }

@@ -19,7 +19,7 @@ from envs.spec import EnvSpec
 def test_file_carries_spec_and_counts(multi_dataset):
     with open_dataset(multi_dataset, SPEC) as f:
         a = f.attrs
-        assert a["env_id"] == "daft/PushSwitch-2P2S-v1" and a["split"] == "2-P+2-S (S)"
+        assert a["env_id"] == "daft/PushSwitch-2P2S-v2" and a["split"] == "2-P+2-S (S)"
         assert a["seed"] == 3 and a["n_episodes"] == 4 and a["policy"] == "random"
         assert EnvSpec.from_json(a["spec"]).compatible(SPEC)
         assert f["attrs"].shape == (4, 141, 4, SPEC.D)
@@ -32,7 +32,7 @@ def test_stored_steps_replay_in_the_env(multi_dataset):
     """The file is the env's trajectory: resetting with the stored seed and replaying its actions gives it back."""
     from envs.registry import make
 
-    env = make("daft/PushSwitch-2P2S-v1").unwrapped
+    env = make("daft/PushSwitch-2P2S-v2").unwrapped
     with open_dataset(multi_dataset) as f:
         obs, info = env.reset(seed=3 + 1)
         np.testing.assert_array_equal(obs["objects"], f["attrs"][1, 0])
@@ -71,7 +71,7 @@ def test_windows_hold_the_files_steps_and_survive_edits_and_pickling(multi_datas
 
 def test_datamodule_mixes_object_counts_and_splits_by_episode(multi_dataset, tmp_path):
     small = tmp_path / "2p.h5"
-    collect("daft/PushSwitch-2P-v1", episodes=3, out=small, seed=0, progress=False)
+    collect("daft/PushSwitch-2P-v2", episodes=3, out=small, seed=0, progress=False)
     dm = TrajectoryDataModule([multi_dataset, small], window=5, batch_size=16, val_fraction=0.34, seed=1)
     dm.setup()
     train_eps = {e for d in dm.train_set.datasets for e, _ in d.index}
@@ -137,10 +137,10 @@ def test_existing_file_is_not_overwritten_unless_asked(multi_dataset, tmp_path):
     shutil.copy(multi_dataset, path)
     before = path.read_bytes()
     with pytest.raises(DatasetError, match="already exists"):
-        collect("daft/PushSwitch-2P-v1", episodes=1, out=path, progress=False)
+        collect("daft/PushSwitch-2P-v2", episodes=1, out=path, progress=False)
     assert path.read_bytes() == before
-    collect("daft/PushSwitch-2P-v1", episodes=1, out=path, progress=False, overwrite=True)
-    assert summarize(path).env_id == "daft/PushSwitch-2P-v1"
+    collect("daft/PushSwitch-2P-v2", episodes=1, out=path, progress=False, overwrite=True)
+    assert summarize(path).env_id == "daft/PushSwitch-2P-v2"
 
 
 def _interrupt_after(monkeypatch, episodes: int) -> dict:
@@ -165,7 +165,7 @@ def test_interrupted_overwrite_keeps_the_old_file(multi_dataset, tmp_path, monke
     before = path.read_bytes()
     _interrupt_after(monkeypatch, 1)
     with pytest.raises(KeyboardInterrupt):
-        collect("daft/PushSwitch-2P-v1", episodes=3, out=path, progress=False, overwrite=True)
+        collect("daft/PushSwitch-2P-v2", episodes=3, out=path, progress=False, overwrite=True)
     assert path.read_bytes() == before
 
 
@@ -174,15 +174,15 @@ def test_interrupted_collection_resumes_to_the_same_file(tmp_path, monkeypatch):
     path = tmp_path / "new.h5"
     calls = _interrupt_after(monkeypatch, 2)
     with pytest.raises(KeyboardInterrupt):
-        collect("daft/PushSwitch-2P-v1", out=path, **kwargs)
+        collect("daft/PushSwitch-2P-v2", out=path, **kwargs)
     with h5py.File(tmp_path / "new.h5.partial") as f:
         assert f.attrs["episodes_done"] == 2
     with pytest.raises(DatasetError, match="run the same collect again to resume"):
         open_dataset(path)
     monkeypatch.undo()
-    resumed = collect("daft/PushSwitch-2P-v1", out=path, **kwargs)
+    resumed = collect("daft/PushSwitch-2P-v2", out=path, **kwargs)
     assert calls["n"] == 3 and not (tmp_path / "new.h5.partial").exists()
-    whole = collect("daft/PushSwitch-2P-v1", out=tmp_path / "whole.h5", **kwargs)
+    whole = collect("daft/PushSwitch-2P-v2", out=tmp_path / "whole.h5", **kwargs)
     with h5py.File(path) as a, h5py.File(whole.path) as b:
         for name in ("attrs", "actions", "rewards", "length", "latents", "contacts_gripper"):
             np.testing.assert_array_equal(a[name][:], b[name][:])
@@ -192,8 +192,8 @@ def test_interrupted_collection_resumes_to_the_same_file(tmp_path, monkeypatch):
 def test_decoy_policy_pushes_as_often_but_toward_goals_of_its_own(tmp_path):
     """decoy keeps the expert's contacts but not its pull toward the recorded goals."""
     kw = dict(episodes=8, seed=3, progress=False, env_kwargs={"terminate_on_success": False})
-    noisy = collect("daft/PushSwitch-Single-v1", out=tmp_path / "n.h5", policy="noisy", **kw)
-    decoy = collect("daft/PushSwitch-Single-v1", out=tmp_path / "d.h5", policy="decoy", **kw)
+    noisy = collect("daft/PushSwitch-Single-v2", out=tmp_path / "n.h5", policy="noisy", **kw)
+    decoy = collect("daft/PushSwitch-Single-v2", out=tmp_path / "d.h5", policy="decoy", **kw)
     assert decoy.contact_rate > 0.5 * noisy.contact_rate
     with h5py.File(tmp_path / "n.h5") as a, h5py.File(tmp_path / "d.h5") as b:
         np.testing.assert_array_equal(a["attrs"][:, 0], b["attrs"][:, 0])  # the same scenes
@@ -216,7 +216,7 @@ def test_explore_policy_is_decoy_with_bursts_of_random_actions():
     from envs.datasets import EXPLORE_LENGTH, behaviour_policy
     from envs.registry import make
 
-    env = make("daft/PushSwitch-2P-v1")
+    env = make("daft/PushSwitch-2P-v2")
     state, _ = env.reset(seed=0)  # a state in which the expert always has work
 
     def random_steps(policy: str) -> np.ndarray:  # the expert's finger command is -1 (± noise)
@@ -251,8 +251,8 @@ def _lever_steps(path) -> dict[str, int]:
 def test_sweep_policy_pushes_levers_where_and_as_fast_as_the_expert_never_does(tmp_path):
     """sweep: decoy, but the fingers also push behind the pivot and past the tip, and swipe fast."""
     kw = dict(episodes=10, seed=200000, progress=False, env_kwargs={"max_steps": 50, "terminate_on_success": False})
-    decoy = collect("daft/PushSwitch-2S-v1", out=tmp_path / "d.h5", policy="decoy", **kw)
-    sweep = collect("daft/PushSwitch-2S-v1", out=tmp_path / "s.h5", policy="sweep", **kw)
+    decoy = collect("daft/PushSwitch-2S-v2", out=tmp_path / "d.h5", policy="decoy", **kw)
+    sweep = collect("daft/PushSwitch-2S-v2", out=tmp_path / "s.h5", policy="sweep", **kw)
     d, s = _lever_steps(tmp_path / "d.h5"), _lever_steps(tmp_path / "s.h5")
     assert s["behind"] > 5 * max(d["behind"], 1), (s, d)
     assert s["fast"] > 1.5 * d["fast"], (s, d)
@@ -260,12 +260,12 @@ def test_sweep_policy_pushes_levers_where_and_as_fast_as_the_expert_never_does(t
 
 
 def test_noisy_policy_touches_objects_more_than_random(tmp_path):
-    rand = collect("daft/PushSwitch-2P-v1", episodes=3, out=tmp_path / "r.h5", policy="random", progress=False)
-    noisy = collect("daft/PushSwitch-2P-v1", episodes=3, out=tmp_path / "n.h5", policy="noisy", progress=False)
+    rand = collect("daft/PushSwitch-2P-v2", episodes=3, out=tmp_path / "r.h5", policy="random", progress=False)
+    noisy = collect("daft/PushSwitch-2P-v2", episodes=3, out=tmp_path / "n.h5", policy="noisy", progress=False)
     assert noisy.contact_rate > 5 * max(rand.contact_rate, 0.01)
     # half the noisy episodes push one box into another: objects touch each other too
     bumps = collect(
-        "daft/PushSwitch-2P-v1",
+        "daft/PushSwitch-2P-v2",
         episodes=6,
         out=tmp_path / "b.h5",
         policy="noisy",
@@ -284,13 +284,13 @@ def test_a_callers_actor_collects_under_a_name_of_its_own(tmp_path):
         return lambda state: np.array([0.5, -0.5, 0.0, -1.0], np.float32)
 
     kw = dict(episodes=2, seed=4, progress=False, env_kwargs={"max_steps": 5})
-    s = collect("daft/PushSwitch-2S-v1", out=tmp_path / "a.h5", policy="mpc", actor=actor, **kw)
+    s = collect("daft/PushSwitch-2S-v2", out=tmp_path / "a.h5", policy="mpc", actor=actor, **kw)
     assert len(made) == 2 and s.steps == 10
     with h5py.File(tmp_path / "a.h5") as f:
         assert f.attrs["policy"] == "mpc"
         np.testing.assert_allclose(f["actions"][:], np.broadcast_to([0.5, -0.5, 0.0, -1.0], (2, 5, 4)))
     with pytest.raises(LayoutError, match="decoy"):
-        collect("daft/PushSwitch-2S-v1", out=tmp_path / "b.h5", policy="decoy", actor=actor, **kw)
+        collect("daft/PushSwitch-2S-v2", out=tmp_path / "b.h5", policy="decoy", actor=actor, **kw)
 
 
 def test_a_lockstep_actor_writes_the_episodes_a_per_episode_actor_writes(tmp_path):
@@ -315,17 +315,17 @@ def test_a_lockstep_actor_writes_the_episodes_a_per_episode_actor_writes(tmp_pat
             self.kept.append(list(rows))
 
     kw = dict(episodes=5, seed=11, progress=False, policy="push", env_kwargs={"max_steps": 12})
-    collect("daft/PushSwitch-2S-v1", out=tmp_path / "one.h5", actor=lambda: push, **kw)
+    collect("daft/PushSwitch-2S-v2", out=tmp_path / "one.h5", actor=lambda: push, **kw)
     lock = Lockstep()
-    collect("daft/PushSwitch-2S-v1", out=tmp_path / "all.h5", lockstep=lock, together=3, **kw)
+    collect("daft/PushSwitch-2S-v2", out=tmp_path / "all.h5", lockstep=lock, together=3, **kw)
     assert lock.resets == 2  # batches of 3 and 2
     with h5py.File(tmp_path / "one.h5") as a, h5py.File(tmp_path / "all.h5") as b:
         for key in ("attrs", "agent", "actions", "rewards", "length", "success", "latents", "contacts_gripper"):
             np.testing.assert_array_equal(a[key][:], b[key][:], err_msg=key)
     assert lock.kept[-1] == [] and len(lock.kept) >= 2  # each batch ran until its last episode ended
     with pytest.raises(LayoutError, match="not both"):
-        collect("daft/PushSwitch-2S-v1", out=tmp_path / "c.h5", actor=lambda: push, lockstep=lock, **kw)
+        collect("daft/PushSwitch-2S-v2", out=tmp_path / "c.h5", actor=lambda: push, lockstep=lock, **kw)
     pixels = {**kw, "env_kwargs": {"max_steps": 12, "obs_mode": "pixels", "image_size": 32}}
     with pytest.raises(LayoutError, match="symbolic"):
-        collect("daft/PushSwitch-2S-v1", out=tmp_path / "d.h5", lockstep=lock, **pixels)
+        collect("daft/PushSwitch-2S-v2", out=tmp_path / "d.h5", lockstep=lock, **pixels)
     assert not list(tmp_path.glob("d.h5*"))  # refused before any work

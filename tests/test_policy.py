@@ -160,7 +160,7 @@ def test_episodes_in_lockstep_score_as_episodes_one_by_one():
             pass
 
     latents = np.array([[1.0, 0.5], [2.0, 0.5]])
-    envs = [make("daft/PushSwitch-2S-v1", max_steps=15) for _ in range(3)]
+    envs = [make("daft/PushSwitch-2S-v2", max_steps=15) for _ in range(3)]
     one = run_episodes(envs[0], push, 3, seed=2, latents=latents, theta=None)
     together = run_episodes_together(envs, Lockstep(), seed=2, latents=latents, theta=None)
     assert one == together
@@ -470,7 +470,7 @@ def test_real_env_adds_the_same_reach_shaping_as_imagination():
     from policy.shaping import ReachPotential
 
     def env():
-        return make("daft/PushSwitch-2S-v1", max_steps=6)
+        return make("daft/PushSwitch-2S-v2", max_steps=6)
 
     phi = ReachPotential(SPEC, threshold=0.05)
 

@@ -10,6 +10,8 @@ from gymnasium.utils.env_checker import check_env
 from envs.errors import LayoutError
 from envs.push_switch import SPEC, PushSwitchEnv, split_name
 from envs.push_switch.scripted import K, scripted_action
+from envs.push_switch.sim import ANGLE_LIMIT
+from envs.push_switch.task import GOAL_ANGLE_RANGE
 from envs.registry import ENV_IDS, make
 
 POS = slice(K, K + 3)
@@ -40,7 +42,7 @@ def rollout(env, seed, actions, options=None):
 def test_same_seed_same_trajectory():
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (60, 4)).astype(np.float32)
-    a, b = make("daft/PushSwitch-2P2S-v1"), make("daft/PushSwitch-2P2S-v1")
+    a, b = make("daft/PushSwitch-2P2S-v2"), make("daft/PushSwitch-2P2S-v2")
     t1 = rollout(a.unwrapped, 5, actions)
     rollout(a.unwrapped, 9, actions)  # another episode in between must not leak into the next
     t2 = rollout(a.unwrapped, 5, actions)
@@ -78,7 +80,7 @@ def push_distance(latents):
 
 def test_a_restored_snapshot_replays_the_same_steps():
     """Planning with the simulator (bench/oracle_mpc.py) plays candidates out from a snapshot."""
-    env = make("daft/PushSwitch-2S-v1")
+    env = make("daft/PushSwitch-2S-v2")
     base = env.unwrapped
     obs, _ = env.reset(seed=3)
     for _ in range(5):
@@ -96,9 +98,9 @@ def test_a_restored_snapshot_replays_the_same_steps():
         assert r1 == pytest.approx(r2, abs=1e-5)
 
 
-@pytest.mark.parametrize("version, hidden", [("v1", False), ("v0", True)])
+@pytest.mark.parametrize("version, hidden", [("v2", False), ("v1", False), ("v0", True)])
 def test_only_v0_keeps_the_servo_target_as_hidden_state(version, hidden):
-    """v1 takes each displacement from the grip site, so what follows a state is fixed by the
+    """v1 and v2 take each displacement from the grip site, so what follows a state is fixed by the
     physics alone; v0 adds it to the last target, which a fast move leaves ahead of the gripper."""
     env = make(f"daft/PushSwitch-2P-{version}")
     base = env.unwrapped
@@ -116,10 +118,12 @@ def test_only_v0_keeps_the_servo_target_as_hidden_state(version, hidden):
     assert (gap > 1e-3) if hidden else (gap < 1e-6)
 
 
-def test_the_v0_ids_are_made_but_not_listed():
-    assert "daft/PushSwitch-2S-v0" not in ENV_IDS
+def test_the_v0_and_v1_ids_are_made_but_not_listed():
+    assert "daft/PushSwitch-2S-v0" not in ENV_IDS and "daft/PushSwitch-2S-v1" not in ENV_IDS
+    v1 = make("daft/PushSwitch-2S-v1").unwrapped
+    assert (v1.servo, v1.task.switch_goals, v1.sim.hard_stops) == ("relative", "range", False)
     assert make("daft/PushSwitch-2S-v0").unwrapped.servo == "accumulate"
-    assert make("daft/PushSwitch-2S-v1").unwrapped.servo == "relative"
+    assert make("daft/PushSwitch-2S-v2").unwrapped.servo == "relative"
     with pytest.raises(LayoutError, match="servo must be one of"):
         PushSwitchEnv(servo="teleport")
 
@@ -159,7 +163,7 @@ def test_switch_with_more_joint_friction_turns_less():
 def test_a_lever_turns_only_when_a_push_crosses_its_arm(along, way, turns):
     """Placed 3 cm beside the arm's line, at ``along`` from the pivot, the gripper pushes across it
     (way 1) or away (-1): only a push that meets the arm (1.2-4.5 cm) turns it (bench/lever_map.py)."""
-    env = make("daft/PushSwitch-2S-v1").unwrapped
+    env = make("daft/PushSwitch-2S-v2").unwrapped
     obs, _ = env.reset(seed=3)
     env.sim.set_lever_angle(env.task.bodies[0], 0.0)
     pivot = obs["objects"][0, K : K + 2]
@@ -171,8 +175,45 @@ def test_a_lever_turns_only_when_a_push_crosses_its_arm(along, way, turns):
     assert (turn < -0.1) if turns else (abs(turn) < 0.01), turn
 
 
+@pytest.mark.parametrize("version", ["v2", "v1"])
+def test_switch_goals_lie_at_the_stops_in_v2_and_anywhere_in_range_in_v1(version):
+    env = make(f"daft/PushSwitch-3S-{version}").unwrapped
+    goals = []
+    for seed in range(8):
+        obs, _ = env.reset(seed=seed)
+        goals += obs["objects"][:, K + 4].tolist()
+        assert np.all(obs["objects"][:, K + 3] == 0.0)  # every lever starts in the middle
+    size = np.abs(goals)
+    if version == "v2":
+        assert np.all(size == np.float32(ANGLE_LIMIT)) and min(goals) < 0 < max(goals)
+    else:
+        assert np.all((size >= GOAL_ANGLE_RANGE[0]) & (size <= GOAL_ANGLE_RANGE[1])) and len(set(goals)) == len(goals)
+
+
+def sweep_lever(env_id: str) -> list[float]:
+    """The lever's angle while the gripper sweeps its arm at full speed, well past the +0.7 stop."""
+    env = make(env_id).unwrapped
+    obs, _ = env.reset(seed=3, options={"latents": [[4.0, 0.4], [4.0, 0.4]]})
+    env.sim.set_lever_angle(env.task.bodies[0], 0.0)
+    pivot = obs["objects"][0, K : K + 2]
+    env.sim.place_gripper(np.array([pivot[0] + 0.035, pivot[1] - 0.03, 0.03]), 0.01)
+    return [float(env.step(np.array([0.0, 1.0, 0.0, -1.0]))[0]["objects"][0, K + 3]) for _ in range(4)]
+
+
+def test_a_hard_stop_holds_the_lever_that_a_soft_limit_lets_overrun():
+    """pybullet's joint limit is soft: v1's lever, swept at full speed, ends past its stop, beyond the
+    success tolerance of a goal there; v2 holds it on the stop (``lever_stops="hard"``)."""
+    hard, soft = sweep_lever("daft/PushSwitch-2S-v2"), sweep_lever("daft/PushSwitch-2S-v1")
+    assert max(hard) == pytest.approx(ANGLE_LIMIT, abs=1e-6) and max(hard) <= ANGLE_LIMIT
+    assert max(soft) > ANGLE_LIMIT + 0.05, soft
+    with pytest.raises(LayoutError, match="lever_stops must be one of"):
+        PushSwitchEnv(lever_stops="rigid")
+    with pytest.raises(LayoutError, match="switch_goals must be one of"):
+        PushSwitchEnv(switch_goals="anywhere")
+
+
 def test_scripted_push_succeeds_and_rewards_are_right():
-    env = make("daft/PushSwitch-2P-v1").unwrapped
+    env = make("daft/PushSwitch-2P-v2").unwrapped
     obs, info = env.reset(seed=0)
     rewards, total, terminated = [], 0.0, False
     for _ in range(env.task.max_steps):
@@ -191,7 +232,7 @@ def test_scripted_push_succeeds_and_rewards_are_right():
     assert info["contacts_gripper"].dtype == bool
 
 
-@pytest.mark.parametrize("env_id", ["daft/PushSwitch-2P-v1", "daft/PushSwitch-2S-v1", "daft/PushSwitch-Single-v1"])
+@pytest.mark.parametrize("env_id", ["daft/PushSwitch-2P-v2", "daft/PushSwitch-2S-v2", "daft/PushSwitch-Single-v2"])
 def test_scripted_expert_solves_training_tasks(env_id):
     env = make(env_id).unwrapped
     wins = 0
@@ -221,7 +262,7 @@ def test_success_ends_the_episode_unless_told_otherwise():
 
 
 def test_pushing_records_gripper_contacts():
-    env = make("daft/PushSwitch-2P-v1").unwrapped
+    env = make("daft/PushSwitch-2P-v2").unwrapped
     obs, info = env.reset(seed=0)
     touched = np.zeros(2, bool)
     for _ in range(60):
@@ -235,7 +276,7 @@ def test_pushing_records_gripper_contacts():
 
 
 def test_test_latents_come_from_the_unseen_sets():
-    env = make("daft/PushSwitch-2P-L-v1").unwrapped
+    env = make("daft/PushSwitch-2P-L-v2").unwrapped
     seen = np.concatenate([env.reset(seed=s)[1]["latents"] for s in range(20)])
     assert set(seen[:, 0]) <= {1, 2, 3, 5, 7, 9, 11, 13}
     assert set(np.round(seen[:, 1].astype(float), 2)) <= {0.1, 0.2, 0.5, 0.7, 0.9, 1.1, 1.3}
@@ -258,13 +299,13 @@ def test_pixels_come_with_masks_that_cover_the_objects():
 
 
 def test_episode_lengths_and_split_names():
-    assert make("daft/PushSwitch-2P-v1").unwrapped.task.max_steps == 100
-    assert make("daft/PushSwitch-3S-v1").unwrapped.task.max_steps == 60
-    assert make("daft/PushSwitch-3P3S-v1").unwrapped.task.max_steps == 210
+    assert make("daft/PushSwitch-2P-v2").unwrapped.task.max_steps == 100
+    assert make("daft/PushSwitch-3S-v2").unwrapped.task.max_steps == 60
+    assert make("daft/PushSwitch-3P3S-v2").unwrapped.task.max_steps == 210
     assert split_name(2, 0, "train") == "2-P"
     assert split_name(0, 3, "test") == "3-S (L+O)"
     assert split_name(3, 3, "test") == "3-P+3-S (L+O+S)"
-    assert make("daft/PushSwitch-Single-v1").unwrapped.object_spec.max_objects == 1
+    assert make("daft/PushSwitch-Single-v2").unwrapped.object_spec.max_objects == 1
 
 
 @pytest.mark.parametrize(
@@ -294,11 +335,11 @@ def test_unknown_env_id_and_argument():
     with pytest.raises(LayoutError, match="unknown env id 'daft/Nope-v0'"):
         make("daft/Nope-v0")
     with pytest.raises(LayoutError, match="bad argument"):
-        make("daft/PushSwitch-2P-v1", colour_count=3)
+        make("daft/PushSwitch-2P-v2", colour_count=3)
 
 
 def test_observation_is_a_valid_object_batch():
-    env = make("daft/PushSwitch-2P2S-v1").unwrapped
+    env = make("daft/PushSwitch-2P2S-v2").unwrapped
     obs, _ = env.reset(seed=0)
     from envs.spec import ObjectBatch
 

@@ -46,7 +46,7 @@ def test_tiny_run_writes_every_stage_and_the_table(modelled, tmp_path):
     assert (run / "report.csv").read_text().count("\n") == 1 + len(splits) * len(cfg.policy.methods)
     for fig in out["report"]["figures"]:
         assert Path(fig).stat().st_size > 1000
-    a = json.loads(next((run / "adapt" / "daft").glob("PushSwitch-2P-L-v1-seed0.json")).read_text())
+    a = json.loads(next((run / "adapt" / "daft").glob("PushSwitch-2P-L-v2-seed0.json")).read_text())
     assert len(a["theta"]) == 2 and len(a["true_latents"]) == 2  # θ̂ per object of the new env
     # a complete run is skipped stage by stage
     before = {p: p.stat().st_mtime_ns for p in run.rglob("*.pt")}
@@ -92,7 +92,7 @@ def test_an_interrupted_policy_stage_resumes_to_the_same_metrics(modelled, tmp_p
         ("policy.iterations=many", "policy.iterations: expected int"),
         ("policy.starts=[nowhere]", "policy.starts: no dataset 'nowhere'"),
         ("policy.methods=[daft, transformer]", "unknown method 'transformer'"),
-        ("evaluate.splits=[daft/PushSwitch-9P-v1]", "unknown env id 'daft/PushSwitch-9P-v1'"),
+        ("evaluate.splits=[daft/PushSwitch-9P-v2]", "unknown env id 'daft/PushSwitch-9P-v2'"),
     ],
 )
 def test_bad_config_fails_before_any_work(tmp_path, capsys, override, message):
@@ -128,7 +128,7 @@ def test_a_missing_method_model_is_named():
 
 
 def test_two_workers_give_the_same_numbers_as_one(modelled, tmp_path):
-    base = ["policy.methods=[daft, gnn]", "evaluate.splits=[daft/PushSwitch-2P-v1, daft/PushSwitch-3S-L-v1]"]
+    base = ["policy.methods=[daft, gnn]", "evaluate.splits=[daft/PushSwitch-2P-v2, daft/PushSwitch-3S-L-v2]"]
     one = _copy(modelled, tmp_path / "one")
     two = _copy(modelled, tmp_path / "two")
     run_all(load_config(CONFIG, "tiny", [*base, "workers=1"]), one, progress=False)
@@ -148,7 +148,7 @@ def test_models_and_policies_trained_side_by_side_match_the_stages_in_turn(model
     turn (``modelled``: the model stage alone, one worker)."""
     import torch
 
-    base = ["policy.methods=[daft, gnn]", "evaluate.splits=[daft/PushSwitch-2S-v1]"]
+    base = ["policy.methods=[daft, gnn]", "evaluate.splits=[daft/PushSwitch-2S-v2]"]
     one, two = _copy(modelled, tmp_path / "one"), tmp_path / "two"
     out_one = run_all(load_config(CONFIG, "tiny", [*base, "workers=1"]), one, progress=False)
     out_two = run_all(load_config(CONFIG, "tiny", [*base, "workers=2"]), two, progress=False)
@@ -177,7 +177,7 @@ def test_mpc_learner_plans_through_each_world_model(modelled, tmp_path):
             "policy.learner=mpc",
             "policy.methods=[daft, deep_sets]",
             "policy.cem={horizon: 2, iterations: 1, samples: 8}",
-            "evaluate.splits=[daft/PushSwitch-2S-v1]",
+            "evaluate.splits=[daft/PushSwitch-2S-v2]",
         ],
     )
     out = run_all(cfg, run, progress=False)
@@ -195,7 +195,7 @@ def test_no_imagination_and_finetuning_options_run(modelled, tmp_path):
             "policy.methods=[daft]",
             "evaluate.finetune_iterations=1",
             "policy.bc_steps=2",
-            "evaluate.splits=[daft/PushSwitch-3P-L-v1]",
+            "evaluate.splits=[daft/PushSwitch-3P-L-v2]",
         ],
     )
     out = run_all(cfg, run, progress=False)

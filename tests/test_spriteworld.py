@@ -39,7 +39,7 @@ def run_expert(env, seed):
 def test_grid_has_every_task_and_split():
     assert set(TASK_IDS) <= set(SPRITEWORLD_IDS)
     assert "daft/Spriteworld-Single-v0" in SPRITEWORLD_IDS
-    assert "daft/PushSwitch-2P-v1" in ENV_IDS  # the Push & Switch ids are untouched
+    assert "daft/PushSwitch-2P-v2" in ENV_IDS  # the Push & Switch ids are untouched
 
 
 @pytest.mark.parametrize("env_id", SPRITEWORLD_IDS)

@@ -20,6 +20,8 @@ GRIPPER_START = np.array([0.0, 0.0, 0.1])
 OBS_MODES = ("symbolic", "pixels")
 #: how an action moves the servo target: from where the grip site is now (v1), or from the last target (v0)
 SERVOS = ("relative", "accumulate")
+#: a lever's ±0.7 rad stops: held exactly (v2), or pybullet's soft joint limit, which a hard push overruns (v0, v1)
+LEVER_STOPS = ("hard", "soft")
 
 
 @dataclass
@@ -36,7 +38,7 @@ class PushSwitchEnv(gym.Env):
     """Push N boxes onto goals and turn M switches to goal angles with a floating gripper.
 
     Action: 3-D end-effector displacement (× 0.05 m) and a finger command in [-1, 1] (closed → open).
-    With ``servo="relative"`` (the ``-v1`` ids) the displacement is taken from where the grip site
+    With ``servo="relative"`` (the ``-v1`` and ``-v2`` ids) the displacement is taken from where the grip site
     is, as in Fetch, so the next state follows from the observed one and the action. ``"accumulate"``
     (the ``-v0`` ids) adds it to the last servo target instead, which the observation does not show:
     a gripper lagging behind it keeps moving with no action.
@@ -60,6 +62,8 @@ class PushSwitchEnv(gym.Env):
         max_steps: int | None = None,
         terminate_on_success: bool = True,
         servo: str = "relative",
+        switch_goals: str = "stops",
+        lever_stops: str = "hard",
     ):
         if servo not in SERVOS:
             raise LayoutError(f"servo must be one of {SERVOS}, got {servo!r}")
@@ -69,13 +73,15 @@ class PushSwitchEnv(gym.Env):
             raise LayoutError(f"image_size must be an integer ≥ 8, got {image_size!r}")
         if render_mode not in (None, "rgb_array"):
             raise LayoutError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.task = PushSwitchTask(n_boxes, n_switches, latents, single_object, max_steps)
+        self.task = PushSwitchTask(n_boxes, n_switches, latents, single_object, max_steps, switch_goals)
         # world-model datasets keep going after success, so every trajectory has its full length
         self.terminate_on_success = bool(terminate_on_success)
         self.servo = servo
         self.spec_ = self.task.spec
         self.obs_mode, self.image_size, self.render_mode = obs_mode, image_size, render_mode
-        self.sim = Simulation()
+        if lever_stops not in LEVER_STOPS:
+            raise LayoutError(f"lever_stops must be one of {LEVER_STOPS}, got {lever_stops!r}")
+        self.sim = Simulation(hard_stops=lever_stops == "hard")
         M = self.task.n_objects
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         self._symbolic_space, self.observation_space = observation_spaces(self.spec_, M, obs_mode, image_size)

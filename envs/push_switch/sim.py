@@ -70,9 +70,15 @@ class BodyState:
 class Simulation:
     """One pybullet world in DIRECT mode; ``substeps`` physics steps of ``timestep`` per env step."""
 
-    def __init__(self, timestep: float = 1.0 / 240.0, substeps: int = 10, gripper_force: float = 30.0):
+    def __init__(
+        self, timestep: float = 1.0 / 240.0, substeps: int = 10, gripper_force: float = 30.0, hard_stops: bool = True
+    ):
         with _quiet_stdout():
             self.client = BulletClient(connection_mode=p.DIRECT)
+        # pybullet's joint limit is a soft constraint: a full-speed push carried a lever 0.1 rad past
+        # its ±0.7 stop. With hard stops a lever past one is put back on it, at rest, every substep.
+        self.hard_stops = hard_stops
+        self.switches: list[int] = []
         self.timestep = timestep
         self.substeps = substeps
         self.gripper_force = gripper_force
@@ -84,6 +90,7 @@ class Simulation:
         """Empty the world (so contact caches from earlier episodes cannot leak) and lay the table."""
         c = self.client
         c.resetSimulation()
+        self.switches = []
         c.setTimeStep(self.timestep)
         c.setGravity(0, 0, -9.81)
         c.setPhysicsEngineParameter(numSolverIterations=20, deterministicOverlappingPairs=1)
@@ -198,6 +205,7 @@ class Simulation:
         c.setJointMotorControl2(
             body, 0, p.VELOCITY_CONTROL, targetVelocity=0.0, force=SWITCH_FRICTION_TORQUE * friction
         )
+        self.switches.append(body)
         return body
 
     # ---------------------------------------------------------------- control
@@ -239,10 +247,18 @@ class Simulation:
         touched: set[tuple[int, int]] = set()
         for _ in range(self.substeps):
             c.stepSimulation()
+            if self.hard_stops:
+                self._hold_levers_at_stops()
             for pt in c.getContactPoints():
                 a, b = pt[1], pt[2]
                 touched.add((a, b) if a < b else (b, a))
         return sorted(touched)
+
+    def _hold_levers_at_stops(self) -> None:
+        for body in self.switches:
+            angle = self.client.getJointState(body, 0)[0]
+            if abs(angle) > ANGLE_LIMIT:
+                self.client.resetJointState(body, 0, float(np.sign(angle)) * ANGLE_LIMIT, 0.0)
 
     # ------------------------------------------------------------------- read
     def base_state(self, body: int) -> BodyState:

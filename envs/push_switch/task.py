@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.errors import LayoutError
-from envs.push_switch.sim import BOX_HALF, Simulation
+from envs.push_switch.sim import ANGLE_LIMIT, BOX_HALF, Simulation
 from envs.spec import Attribute, EnvSpec, ObjectClass, pattern, template
 
 COLOURS: dict[str, tuple[float, float, float]] = {
@@ -42,7 +42,11 @@ GRID = np.array([(x, y) for x in (-2, -1, 0, 1, 2) for y in (-2, -1, 0, 1, 2)], 
 JITTER = 0.015
 CAPACITY = len(GRID) - 1  # every box needs a goal cell of its own besides the occupied ones
 SUCCESS_DISTANCE = 0.05
-GOAL_ANGLE_RANGE = (0.2, 0.6)  # |goal angle| (rad), away from the start angle 0
+GOAL_ANGLE_RANGE = (0.2, 0.6)  # |goal angle| (rad) of ``switch_goals="range"`` (v1), away from the start angle 0
+#: where a switch's goal angle lies: at one of the lever's stops, ±ANGLE_LIMIT, as in the Fetch N-Switch
+#: task the appendix's benchmark builds on (v2; a switch is flipped to one side), or anywhere in
+#: ±GOAL_ANGLE_RANGE (v1; the lever has to be stopped mid-swing within the tolerance)
+SWITCH_GOALS = ("stops", "range")
 
 
 def _build_spec(max_objects: int) -> EnvSpec:
@@ -158,7 +162,11 @@ class PushSwitchTask:
         latents: str = "train",
         single_object: bool = False,
         max_steps: int | None = None,
+        switch_goals: str = "stops",
     ):
+        if switch_goals not in SWITCH_GOALS:
+            raise LayoutError(f"switch_goals must be one of {SWITCH_GOALS}, got {switch_goals!r}")
+        self.switch_goals = switch_goals
         if max_steps is not None and (not isinstance(max_steps, (int, np.integer)) or max_steps <= 0):
             raise LayoutError(f"max_steps must be a positive integer or None, got {max_steps!r}")
         self._max_steps = max_steps
@@ -224,6 +232,8 @@ class PushSwitchTask:
                 taken.add(cell)
                 goal[i, :2] = GRID[cell] + rng.uniform(-JITTER, JITTER, 2)
                 goal[i, 2] = BOX_HALF
+            elif self.switch_goals == "stops":
+                goal[i, 0] = rng.choice([-1, 1]) * ANGLE_LIMIT
             else:
                 goal[i, 0] = rng.choice([-1, 1]) * rng.uniform(*GOAL_ANGLE_RANGE)
         sets = LATENT_SETS[self.latent_set]

@@ -312,6 +312,8 @@ class PolicyConfig:
             raise ConfigError(f"policy.reach: a shaping weight must be ≥ 0 (0: off), got {self.reach}")
         if self.reach_threshold <= 0:
             raise ConfigError(f"policy.reach_threshold: must be > 0, got {self.reach_threshold}")
+        if self.ppo.relative < 0:
+            raise ConfigError(f"policy.ppo.relative: a length scale must be ≥ 0 (0: off), got {self.ppo.relative}")
         if self.cem.disagreement < 0:
             raise ConfigError(f"policy.cem.disagreement: a penalty weight must be ≥ 0, got {self.cem.disagreement}")
 

@@ -158,6 +158,7 @@ def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCri
         std=n.std,
         agent_mean=n.agent_mean,
         agent_std=n.agent_std,
+        relative=pc.ppo.relative,
     )
 
 
@@ -344,7 +345,7 @@ def _train_one(
 
 
 def _net_config(pc: PolicyConfig, n_latents: int) -> dict[str, Any]:
-    return {"n_latents": n_latents, "hidden": list(pc.ppo.hidden), "embed": pc.ppo.embed}
+    return {"n_latents": n_latents, "hidden": list(pc.ppo.hidden), "embed": pc.ppo.embed, "relative": pc.ppo.relative}
 
 
 def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
@@ -354,7 +355,9 @@ def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
     try:
         d = torch.load(path, weights_only=False)
         c = d["config"]
-        net = SetActorCritic(model.spec, c["n_latents"], hidden=tuple(c["hidden"]), embed=c["embed"])
+        net = SetActorCritic(
+            model.spec, c["n_latents"], hidden=tuple(c["hidden"]), embed=c["embed"], relative=c.get("relative", 0.0)
+        )
         net.load_state_dict(d["net"])
     except (KeyError, RuntimeError, EOFError) as e:
         raise CheckpointError(f"{path} is not a readable policy checkpoint ({e})") from e

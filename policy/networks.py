@@ -1,7 +1,9 @@
 """A set-structured actor-critic: one policy for any number of objects.
 
 Each object row (its attributes, class one-hot and learned θ, next to the agent's state, so relative
-positions are one layer away) goes through a shared encoder; an attention readout queried by the
+positions are one layer away; optionally its position relative to the agent's, at a scale of its own,
+since per-attribute normalisation leaves a few millimetres of difference too small to act on) goes
+through a shared encoder; an attention readout queried by the
 agent state, plus a masked mean, pools the set; MLP heads (256-128 in the paper, D.2.4) give a
 Gaussian over the continuous action and the value.
 """
@@ -17,7 +19,7 @@ from torch import Tensor, nn
 from torch.distributions import Normal
 
 from envs.spec import EnvSpec
-from worldmodel.base import State
+from worldmodel.base import State, position_columns
 
 
 @dataclass
@@ -73,16 +75,24 @@ class SetActorCritic(nn.Module):
         std: Tensor | None = None,
         agent_mean: Tensor | None = None,
         agent_std: Tensor | None = None,
+        relative: float = 0.0,
     ):
         super().__init__()
         C, D, G, A = spec.n_classes, spec.D, spec.agent_size, spec.action_size
         self.n_classes, self.n_latents = C, n_latents
+        if relative < 0:
+            raise ValueError(f"relative: a length scale must be ≥ 0 (0: off), got {relative}")
+        self.relative = float(relative)
+        n_rel = 0
+        if self.relative:
+            self.register_buffer("position_columns", position_columns(spec))
+            n_rel = self.position_columns.shape[1]
         # normalisation statistics, taken from the world model the policy is trained with
         self.register_buffer("mean", torch.zeros(C, D) if mean is None else mean.clone())
         self.register_buffer("std", torch.ones(C, D) if std is None else std.clone())
         self.register_buffer("agent_mean", torch.zeros(G) if agent_mean is None else agent_mean.clone())
         self.register_buffer("agent_std", torch.ones(G) if agent_std is None else agent_std.clone())
-        d_obj = D + C + n_latents + G
+        d_obj = D + C + n_latents + G + n_rel
         self.encoder = nn.Sequential(nn.Linear(d_obj, embed), nn.Tanh(), nn.Linear(embed, embed), nn.Tanh())
         self.query = nn.Linear(G, embed)
         self.key = nn.Linear(embed, embed)
@@ -102,6 +112,10 @@ class SetActorCritic(nn.Module):
                 raise ValueError("this policy reads θ: the observation needs latents [B, M, K]")
             parts.append(obs.latents)
         parts.append(g[:, None].expand(-1, M, -1))
+        if self.relative:
+            cols = self.position_columns[cls]  # [B, M, P]
+            position = obs.attrs.gather(-1, cols)
+            parts.append((position - obs.agent[:, None, : cols.shape[-1]]) / self.relative)
         h = self.encoder(torch.cat(parts, -1))  # [B, M, E]
         present = obs.present.bool()
         score = (self.key(h) * self.query(g)[:, None]).sum(-1) / h.shape[-1] ** 0.5

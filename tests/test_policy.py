@@ -500,3 +500,47 @@ def test_real_env_adds_the_same_reach_shaping_as_imagination():
         before = after
     assert bool(trunc[0]) and start != after
     assert shaping == pytest.approx(2.0 * (after - start), abs=1e-4)  # over the episode it telescopes
+
+
+def _offset_task(n: int) -> tuple[Observation, Tensor]:
+    """Boxes anywhere within ±0.3 m, the gripper a few millimetres off each: the action is the offset's sign."""
+    g = torch.Generator().manual_seed(1)
+    attrs = torch.zeros(n, 1, SPEC.D)
+    attrs[:, 0, POS : POS + 3] = 0.6 * torch.rand(n, 3, generator=g) - 0.3
+    offset = 0.005 * torch.randn(n, 3, generator=g)
+    agent = torch.zeros(n, SPEC.agent_size)
+    agent[:, :3] = attrs[:, 0, POS : POS + 3] - offset
+    obs = Observation(attrs, torch.zeros(n, 1, dtype=torch.long), torch.ones(n, 1, dtype=torch.bool), agent, None)
+    actions = torch.zeros(n, SPEC.action_size)
+    actions[:, :3] = torch.tanh(offset / 0.005)
+    return obs, actions
+
+
+def test_relative_inputs_let_the_policy_act_on_millimetre_offsets():
+    from policy.ppo import behaviour_cloning
+
+    obs, actions = _offset_task(1024)
+    errors = {}
+    for relative in (0.0, 0.01):
+        torch.manual_seed(0)
+        net = SetActorCritic(SPEC, 0, hidden=(64,), embed=16, relative=relative)
+        behaviour_cloning(net, obs, actions, steps=300, lr=3e-3, batch=128)
+        with torch.no_grad():
+            errors[relative] = float(((net(obs)[0].mean - actions)[:, :3] ** 2).mean())
+    assert errors[0.01] < 0.3 * errors[0.0], errors
+    with pytest.raises(ValueError, match="relative"):
+        SetActorCritic(SPEC, 0, relative=-1.0)
+
+
+def test_a_policy_checkpoint_keeps_its_relative_inputs(tmp_path):
+    from pipelines.config import PolicyConfig
+    from pipelines.policy import _net_config, load_policy, make_net
+    from worldmodel.baselines import make_baseline
+
+    model = make_baseline("deep_sets", SPEC, hidden=16)
+    pc = PolicyConfig(ppo=PPOSettings(hidden=[16], embed=8, relative=0.1))
+    torch.manual_seed(0)
+    net = make_net(model, pc, 0)
+    torch.save({"net": net.state_dict(), "config": _net_config(pc, 0)}, tmp_path / "policy.pt")
+    obs, _ = _offset_task(8)
+    assert torch.equal(load_policy(tmp_path / "policy.pt", model).act(obs), net.act(obs))

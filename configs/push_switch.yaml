@@ -42,7 +42,10 @@ defaults:
     iterations: 300
     envs: 256
     horizon: 20
-    ppo: {lr: 0.005, entropy: 0.05, hidden: [256, 128]}
+    # relative (not in the paper; policy/networks.py): each object's position relative to the gripper,
+    # per 0.1 m, joins its row; normalised per attribute, a few millimetres were too small a difference
+    # to act on (bench/ppo_probe.py, README: Policies)
+    ppo: {lr: 0.005, entropy: 0.05, hidden: [256, 128], relative: 0.1}
     # reach shaping (not in the paper; policy/shaping.py), the same for every method. CEM sums its
     # potential form over the plan: with it CEM through the true simulator solves 2-Switch in 17 of 20
     # episodes (v1; v0: 10 of 10, and 5 of 10 without). PPO is paid it dense (policy.ppo_reach): with

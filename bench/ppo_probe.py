@@ -8,8 +8,8 @@ episodes of each training env (θ̂ from Step 4's context, as the learning curve
 * distance -- mean over the steps of the x-y distance from the gripper to the nearest object;
 * touching -- share of steps in which the gripper touched an object (pybullet contacts);
 * moving   -- share of steps in which a lever turned by more than 0.005 rad or a box moved more than 5 mm;
-* worst    -- median over the episodes of the largest per-object goal error at the end, and the
-              (on goal) the share of objects within the success tolerance (0.05) of their goal then;
+* worst    -- median over the episodes of the largest per-object goal error at the end;
+* on goal  -- the share of objects within the success tolerance (0.05) of their goal at the end;
 * success.
 
     python bench/ppo_probe.py --run-dir runs/demo [--method daft] [--iterations 100] [--every 10]
@@ -45,7 +45,7 @@ TURN, SHIFT = 0.005, 0.005  # rad, m: a lever turn, a box displacement, that cou
 
 def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) -> dict[str, float]:
     """The probe's measures over ``episodes`` deterministic episodes (seeds 500, 501, …)."""
-    dist, touch, moving, worst, success, solved = [], [], [], [], [], []
+    dist, touch, moving, worst, success, on_goal = [], [], [], [], [], []
     for e in range(episodes):
         sym, info = env.reset(seed=500 + e, options={"latents": latents})
         cls = sym["cls"]
@@ -66,7 +66,7 @@ def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) ->
         touch.append(np.mean(c))
         moving.append(np.mean(m))
         worst.append(float(np.max(-np.asarray(info["rewards"]))))
-        solved.append(float(np.mean(-np.asarray(info["rewards"]) < 0.05)))
+        on_goal.append(float(np.mean(-np.asarray(info["rewards"]) < 0.05)))
         success.append(float(info["is_success"]))
     return {
         "distance": float(np.mean(dist)),
@@ -74,7 +74,7 @@ def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) ->
         "moving": float(np.mean(moving)),
         "worst": float(np.median(worst)),
         "success": float(np.mean(success)),
-        "solved": float(np.mean(solved)),
+        "on goal": float(np.mean(on_goal)),
     }
 
 
@@ -121,7 +121,7 @@ def main() -> None:
                 f"{p['touching']:.2f}",
                 f"{p['moving']:.2f}",
                 f"{p['worst']:.2f}",
-                f"{p['solved']:.2f}",
+                f"{p['on goal']:.2f}",
             ]
             head = [str(it), f"{reward:.3f}"] if k == 0 else ["", ""]
             table.add_row(*head, env_id.removeprefix("daft/PushSwitch-"), *cells, f"{p['success']:.2f}")

@@ -18,7 +18,7 @@ WORKSPACE_LOW = np.array([-0.35, -0.35, 0.025])  # grip-site bounds: fingertips 
 WORKSPACE_HIGH = np.array([0.35, 0.35, 0.25])
 GRIPPER_START = np.array([0.0, 0.0, 0.1])
 OBS_MODES = ("symbolic", "pixels")
-#: how an action moves the servo target: from where the grip site is now (v1), or from the last target (v0)
+#: how an action moves the servo target: from where the grip site is now (v1, v2), or from the last target (v0)
 SERVOS = ("relative", "accumulate")
 #: a lever's ±0.7 rad stops: held exactly (v2), or pybullet's soft joint limit, which a hard push overruns (v0, v1)
 LEVER_STOPS = ("hard", "soft")
@@ -41,7 +41,10 @@ class PushSwitchEnv(gym.Env):
     With ``servo="relative"`` (the ``-v1`` and ``-v2`` ids) the displacement is taken from where the grip site
     is, as in Fetch, so the next state follows from the observed one and the action. ``"accumulate"``
     (the ``-v0`` ids) adds it to the last servo target instead, which the observation does not show:
-    a gripper lagging behind it keeps moving with no action.
+    a gripper lagging behind it keeps moving with no action. ``switch_goals="stops"`` and
+    ``lever_stops="hard"`` (``-v2``) ask for a switch to be flipped to one of its ±0.7 rad stops and
+    hold a lever there; ``"range"`` and ``"soft"`` (``-v0``, ``-v1``) draw goals mid-swing and leave
+    the stops to pybullet's soft joint limit.
     ``symbolic`` observations are the object batch of the spec (``objects`` [M, D], ``cls``,
     ``present``, ``agent`` [7]); ``pixels`` observations are a TinyRenderer image with the same
     object batch, instance masks and class labels in ``info``. ``info`` always carries per-object

@@ -34,6 +34,7 @@ from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from envs.push_switch.scripted import K  # noqa: E402
+from envs.push_switch.task import SUCCESS_DISTANCE  # noqa: E402
 from pipelines.config import load_config  # noqa: E402
 from pipelines.policy import CurveProbe, imagined_env, load_method, make_net, start_pool  # noqa: E402
 from policy.imagination import observation  # noqa: E402
@@ -66,7 +67,7 @@ def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) ->
         touch.append(np.mean(c))
         moving.append(np.mean(m))
         worst.append(float(np.max(-np.asarray(info["rewards"]))))
-        on_goal.append(float(np.mean(-np.asarray(info["rewards"]) < 0.05)))
+        on_goal.append(float(np.mean(-np.asarray(info["rewards"]) < SUCCESS_DISTANCE)))
         success.append(float(info["is_success"]))
     return {
         "distance": float(np.mean(dist)),

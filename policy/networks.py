@@ -85,7 +85,7 @@ class SetActorCritic(nn.Module):
         self.relative = float(relative)
         n_rel = 0
         if self.relative:
-            self.register_buffer("position_columns", position_columns(spec))
+            self.register_buffer("position_columns", position_columns(spec), persistent=False)  # from the spec
             n_rel = self.position_columns.shape[1]
         # normalisation statistics, taken from the world model the policy is trained with
         self.register_buffer("mean", torch.zeros(C, D) if mean is None else mean.clone())

@@ -70,6 +70,8 @@ class PushSwitchEnv(gym.Env):
     ):
         if servo not in SERVOS:
             raise LayoutError(f"servo must be one of {SERVOS}, got {servo!r}")
+        if lever_stops not in LEVER_STOPS:
+            raise LayoutError(f"lever_stops must be one of {LEVER_STOPS}, got {lever_stops!r}")
         if obs_mode not in OBS_MODES:
             raise LayoutError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
         if not isinstance(image_size, int) or image_size < 8:
@@ -82,8 +84,6 @@ class PushSwitchEnv(gym.Env):
         self.servo = servo
         self.spec_ = self.task.spec
         self.obs_mode, self.image_size, self.render_mode = obs_mode, image_size, render_mode
-        if lever_stops not in LEVER_STOPS:
-            raise LayoutError(f"lever_stops must be one of {LEVER_STOPS}, got {lever_stops!r}")
         self.sim = Simulation(hard_stops=lever_stops == "hard")
         M = self.task.n_objects
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)

@@ -137,10 +137,20 @@ class ModelConfig:
     relative_action: bool = True
     """every world model (DAFT and the baselines alike) also reads the agent's position relative to each
     object (``WorldModel.relative_agent``); false: the agent's absolute state only, as before"""
+    relative_scale: float = 0.0
+    """the length (env units) that relative position is measured in, for every world model alike (not in
+    the paper); 0: the agent's position spread (17 cm on Push & Switch, so the side of a lever arm the
+    gripper is on was a few hundredths of a unit)"""
     val_fraction: float = 0.1
     eval_batches: int = 8
     """held-out batches for the metrics"""
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+    def __post_init__(self) -> None:
+        if self.relative_scale < 0:
+            raise ConfigError(
+                f"model.relative_scale: a length must be ≥ 0 (0: the agent's spread), got {self.relative_scale}"
+            )
 
 
 @dataclass

@@ -106,7 +106,16 @@ def test_run_dir_collect_skips_complete_and_refuses_changed_settings(tmp_path, c
     assert yaml.safe_load((run / "config.yaml").read_text())["collect"]["datasets"]["single"]["episodes"] == 2
 
 
-@pytest.mark.parametrize("override", ["policy.reach=-1", "policy.reach_threshold=0", "policy.cem.disagreement=-0.5"])
+@pytest.mark.parametrize(
+    "override",
+    [
+        "policy.reach=-1",
+        "policy.reach_threshold=0",
+        "policy.cem.disagreement=-0.5",
+        "policy.ppo.relative=-0.1",
+        "model.relative_scale=-0.02",
+    ],
+)
 def test_a_meaningless_shaping_or_penalty_weight_is_refused_naming_the_key(override):
     config = Path(__file__).resolve().parents[1] / "configs" / "push_switch.yaml"
     with pytest.raises(ConfigError, match=override.split("=")[0].replace(".", r"\.")):

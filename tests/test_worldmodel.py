@@ -309,7 +309,9 @@ def test_edge_sparsity_prices_the_posterior_edge_rate():
     torch.testing.assert_close(out["edge_sparse"], 0.5 * ctx.extras["edge_rate"])
 
 
-def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoint(tmp_path):
+@pytest.mark.parametrize("scale", [0.0, 0.02])
+def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoint(tmp_path, scale):
+    """In the agent's spread (scale 0) or in a length of its own (model.relative_scale), kept on reload."""
     from dataclasses import replace
 
     from envs.push_switch.task import SPEC
@@ -319,8 +321,8 @@ def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoi
     pos = spec.classes[0].slices()["position"]
     torch.manual_seed(0)
     models = {
-        "daft": DAFTWorldModel(spec, replace(SMALL, relative_action=True)),
-        "gnn": make_baseline("gnn", spec, hidden=16, relative=True),
+        "daft": DAFTWorldModel(spec, replace(SMALL, relative_action=True, relative_scale=scale, action_reach=True)),
+        "gnn": make_baseline("gnn", spec, hidden=16, relative=True, relative_scale=scale),
     }
     B = 3
     attrs = torch.zeros(B, 2, spec.D)
@@ -335,8 +337,14 @@ def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoi
         n.agent_std.copy_(torch.linspace(0.05, 0.3, spec.agent_size))
         x = n.states(attrs, cls)
         u = torch.cat([torch.zeros(B, spec.action_size), n.agent(agent)], -1)
-        expect = (agent[:, None, :3] - attrs[..., pos]) / n.agent_std[:3]
+        offset = agent[:, None, :3] - attrs[..., pos]
+        expect = offset / (n.agent_std[:3] if scale == 0 else scale)
         assert torch.allclose(model.relative_agent(x, cls, u), expect, atol=1e-5), kind
+        if kind == "daft":  # the action reach is a distance on the table, whatever the input's unit
+            unit = n.agent_std[:3].pow(2).mean().sqrt()
+            r = model.reach_logits.exp()[cls]
+            gate = torch.sigmoid((r - offset.norm(dim=-1) / unit) / (0.2 * r))
+            assert torch.allclose(model.reach(x, cls, u), gate, atol=1e-5)
         state = State(attrs, cls, torch.ones(B, 2, dtype=torch.bool), agent)
         action = torch.rand(B, spec.action_size) * 2 - 1
         with torch.no_grad():  # eval: the graphs are thresholded, not sampled

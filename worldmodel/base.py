@@ -186,6 +186,7 @@ class WorldModel(nn.Module, ABC):
         self.spec = spec
         self.tensors = SpecTensors(spec)
         self.norm = Normalizer(spec)
+        self.relative_scale = 0.0  # relative_agent's length (env units; 0: the agent's spread); set by subclasses
         try:  # a buffer, so it follows the model to its device; not saved, so checkpoints are unchanged
             self.register_buffer("position_cols", position_columns(spec), persistent=False)
         except ValueError:
@@ -207,7 +208,18 @@ class WorldModel(nn.Module, ABC):
         pos = x.gather(-1, cols) * std + mean
         A = self.spec.action_size
         agent = u[:, A : A + P] * self.norm.agent_std[:P] + self.norm.agent_mean[:P]
-        return (agent[:, None] - pos) / self.norm.agent_std[:P]
+        return (agent[:, None] - pos) / self.relative_unit(P)
+
+    def relative_unit(self, P: int) -> Tensor:
+        """``[P]``: the length ``relative_agent`` measures in: ``relative_scale`` (env units) where that is
+        set, else the agent's position spread per axis. The spread (17 cm on the Push & Switch table)
+        leaves the centimetres that decide which side of a lever arm the gripper is on a few hundredths
+        of a unit apart."""
+        if self.relative_scale > 0:
+            return torch.full(
+                (P,), self.relative_scale, dtype=self.norm.agent_std.dtype, device=self.norm.agent_std.device
+            )
+        return self.norm.agent_std[:P]
 
     @abstractmethod
     def step(self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, ctx: Context) -> StepOutput:

@@ -110,11 +110,20 @@ class InteractionWorldModel(WorldModel):
     """
 
     def __init__(
-        self, spec: EnvSpec, interaction: Interaction, hidden: int = 128, recurrent: int = 128, relative: bool = False
+        self,
+        spec: EnvSpec,
+        interaction: Interaction,
+        hidden: int = 128,
+        recurrent: int = 128,
+        relative: bool = False,
+        relative_scale: float = 0.0,
     ):
         super().__init__(spec)
         C, D, U, G = spec.n_classes, spec.D, spec.action_size + spec.agent_size, spec.agent_size
         self.hidden_size, self.recurrent_size, self.relative = hidden, recurrent, relative
+        if relative_scale < 0:
+            raise ValueError(f"relative_scale: a length must be ≥ 0 (0: the agent's spread), got {relative_scale}")
+        self.relative_scale = float(relative_scale)
         P = position_columns(spec).shape[1] if relative else 0  # relative_action: the agent seen from i
         self.encoder = mlp(D + C + U + P, hidden, hidden)
         self.interaction = interaction
@@ -150,15 +159,30 @@ class InteractionWorldModel(WorldModel):
 class GNNWorldModel(InteractionWorldModel):
     """Fully connected message-passing GNN over objects."""
 
-    def __init__(self, spec: EnvSpec, hidden: int = 128, recurrent: int = 128, relative: bool = False):
-        super().__init__(spec, MessagePassing(hidden), hidden, recurrent, relative)
+    def __init__(
+        self,
+        spec: EnvSpec,
+        hidden: int = 128,
+        recurrent: int = 128,
+        relative: bool = False,
+        relative_scale: float = 0.0,
+    ):
+        super().__init__(spec, MessagePassing(hidden), hidden, recurrent, relative, relative_scale)
 
 
 class SelfAttentionWorldModel(InteractionWorldModel):
     """Objects exchange information by multi-head self-attention."""
 
-    def __init__(self, spec: EnvSpec, hidden: int = 128, recurrent: int = 128, heads: int = 4, relative: bool = False):
-        super().__init__(spec, SelfAttention(hidden, heads), hidden, recurrent, relative)
+    def __init__(
+        self,
+        spec: EnvSpec,
+        hidden: int = 128,
+        recurrent: int = 128,
+        heads: int = 4,
+        relative: bool = False,
+        relative_scale: float = 0.0,
+    ):
+        super().__init__(spec, SelfAttention(hidden, heads), hidden, recurrent, relative, relative_scale)
 
 
 class DeepSetsWorldModel(InteractionWorldModel):
@@ -171,8 +195,9 @@ class DeepSetsWorldModel(InteractionWorldModel):
         recurrent: int = 128,
         pool: Literal["mean", "sum"] = "mean",
         relative: bool = False,
+        relative_scale: float = 0.0,
     ):
-        super().__init__(spec, DeepSet(hidden, pool), hidden, recurrent, relative)
+        super().__init__(spec, DeepSet(hidden, pool), hidden, recurrent, relative, relative_scale)
 
 
 BASELINES: dict[str, type[InteractionWorldModel]] = {
@@ -182,9 +207,12 @@ BASELINES: dict[str, type[InteractionWorldModel]] = {
 }
 
 
-def make_baseline(name: str, spec: EnvSpec, hidden: int = 128, relative: bool = False) -> WorldModel:
+def make_baseline(
+    name: str, spec: EnvSpec, hidden: int = 128, relative: bool = False, relative_scale: float = 0.0
+) -> WorldModel:
     """The baseline called ``name`` (a key of :data:`BASELINES`), so configs can pick one by name;
-    ``relative``: the agent's position seen from each object joins its input (``model.relative_action``)."""
+    ``relative``: the agent's position seen from each object joins its input (``model.relative_action``),
+    measured in ``relative_scale`` (``model.relative_scale``; 0: the agent's spread)."""
     if name not in BASELINES:
         raise ValueError(f"unknown baseline world model {name!r}; choose one of {sorted(BASELINES)}")
-    return BASELINES[name](spec, hidden=hidden, relative=relative)
+    return BASELINES[name](spec, hidden=hidden, relative=relative, relative_scale=relative_scale)

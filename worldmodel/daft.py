@@ -139,6 +139,9 @@ class DAFTWorldModel(WorldModel):
     def __init__(self, spec: EnvSpec, config: DAFTConfig | None = None):
         super().__init__(spec)
         self.config = cfg = config or DAFTConfig()
+        if cfg.relative_scale < 0:
+            raise ValueError(f"relative_scale: a length must be ≥ 0 (0: the agent's spread), got {cfg.relative_scale}")
+        self.relative_scale = float(cfg.relative_scale)
         t = self.tensors
         C, L, D = t.n_classes, t.n_slots, t.D
         self.Cp = 1 if cfg.single_class else C  # classes as the predictors see them
@@ -241,8 +244,7 @@ class DAFTWorldModel(WorldModel):
         included, by how far the agent is. ``rel``: ``relative_agent``'s answer, when already at hand.
         """
         rel = self.relative_agent(x, cls, u) if rel is None else rel
-        scale = self.norm.agent_std[: rel.shape[-1]]
-        d = (rel * scale).norm(dim=-1) / self._reach_unit()
+        d = (rel * self.relative_unit(rel.shape[-1])).norm(dim=-1) / self._reach_unit()
         r = self.reach_logits.exp()[self.pclass(cls)]
         soft = torch.sigmoid((r - d) / (REACH_WIDTH * r))
         if not self.config.hard_reach:

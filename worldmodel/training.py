@@ -126,7 +126,11 @@ def save_model(model: WorldModel, path: Path, kind: str, meta: dict[str, Any] | 
         blob["config"] = dataclasses.asdict(model.config)
         blob["stage"] = model.stage
     else:
-        blob["config"] = {"hidden": model.hidden_size, "relative": model.relative}
+        blob["config"] = {
+            "hidden": model.hidden_size,
+            "relative": model.relative,
+            "relative_scale": model.relative_scale,
+        }
     tmp = path.with_name(path.name + ".tmp")
     torch.save(blob, tmp)
     tmp.replace(path)

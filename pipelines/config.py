@@ -137,20 +137,21 @@ class ModelConfig:
     relative_action: bool = True
     """every world model (DAFT and the baselines alike) also reads the agent's position relative to each
     object (``WorldModel.relative_agent``); false: the agent's absolute state only, as before"""
-    relative_scale: float = 0.0
-    """the length (env units) that relative position is measured in, for every world model alike (not in
-    the paper); 0: the agent's position spread (17 cm on Push & Switch, so the side of a lever arm the
-    gripper is on was a few hundredths of a unit)"""
+    baseline_relative_scale: float = 0.0
+    """the baselines' counterpart of ``model.daft.relative_scale``: the length (env units) their relative
+    position is measured in; 0: the agent's position spread"""
     val_fraction: float = 0.1
     eval_batches: int = 8
     """held-out batches for the metrics"""
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
     def __post_init__(self) -> None:
-        if self.relative_scale < 0:
-            raise ConfigError(
-                f"model.relative_scale: a length must be ≥ 0 (0: the agent's spread), got {self.relative_scale}"
-            )
+        for key, value in (
+            ("daft.relative_scale", self.daft.relative_scale),
+            ("baseline_relative_scale", self.baseline_relative_scale),
+        ):
+            if value < 0:
+                raise ConfigError(f"model.{key}: a length must be ≥ 0 (0: the agent's spread), got {value}")
 
 
 @dataclass

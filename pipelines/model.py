@@ -45,7 +45,7 @@ from worldmodel.training import CheckpointError, WorldModelModule, load_model, s
 
 def daft_config(mc: ModelConfig, variant: str | None) -> DAFTConfig:
     """DAFT's settings for ``variant`` (an ablation, or None); ``model.relative_action`` decides that one."""
-    base = replace(mc.daft, relative_action=mc.relative_action, relative_scale=mc.relative_scale)
+    base = replace(mc.daft, relative_action=mc.relative_action)
     if variant is None:
         return base
     if variant not in VARIANTS:
@@ -210,7 +210,7 @@ def train_baseline(cfg: Config, run_dir: Path, spec, b: str, progress: bool = Tr
     if not bpath.exists():
         L.seed_everything(cfg.seed, workers=True, verbose=False)
         model = make_baseline(
-            b, spec, hidden=mc.baseline_hidden, relative=mc.relative_action, relative_scale=mc.relative_scale
+            b, spec, hidden=mc.baseline_hidden, relative=mc.relative_action, relative_scale=mc.baseline_relative_scale
         )
         _fit_normaliser(model, cfg, run_dir, mc.baseline, spec)
         dm = _datamodule(cfg, run_dir, [mc.single, *mc.multi], mc.baseline, spec)

@@ -113,7 +113,8 @@ def test_run_dir_collect_skips_complete_and_refuses_changed_settings(tmp_path, c
         "policy.reach_threshold=0",
         "policy.cem.disagreement=-0.5",
         "policy.ppo.relative=-0.1",
-        "model.relative_scale=-0.02",
+        "model.daft.relative_scale=-0.02",
+        "model.baseline_relative_scale=-1",
     ],
 )
 def test_a_meaningless_shaping_or_penalty_weight_is_refused_naming_the_key(override):

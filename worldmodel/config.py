@@ -44,8 +44,9 @@ class DAFTConfig:
     """the action input of object i also carries the agent's position relative to i (set by the model
     stage's ``model.relative_action``, the same for every world model; off in checkpoints from before)"""
     relative_scale: float = 0.0
-    """the length (env units) the agent's position relative to each object is measured in, with
-    ``relative_action`` (``model.relative_scale``); 0: the agent's position spread, as before"""
+    """with ``relative_action``, the length (env units) the agent's position relative to each object is
+    measured in (not in the paper); 0: the agent's position spread (17 cm on Push & Switch, which left
+    the side of a lever arm the gripper is on a few hundredths of a unit), as before"""
     null_binding: bool = False
     """action binding may also pick "no object" (a learned null key), so a gripper in free space
     binds its action to nothing; the paper's α always sums to 1 over the objects"""

@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env
 
 from envs.errors import LayoutError
 from envs.push_switch import SPEC, PushSwitchEnv, split_name
-from envs.push_switch.scripted import K, scripted_action
+from envs.push_switch.scripted import LEVER_Z, TRAVEL_Z, K, scripted_action
 from envs.push_switch.sim import ANGLE_LIMIT
 from envs.push_switch.task import GOAL_ANGLE_RANGE
 from envs.registry import ENV_IDS, make
@@ -173,6 +173,21 @@ def test_a_lever_turns_only_when_a_push_crosses_its_arm(along, way, turns):
     after, *_ = env.step(np.array([0.0, -way, 0.0, -1.0]))
     turn = float(after["objects"][0, K + 3] - start["objects"][0, K + 3])
     assert (turn < -0.1) if turns else (abs(turn) < 0.01), turn
+
+
+@pytest.mark.parametrize(("z", "blocked"), [(LEVER_Z, True), (TRAVEL_Z, False)])
+def test_a_post_stops_the_gripper_at_lever_height_and_not_above_it(z, blocked):
+    """Pushed at full speed into a post from 2.5 cm beside its axis (the side away from the arm), the
+    gripper stays put at lever height and passes over the post's top (bench/post_map.py)."""
+    env = make("daft/PushSwitch-2S-v2").unwrapped
+    obs, _ = env.reset(seed=3)
+    env.sim.set_lever_angle(env.task.bodies[0], 0.0)
+    axis = obs["objects"][0, K : K + 2]
+    env.sim.place_gripper(np.array([axis[0], axis[1] + 0.025, z]), 0.01)
+    start = env.symbolic()
+    after, *_ = env.step(np.array([0.0, -1.0, 0.0, -1.0]))
+    moved = float(start["agent"][1] - after["agent"][1])
+    assert (moved < 0.01) if blocked else (moved > 0.03), moved
 
 
 @pytest.mark.parametrize("version", ["v2", "v1"])

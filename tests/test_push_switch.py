@@ -178,7 +178,7 @@ def test_a_lever_turns_only_when_a_push_crosses_its_arm(along, way, turns):
 @pytest.mark.parametrize(("z", "blocked"), [(LEVER_Z, True), (TRAVEL_Z, False)])
 def test_a_post_stops_the_gripper_at_lever_height_and_not_above_it(z, blocked):
     """Pushed at full speed into a post from 2.5 cm beside its axis (the side away from the arm), the
-    gripper stays put at lever height and passes over the post's top (bench/post_map.py)."""
+    gripper stays put at lever height and passes over the post's top (bench/lever_map.py)."""
     env = make("daft/PushSwitch-2S-v2").unwrapped
     obs, _ = env.reset(seed=3)
     env.sim.set_lever_angle(env.task.bodies[0], 0.0)

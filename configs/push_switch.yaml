@@ -36,9 +36,9 @@ defaults:
     # relative_scale (not in the paper; worldmodel/base.py): DAFT reads the agent's position relative to
     # each object per 2 cm, not per its 17 cm spread. Per the spread it predicted a lever to follow a
     # gripper moving away from its arm (bench/lever_map.py: 16 false turns of 52 cells, 3 per 2 cm)
-    # and CEM through it solved 4 of 10 2-Switch episodes (7 of 10 per 2 cm). The baselines keep the
-    # spread (model.baseline_relative_scale: 0): per 2 cm their one-step errors rose (GNN 0.74 -> 0.95,
-    # self-attention 0.58 -> 0.76; deep sets 1.04 -> 0.99)
+    # and CEM through it solved 0.43 of the 2-Switch episodes (0.77 per 2 cm; 3 seeds × 10 episodes).
+    # The baselines keep the spread (model.baseline_relative_scale: 0): per 2 cm their one-step errors
+    # rose (GNN 0.74 -> 0.95, self-attention 0.58 -> 0.76; deep sets 1.04 -> 0.99)
     daft: {action_reach: true, relative_scale: 0.02}
   # Policies (D.2.4): PPO on trajectories imagined by each learned world model from real D_multi
   # states, lr 0.005, entropy 0.05, MLP 256-128; one policy per method and seed.

@@ -311,7 +311,8 @@ def test_edge_sparsity_prices_the_posterior_edge_rate():
 
 @pytest.mark.parametrize("scale", [0.0, 0.02])
 def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoint(tmp_path, scale):
-    """In the agent's spread (scale 0) or in a length of its own (model.relative_scale), kept on reload."""
+    """In the agent's spread (scale 0) or in a length of its own (model.daft.relative_scale,
+    model.baseline_relative_scale), kept on reload."""
     from dataclasses import replace
 
     from envs.push_switch.task import SPEC

@@ -212,7 +212,7 @@ def make_baseline(
 ) -> WorldModel:
     """The baseline called ``name`` (a key of :data:`BASELINES`), so configs can pick one by name;
     ``relative``: the agent's position seen from each object joins its input (``model.relative_action``),
-    measured in ``relative_scale`` (``model.relative_scale``; 0: the agent's spread)."""
+    measured in ``relative_scale`` (``model.baseline_relative_scale``; 0: the agent's spread)."""
     if name not in BASELINES:
         raise ValueError(f"unknown baseline world model {name!r}; choose one of {sorted(BASELINES)}")
     return BASELINES[name](spec, hidden=hidden, relative=relative, relative_scale=relative_scale)

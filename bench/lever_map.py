@@ -39,6 +39,7 @@ from pipelines.config import load_config  # noqa: E402
 from pipelines.policy import adaptation_context, load_method, new_env_latents  # noqa: E402
 from policy.deploy import adapt  # noqa: E402
 from policy.imagination import observation  # noqa: E402
+from worldmodel.base import State  # noqa: E402
 
 ALONG = np.round(np.arange(-0.04, 0.081, 0.01), 3)
 SIDES = {"+y": (0.0, 1.0), "−y": (0.0, -1.0), "−x": (-1.0, 0.0)}  # of the post, for the second table
@@ -62,7 +63,7 @@ class Scene:
         self.snap = self.base.snapshot()
         self.pivot = self.base.symbolic()["objects"][0, K : K + 2]
 
-    def push(self, grip: np.ndarray, action: np.ndarray) -> tuple[dict, object, dict]:
+    def push(self, grip: np.ndarray, action: np.ndarray) -> tuple[dict, State, dict]:
         """From the snapshot, the gripper at rest at ``grip``: the start, the model's next state (from a
         blank recurrent state) and pybullet's."""
         self.base.restore(self.snap)

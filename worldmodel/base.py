@@ -186,7 +186,7 @@ class WorldModel(nn.Module, ABC):
         self.spec = spec
         self.tensors = SpecTensors(spec)
         self.norm = Normalizer(spec)
-        self.relative_scale = 0.0  # relative_agent's length (env units; 0: the agent's spread); set by subclasses
+        self.relative_scale = 0.0  # relative_agent's length (env units; 0: the agent's spread): set_relative_scale
         try:  # a buffer, so it follows the model to its device; not saved, so checkpoints are unchanged
             self.register_buffer("position_cols", position_columns(spec), persistent=False)
         except ValueError:
@@ -210,16 +210,18 @@ class WorldModel(nn.Module, ABC):
         agent = u[:, A : A + P] * self.norm.agent_std[:P] + self.norm.agent_mean[:P]
         return (agent[:, None] - pos) / self.relative_unit(P)
 
-    def relative_unit(self, P: int) -> Tensor:
-        """``[P]``: the length ``relative_agent`` measures in: ``relative_scale`` (env units) where that is
-        set, else the agent's position spread per axis. The spread (17 cm on the Push & Switch table)
-        leaves the centimetres that decide which side of a lever arm the gripper is on a few hundredths
-        of a unit apart."""
-        if self.relative_scale > 0:
-            return torch.full(
-                (P,), self.relative_scale, dtype=self.norm.agent_std.dtype, device=self.norm.agent_std.device
-            )
-        return self.norm.agent_std[:P]
+    def relative_unit(self, P: int) -> Tensor | float:
+        """The length ``relative_agent`` measures in: ``relative_scale`` (env units) where that is set,
+        else the agent's position spread per axis (``[P]``). The spread (17 cm on the Push & Switch
+        table) leaves the centimetres that decide which side of a lever arm the gripper is on a few
+        hundredths of a unit apart."""
+        return self.relative_scale if self.relative_scale > 0 else self.norm.agent_std[:P]
+
+    def set_relative_scale(self, scale: float) -> None:
+        """Measure ``relative_agent`` in ``scale`` (env units; 0: the agent's spread)."""
+        if scale < 0:
+            raise ValueError(f"relative_scale: a length must be ≥ 0 (0: the agent's spread), got {scale}")
+        self.relative_scale = float(scale)
 
     @abstractmethod
     def step(self, x: Tensor, cls: Tensor, present: Tensor, u: Tensor, ctx: Context) -> StepOutput:

@@ -121,9 +121,7 @@ class InteractionWorldModel(WorldModel):
         super().__init__(spec)
         C, D, U, G = spec.n_classes, spec.D, spec.action_size + spec.agent_size, spec.agent_size
         self.hidden_size, self.recurrent_size, self.relative = hidden, recurrent, relative
-        if relative_scale < 0:
-            raise ValueError(f"relative_scale: a length must be ≥ 0 (0: the agent's spread), got {relative_scale}")
-        self.relative_scale = float(relative_scale)
+        self.set_relative_scale(relative_scale)
         P = position_columns(spec).shape[1] if relative else 0  # relative_action: the agent seen from i
         self.encoder = mlp(D + C + U + P, hidden, hidden)
         self.interaction = interaction

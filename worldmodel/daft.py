@@ -139,9 +139,7 @@ class DAFTWorldModel(WorldModel):
     def __init__(self, spec: EnvSpec, config: DAFTConfig | None = None):
         super().__init__(spec)
         self.config = cfg = config or DAFTConfig()
-        if cfg.relative_scale < 0:
-            raise ValueError(f"relative_scale: a length must be ≥ 0 (0: the agent's spread), got {cfg.relative_scale}")
-        self.relative_scale = float(cfg.relative_scale)
+        self.set_relative_scale(cfg.relative_scale)
         t = self.tensors
         C, L, D = t.n_classes, t.n_slots, t.D
         self.Cp = 1 if cfg.single_class else C  # classes as the predictors see them

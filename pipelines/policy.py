@@ -159,6 +159,7 @@ def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCri
         agent_mean=n.agent_mean,
         agent_std=n.agent_std,
         relative=pc.ppo.relative,
+        separate_critic=pc.ppo.separate_critic,
     )
 
 
@@ -345,7 +346,13 @@ def _train_one(
 
 
 def _net_config(pc: PolicyConfig, n_latents: int) -> dict[str, Any]:
-    return {"n_latents": n_latents, "hidden": list(pc.ppo.hidden), "embed": pc.ppo.embed, "relative": pc.ppo.relative}
+    return {
+        "n_latents": n_latents,
+        "hidden": list(pc.ppo.hidden),
+        "embed": pc.ppo.embed,
+        "relative": pc.ppo.relative,
+        "separate_critic": pc.ppo.separate_critic,
+    }
 
 
 def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
@@ -356,7 +363,12 @@ def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
         d = torch.load(path, weights_only=False)
         c = d["config"]
         net = SetActorCritic(
-            model.spec, c["n_latents"], hidden=tuple(c["hidden"]), embed=c["embed"], relative=c.get("relative", 0.0)
+            model.spec,
+            c["n_latents"],
+            hidden=tuple(c["hidden"]),
+            embed=c["embed"],
+            relative=c.get("relative", 0.0),
+            separate_critic=c.get("separate_critic", False),  # checkpoints from before the option shared it
         )
         net.load_state_dict(d["net"])
     except (KeyError, RuntimeError, EOFError) as e:

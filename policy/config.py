@@ -23,6 +23,9 @@ class PPOSettings:
     value_coef: float = 0.5
     max_grad_norm: float = 0.5
     init_log_std: float = -0.5
+    separate_critic: bool = True
+    """the critic reads the objects through a set readout of its own (false: one readout shared with the
+    actor, which the value loss's gradients then dominate)"""
     relative: float = 0.0
     """each object's position relative to the agent's as an extra input, divided by this length (env
     units; not in the paper; 0: off)"""

@@ -61,6 +61,25 @@ def mlp(sizes: list[int], out: int) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+class SetReadout(nn.Module):
+    """Object rows → one vector: a shared per-object encoder, then an attention readout queried by the
+    agent state beside a masked mean, with the agent state appended (``[B, 2·embed + G]``)."""
+
+    def __init__(self, d_obj: int, G: int, embed: int):
+        super().__init__()
+        self.encoder = nn.Sequential(nn.Linear(d_obj, embed), nn.Tanh(), nn.Linear(embed, embed), nn.Tanh())
+        self.query = nn.Linear(G, embed)
+        self.key = nn.Linear(embed, embed)
+
+    def forward(self, x: Tensor, g: Tensor, present: Tensor) -> Tensor:
+        h = self.encoder(x)  # [B, M, E]
+        score = (self.key(h) * self.query(g)[:, None]).sum(-1) / h.shape[-1] ** 0.5
+        alpha = score.masked_fill(~present, -1e9).softmax(-1) * present
+        attended = (alpha[..., None] * h).sum(1)
+        pooled = (h * present[..., None]).sum(1) / present.sum(1, keepdim=True).clamp(min=1)
+        return torch.cat([attended, pooled, g], -1)
+
+
 class SetActorCritic(nn.Module):
     """Gaussian actor and critic over an object set (masked, permutation invariant)."""
 
@@ -76,6 +95,7 @@ class SetActorCritic(nn.Module):
         agent_mean: Tensor | None = None,
         agent_std: Tensor | None = None,
         relative: float = 0.0,
+        separate_critic: bool = True,
     ):
         super().__init__()
         C, D, G, A = spec.n_classes, spec.D, spec.agent_size, spec.action_size
@@ -93,15 +113,19 @@ class SetActorCritic(nn.Module):
         self.register_buffer("agent_mean", torch.zeros(G) if agent_mean is None else agent_mean.clone())
         self.register_buffer("agent_std", torch.ones(G) if agent_std is None else agent_std.clone())
         d_obj = D + C + n_latents + G + n_rel
-        self.encoder = nn.Sequential(nn.Linear(d_obj, embed), nn.Tanh(), nn.Linear(embed, embed), nn.Tanh())
-        self.query = nn.Linear(G, embed)
-        self.key = nn.Linear(embed, embed)
+        self.separate_critic = bool(separate_critic)
+        self.readout = SetReadout(d_obj, G, embed)
+        # the critic's own readout: with one shared between the two heads, the value loss (returns of
+        # tens against normalised advantages of one) sent the readout gradients about 100 times the
+        # policy's, so the object encoder learned for the critic alone (bench/ppo_probe.py, README)
+        self.critic_readout = SetReadout(d_obj, G, embed) if self.separate_critic else None
         d_head = 2 * embed + G
         self.actor = mlp([d_head, *hidden], A)
         self.critic = mlp([d_head, *hidden], 1)
         self.log_std = nn.Parameter(torch.full((A,), float(init_log_std)))
 
-    def features(self, obs: Observation) -> Tensor:
+    def rows(self, obs: Observation) -> tuple[Tensor, Tensor]:
+        """Each object's input row ``[B, M, d_obj]`` and the normalised agent state ``[B, G]``."""
         cls = obs.cls.long()
         x = (obs.attrs - self.mean[cls]) / self.std[cls]
         g = (obs.agent - self.agent_mean) / self.agent_std
@@ -116,19 +140,22 @@ class SetActorCritic(nn.Module):
             cols = self.position_columns[cls]  # [B, M, P]
             position = obs.attrs.gather(-1, cols)
             parts.append((position - obs.agent[:, None, : cols.shape[-1]]) / self.relative)
-        h = self.encoder(torch.cat(parts, -1))  # [B, M, E]
-        present = obs.present.bool()
-        score = (self.key(h) * self.query(g)[:, None]).sum(-1) / h.shape[-1] ** 0.5
-        alpha = score.masked_fill(~present, -1e9).softmax(-1) * present
-        attended = (alpha[..., None] * h).sum(1)
-        pooled = (h * present[..., None]).sum(1) / present.sum(1, keepdim=True).clamp(min=1)
-        return torch.cat([attended, pooled, g], -1)
+        return torch.cat(parts, -1), g
 
     def forward(self, obs: Observation) -> tuple[Normal, Tensor]:
-        f = self.features(obs)
+        x, g = self.rows(obs)
+        present = obs.present.bool()
+        f = self.readout(x, g, present)
+        f_critic = f if self.critic_readout is None else self.critic_readout(x, g, present)
         mean = self.actor(f)
         std = self.log_std.clamp(-3.0, 0.0).exp()  # never wider than the action range
-        return Normal(mean, std.expand_as(mean)), self.critic(f).squeeze(-1)
+        return Normal(mean, std.expand_as(mean)), self.critic(f_critic).squeeze(-1)
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):  # type: ignore[override]
+        """Also reads checkpoints from before :class:`SetReadout`, whose readout weights sat on the net."""
+        old = ("encoder.", "query.", "key.")
+        state_dict = {(f"readout.{k}" if k.startswith(old) else k): v for k, v in state_dict.items()}
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     @torch.no_grad()
     def act(self, obs: Observation, deterministic: bool = True) -> Tensor:

@@ -382,7 +382,9 @@ def test_ppo_with_dense_reach_shaping_goes_to_an_object_the_reward_is_silent_abo
     net = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32)
     before = final_distance(net)
     learner = PPO(net, PPOSettings(lr=3e-3, entropy=0.0, minibatch=256, epochs=4), horizon=10, seed=0)
-    for _ in range(60):
+    # 100 iterations: with the critic's own readout the distance falls below 4 cm by about iteration
+    # 80 (seeds 0 and 1), with the readout shared by about 60
+    for _ in range(100):
         learner.iteration(env)
     after = final_distance(net)
     assert before > 0.1
@@ -543,4 +545,39 @@ def test_a_policy_checkpoint_keeps_its_relative_inputs(tmp_path):
     net = make_net(model, pc, 0)
     torch.save({"net": net.state_dict(), "config": _net_config(pc, 0)}, tmp_path / "policy.pt")
     obs, _ = _offset_task(8)
-    assert torch.equal(load_policy(tmp_path / "policy.pt", model).act(obs), net.act(obs))
+    loaded = load_policy(tmp_path / "policy.pt", model)
+    assert torch.equal(loaded.act(obs), net.act(obs))
+    assert loaded.critic_readout is not None and torch.equal(loaded(obs)[1], net(obs)[1])
+
+
+def test_the_value_loss_reaches_the_actor_only_when_the_readout_is_shared():
+    obs, _ = _offset_task(16)
+    for separate in (True, False):
+        torch.manual_seed(0)
+        net = SetActorCritic(SPEC, 0, hidden=(16,), embed=8, separate_critic=separate)
+        _, v = net(obs)
+        (v**2).mean().backward()
+        actor_grad = sum(float(p.grad.abs().sum()) for p in net.readout.parameters() if p.grad is not None)
+        assert (actor_grad == 0.0) == separate
+        assert (net.critic_readout is None) != separate
+
+
+def test_a_policy_checkpoint_from_before_the_separate_critic_still_loads(tmp_path):
+    """Old policy.pt files kept the shared readout's weights on the net itself (encoder., query., key.)."""
+    from pipelines.config import PolicyConfig
+    from pipelines.policy import _net_config, load_policy, make_net
+    from worldmodel.baselines import make_baseline
+
+    model = make_baseline("deep_sets", SPEC, hidden=16)
+    pc = PolicyConfig(ppo=PPOSettings(hidden=[16], embed=8, relative=0.1, separate_critic=False))
+    torch.manual_seed(0)
+    net = make_net(model, pc, 0)
+    sd = {k.removeprefix("readout."): v for k, v in net.state_dict().items()}
+    config = _net_config(pc, 0)
+    del config["separate_critic"]
+    torch.save({"net": sd, "config": config}, tmp_path / "policy.pt")
+    obs, _ = _offset_task(8)
+    loaded = load_policy(tmp_path / "policy.pt", model)
+    assert loaded.critic_readout is None
+    assert torch.equal(loaded.act(obs), net.act(obs))
+    assert torch.equal(loaded(obs)[1], net(obs)[1])

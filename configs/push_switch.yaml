@@ -51,7 +51,10 @@ defaults:
     # relative (not in the paper; policy/networks.py): each object's position relative to the gripper,
     # per 0.1 m, joins its row; normalised per attribute, a few millimetres were too small a difference
     # to act on (bench/ppo_probe.py, README: Policies)
-    ppo: {lr: 0.005, entropy: 0.05, hidden: [256, 128], relative: 0.1}
+    # minibatch 256 (not in the paper, which gives none): 80 gradient steps per iteration; on 2-S alone
+    # the imagined reward at iteration 100 / 200 rose from -1.42 / -1.14 (512) to -1.21 / -0.96
+    # (bench/ppo_probe.py; 128: -1.33 / -1.09) at a fifth more time per iteration
+    ppo: {lr: 0.005, entropy: 0.05, hidden: [256, 128], relative: 0.1, minibatch: 256}
     # reach shaping (not in the paper; policy/shaping.py), the same for every method. CEM sums its
     # potential form over the plan: with it CEM through the true simulator solves 2-Switch in 17 of 20
     # episodes (v1; v0: 10 of 10, and 5 of 10 without). PPO is paid it dense (policy.ppo_reach): with
@@ -118,7 +121,7 @@ profiles:
       baseline: {steps: 500, lr: 1.0e-3}
     policy:
       seeds: [0]
-      iterations: 100
+      iterations: 150
       ppo: {lr: 1.0e-3, entropy: 0.0}
     evaluate: {episodes: 10}
   # cpu-long: a longer world-model budget (the README's cpu-long column was measured on v0 with Step 1

@@ -3,9 +3,10 @@
 Each object row (its attributes, class one-hot and learned θ, next to the agent's state, so relative
 positions are one layer away; optionally its position relative to the agent's, at a scale of its own,
 since per-attribute normalisation leaves a few millimetres of difference too small to act on) goes
-through a shared encoder; an attention readout queried by the
-agent state, plus a masked mean, pools the set; MLP heads (256-128 in the paper, D.2.4) give a
-Gaussian over the continuous action and the value.
+through a shared encoder; an attention readout queried by the agent state, plus a masked mean,
+pools the set (:class:`SetReadout`; the critic has one of its own unless ``separate_critic`` is
+off); MLP heads (256-128 in the paper, D.2.4) give a Gaussian over the continuous action and the
+value.
 """
 
 from __future__ import annotations
@@ -116,8 +117,8 @@ class SetActorCritic(nn.Module):
         self.separate_critic = bool(separate_critic)
         self.readout = SetReadout(d_obj, G, embed)
         # the critic's own readout: with one shared between the two heads, the value loss (returns of
-        # tens against normalised advantages of one) sent the readout gradients about 100 times the
-        # policy's, so the object encoder learned for the critic alone (bench/ppo_probe.py, README)
+        # tens against normalised advantages of one) sent it gradients 130-660 times the policy
+        # loss's in the first iterations through DAFT, so it learned for the critic (README, Policies)
         self.critic_readout = SetReadout(d_obj, G, embed) if self.separate_critic else None
         d_head = 2 * embed + G
         self.actor = mlp([d_head, *hidden], A)

@@ -114,12 +114,11 @@ class SetActorCritic(nn.Module):
         self.register_buffer("agent_mean", torch.zeros(G) if agent_mean is None else agent_mean.clone())
         self.register_buffer("agent_std", torch.ones(G) if agent_std is None else agent_std.clone())
         d_obj = D + C + n_latents + G + n_rel
-        self.separate_critic = bool(separate_critic)
         self.readout = SetReadout(d_obj, G, embed)
         # the critic's own readout: with one shared between the two heads, the value loss (returns of
         # tens against normalised advantages of one) sent it gradients 130-660 times the policy
         # loss's in the first iterations through DAFT, so it learned for the critic (README, Policies)
-        self.critic_readout = SetReadout(d_obj, G, embed) if self.separate_critic else None
+        self.critic_readout = SetReadout(d_obj, G, embed) if separate_critic else None
         d_head = 2 * embed + G
         self.actor = mlp([d_head, *hidden], A)
         self.critic = mlp([d_head, *hidden], 1)
@@ -143,14 +142,17 @@ class SetActorCritic(nn.Module):
             parts.append((position - obs.agent[:, None, : cols.shape[-1]]) / self.relative)
         return torch.cat(parts, -1), g
 
+    def _policy(self, f: Tensor) -> Normal:
+        mean = self.actor(f)
+        std = self.log_std.clamp(-3.0, 0.0).exp()  # never wider than the action range
+        return Normal(mean, std.expand_as(mean))
+
     def forward(self, obs: Observation) -> tuple[Normal, Tensor]:
         x, g = self.rows(obs)
         present = obs.present.bool()
         f = self.readout(x, g, present)
         f_critic = f if self.critic_readout is None else self.critic_readout(x, g, present)
-        mean = self.actor(f)
-        std = self.log_std.clamp(-3.0, 0.0).exp()  # never wider than the action range
-        return Normal(mean, std.expand_as(mean)), self.critic(f_critic).squeeze(-1)
+        return self._policy(f), self.critic(f_critic).squeeze(-1)
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):  # type: ignore[override]
         """Also reads checkpoints from before :class:`SetReadout`, whose readout weights sat on the net."""
@@ -160,7 +162,8 @@ class SetActorCritic(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: Observation, deterministic: bool = True) -> Tensor:
-        """Actions in [-1, 1] for deployment: the mean, or a sample."""
-        dist, _ = self(obs)
+        """Actions in [-1, 1] for deployment: the mean, or a sample (the critic is not run)."""
+        x, g = self.rows(obs)
+        dist = self._policy(self.readout(x, g, obs.present.bool()))
         a = dist.mean if deterministic else dist.sample()
         return a.clamp(-1.0, 1.0)

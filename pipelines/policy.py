@@ -26,7 +26,7 @@ from envs.registry import make
 from envs.spec import ObjectBatch
 from pipelines.collect import dataset_path
 from pipelines.config import VARIANTS, Config, ConfigError, EvaluateConfig, PolicyConfig
-from pipelines.parallel import Job, run_jobs
+from pipelines.parallel import Job, run_after, run_jobs
 from policy.deploy import adapt, context_trajectories, run_episodes
 from policy.imagination import ImaginedEnv, RealEnv, StartPool
 from policy.networks import SetActorCritic
@@ -229,23 +229,15 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     return summary
 
 
-def _method_chain(cfg: Config, run_dir: Path, method: str, progress: bool) -> None:
-    """One method's whole chain in one worker: its world model (if missing), then its policies."""
-    if not method_model(run_dir, method).exists():
-        run_jobs(_model_jobs(cfg, run_dir, [method], progress), 1)
-    for s in cfg.policy.seeds:
-        out = run_dir / "policies" / method / f"seed{s}"
-        if not (out / "policy.pt").exists():
-            _train_one(cfg, run_dir, method, s, out, progress, None)
-
-
 def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, Any]:
     """The model and policy stages side by side, for ``run`` with several workers and PPO.
 
-    Each method's chain (world model, then policies) is one job, so a worker done with the baselines'
-    models goes on to their policies while DAFT's steps still train, instead of waiting for them (the
-    stages in turn leave one of two workers idle for most of DAFT's Steps 2.1-2.2). Each job seeds
-    itself as in the stages, so the models, policies and metrics are the same.
+    Every missing world model is a job and every missing policy a job that waits for its model
+    (:func:`~pipelines.parallel.run_after`). The baselines' models, short, go first, so both workers
+    train them before one takes DAFT's chain of steps; the other then trains the baselines' policies
+    as their models come in. With each method's model and policies in one job, the worker left with
+    DAFT's chain idled while the other trained the last baseline (about 3 of the cpu profile's 11
+    minutes). Each job seeds itself as in the stages, so the models, policies and metrics are the same.
     """
     from pipelines.collect import run_collect
 
@@ -256,7 +248,16 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     run_dir = Path(run_dir)
     run_collect(cfg, run_dir, progress=progress)
     shown = progress and cfg.workers <= 1
-    run_jobs([(_method_chain, (cfg, run_dir, m, shown)) for m in pc.methods], cfg.workers)
+    missing = [m for m in pc.methods if not method_model(run_dir, m).exists()]
+    order = [m for m in missing if m in cfg.model.baselines] + [m for m in missing if m not in cfg.model.baselines]
+    jobs: list[tuple[Job, int | None]] = [(_model_jobs(cfg, run_dir, [m], shown)[0], None) for m in order]
+    for m in pc.methods:
+        after = order.index(m) if m in order else None
+        for s in pc.seeds:
+            out = run_dir / "policies" / m / f"seed{s}"
+            if not (out / "policy.pt").exists():
+                jobs.append(((_train_one, (cfg, run_dir, m, s, out, shown, None)), after))
+    run_after(jobs, cfg.workers)
     return run_policy(cfg, run_dir, progress)  # everything is trained: this measures the models
 
 

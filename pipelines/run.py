@@ -60,7 +60,7 @@ def run_all(cfg: Config, run_dir: Path, until: str = "report", progress: bool = 
     }
     stages: list[str] = list(RUN_STAGES[: RUN_STAGES.index(until) + 1])
     if "policy" in stages and cfg.policy.learner == "ppo" and cfg.workers > 1:
-        # each method's world model, then its policies, in one job: see run_models_and_policies
+        # a policy waits for its own world model only: see run_models_and_policies
         stages[stages.index("model") : stages.index("policy") + 1] = ["model+policy"]
         steps["model+policy"] = lambda: run_models_and_policies(cfg, run_dir, progress)
     out: dict[str, Any] = {"seconds": {}}

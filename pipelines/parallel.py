@@ -34,9 +34,9 @@ def run_jobs(jobs: list[Job], workers: int) -> list[Any]:
 def run_after(jobs: list[tuple[Job, int | None]], workers: int) -> list[Any]:
     """Run jobs of which each may need one earlier job (its index) to have finished first.
 
-    A job is queued when what it needs is done, behind every job queued before it, so the jobs that
-    need nothing go first in list order and a worker free early takes them instead of waiting on the
-    longest chain. Results come back in list order, as :func:`run_jobs`'s do.
+    A worker that comes free takes the first job in list order whose prerequisite is done, so the
+    list order is the priority: no job waits behind one queued before it that could not start. Results
+    come back in list order, as :func:`run_jobs`'s do.
     """
     for k, (_, after) in enumerate(jobs):
         if after is not None and not 0 <= after < k:
@@ -45,19 +45,19 @@ def run_after(jobs: list[tuple[Job, int | None]], workers: int) -> list[Any]:
         return [f(*args) for (f, args), _ in jobs]
     ctx = mp.get_context("spawn")
     results: dict[int, Any] = {}
+    waiting = list(range(len(jobs)))
     with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx, initializer=_one_thread) as pool:
         running: dict[Future, int] = {}
-
-        def submit(after: int | None) -> None:
-            for k, ((f, args), a) in enumerate(jobs):
-                if a == after:
-                    running[pool.submit(f, *args)] = k
-
-        submit(None)
-        while running:
+        while waiting or running:
+            # fill the free workers, first ready job first (only as many as there are workers, so
+            # the pool's own queue never holds a job that a more urgent one should overtake)
+            for k in [k for k in waiting if jobs[k][1] is None or jobs[k][1] in results]:
+                if len(running) >= workers:
+                    break
+                (f, args), _ = jobs[k]
+                running[pool.submit(f, *args)] = k
+                waiting.remove(k)
             done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for fut in sorted(done, key=running.__getitem__):
-                k = running.pop(fut)
-                results[k] = fut.result()  # a failed job stops the run here, as in run_jobs
-                submit(k)
+            for fut in done:
+                results[running.pop(fut)] = fut.result()  # a failed job stops the run here, as in run_jobs
     return [results[k] for k in range(len(jobs))]

@@ -233,11 +233,13 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     """The model and policy stages side by side, for ``run`` with several workers and PPO.
 
     Every missing world model is a job and every missing policy a job that waits for its model
-    (:func:`~pipelines.parallel.run_after`). The baselines' models, short, go first, so both workers
-    train them before one takes DAFT's chain of steps; the other then trains the baselines' policies
-    as their models come in. With each method's model and policies in one job, the worker left with
-    DAFT's chain idled while the other trained the last baseline (about 3 of the cpu profile's 11
-    minutes). Each job seeds itself as in the stages, so the models, policies and metrics are the same.
+    (:func:`~pipelines.parallel.run_after`, which gives a free worker the first ready job of the list).
+    The list has the baselines' models first (short: both workers train them before one takes DAFT's
+    chain of steps), then DAFT's, then the policies in the order of ``policy.methods``, so DAFT's
+    policy, the longest, starts as soon as its model is there. With each method's model and policies
+    in one job, the worker left with DAFT's chain idled while the other trained the last baseline
+    (about 3 of the cpu profile's 11 minutes of ``model+policy``). Each job seeds itself as in the
+    stages, so the models, policies and metrics are the same.
     """
     from pipelines.collect import run_collect
 

@@ -27,6 +27,19 @@ def test_a_job_waits_for_the_one_it_needs_and_a_free_worker_takes_the_rest(tmp_p
     assert [r.args[-1].split()[-3] for r in results] == ["a", "b", "c"]
 
 
+def test_a_job_that_comes_ready_goes_before_later_ones_in_the_list(tmp_path):
+    """Job 1 becomes ready when job 0 ends; job 3 was ready all along but comes later in the list."""
+    log = tmp_path / "log"
+    jobs = [
+        (_append(log, "a", 0.3), None),
+        (_append(log, "b"), 0),
+        (_append(log, "c", 1.0), None),
+        (_append(log, "d", 0.2), None),
+    ]
+    run_after(jobs, workers=2)
+    assert log.read_text().split() == ["a", "b", "d", "c"]
+
+
 def test_one_worker_runs_the_jobs_in_list_order(tmp_path):
     log = tmp_path / "log"
     run_after(_jobs(log), workers=1)

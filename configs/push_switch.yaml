@@ -106,7 +106,8 @@ profiles:
       ppo: {hidden: [16, 16], embed: 16, minibatch: 16, epochs: 2}
     evaluate: {episodes: 1, adapt_episodes: 1, adapt_steps: 6}
   # cpu: the whole pipeline on this project's 2-core CPU machine in under 15 minutes. Two workers
-  # train the DAFT steps beside the baselines, then two policies at a time. A larger learning rate
+  # train the baselines' models, then DAFT's steps beside the baselines' policies, then the rest.
+  # 200 PPO iterations, a learning-curve point (4 real episodes per env, ~2 s) every 25. A larger learning rate
   # than the paper's 2.5e-5 (1e-3 for the networks, 1e-2 for the graph logits), so each step
   # converges in minutes; PPO at lr 1e-3 without the entropy bonus (at 0.05 the action noise grew
   # to the whole action range within 30 iterations of this short budget).
@@ -121,7 +122,8 @@ profiles:
       baseline: {steps: 500, lr: 1.0e-3}
     policy:
       seeds: [0]
-      iterations: 150
+      iterations: 200
+      checkpoint_every: 25
       ppo: {lr: 1.0e-3, entropy: 0.0}
     evaluate: {episodes: 10}
   # cpu-long: a longer world-model budget (the README's cpu-long column was measured on v0 with Step 1

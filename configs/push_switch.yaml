@@ -107,9 +107,8 @@ profiles:
     evaluate: {episodes: 1, adapt_episodes: 1, adapt_steps: 6}
   # cpu: the whole pipeline on this project's 2-core CPU machine in under 15 minutes. Two workers
   # train the baselines' models, then DAFT's steps beside the baselines' policies, then the rest.
-  # A learning-curve point (4 real episodes per env, ~2 s) every 25 PPO iterations, not 10: 18 s less
-  # per policy. At 200 iterations (150 here) the main job took 14 min 46 s, and its DAFT policy solved
-  # 1 of 10 2-S episodes (2 at 150) A larger learning rate
+  # At 200 PPO iterations (150 here) the main job took 14 min 46 s, and its DAFT policy solved 1 of
+  # 10 2-S episodes (2 at 150). A larger learning rate
   # than the paper's 2.5e-5 (1e-3 for the networks, 1e-2 for the graph logits), so each step
   # converges in minutes; PPO at lr 1e-3 without the entropy bonus (at 0.05 the action noise grew
   # to the whole action range within 30 iterations of this short budget).
@@ -125,7 +124,6 @@ profiles:
     policy:
       seeds: [0]
       iterations: 150
-      checkpoint_every: 25
       ppo: {lr: 1.0e-3, entropy: 0.0}
     evaluate: {episodes: 10}
   # cpu-long: a longer world-model budget (the README's cpu-long column was measured on v0 with Step 1

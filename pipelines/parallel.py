@@ -23,12 +23,7 @@ def _one_thread() -> None:
 
 def run_jobs(jobs: list[Job], workers: int) -> list[Any]:
     """Run ``jobs`` (function, args) and return their results in order; longest jobs should come first."""
-    if workers <= 1 or len(jobs) <= 1:
-        return [f(*args) for f, args in jobs]
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx, initializer=_one_thread) as pool:
-        futures = [pool.submit(f, *args) for f, args in jobs]
-        return [f.result() for f in futures]
+    return run_after([(job, None) for job in jobs], workers)
 
 
 def run_after(jobs: list[tuple[Job, int | None]], workers: int) -> list[Any]:

@@ -143,9 +143,9 @@ def test_two_workers_give_the_same_numbers_as_one(modelled, tmp_path):
 
 
 def test_models_and_policies_trained_side_by_side_match_the_stages_in_turn(modelled, tmp_path):
-    """With two workers ``run`` trains each method's model and then its policies in one job: the
-    models, their metrics, the curves and the table are those of one worker running the stages in
-    turn (``modelled``: the model stage alone, one worker)."""
+    """With two workers ``run`` trains the models and policies as jobs side by side, each policy after
+    its own model: the models, their metrics, the curves and the table are those of one worker
+    running the stages in turn (``modelled``: the model stage alone, one worker)."""
     import torch
 
     base = ["policy.methods=[daft, gnn]", "evaluate.splits=[daft/PushSwitch-2S-v2]"]

@@ -1,4 +1,5 @@
-"""Independent jobs of a stage (datasets, world models, policies, evaluations) side by side.
+"""Jobs of a stage (datasets, world models, policies, evaluations) side by side, each either
+independent or waiting for one earlier job (a policy for its world model).
 
 Each job is deterministic on its own (it seeds itself), so a run gives the same numbers with one
 worker or several. Workers are spawned processes with one torch thread each: on a 2-core machine,

@@ -30,6 +30,7 @@ from pipelines.policy import (
     load_method,
     load_policy,
     new_env_latents,
+    policy_dir,
     run_policy,
 )
 from pipelines.run import check_run
@@ -130,7 +131,7 @@ def _evaluate_method(
                     for other in envs[1:]:
                         other.close()
                 else:
-                    net = load_policy(run_dir / "policies" / method / f"seed{seed}" / "policy.pt", model)
+                    net = load_policy(policy_dir(run_dir, method, seed) / "policy.pt", model)
                     if ev.finetune_iterations:
                         net = finetune(cfg, model, net, env, latents, seed)
                     r = run_episodes(env, net.act, ev.episodes, seed, latents, theta if net.n_latents else None)

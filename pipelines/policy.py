@@ -51,6 +51,11 @@ def method_model(run_dir: Path, method: str) -> Path:
     return models / f"baseline-{method}.pt"
 
 
+def policy_dir(run_dir: Path, method: str, seed: int) -> Path:
+    """Where one (method, seed) policy lives: ``policy.pt``, ``learner.pt``, ``curve.json``."""
+    return Path(run_dir) / "policies" / method / f"seed{seed}"
+
+
 def check_methods(cfg: Config, methods: list[str]) -> None:
     baselines = cfg.model.baselines if cfg.model else []
     for m in methods:
@@ -217,7 +222,7 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     if pc.learner == "mpc":
         return {"learner": "mpc", "note": "MPC plans at evaluation time; nothing to train"}
     todo = [(m, s) for m in pc.methods for s in pc.seeds]
-    out = {(m, s): run_dir / "policies" / m / f"seed{s}" for m, s in todo}
+    out = {(m, s): policy_dir(run_dir, m, s) for m, s in todo}
     jobs: list[Job] = [
         (_train_one, (cfg, run_dir, m, s, out[m, s], progress and cfg.workers <= 1, stop_after))
         for m, s in todo
@@ -251,12 +256,12 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     run_collect(cfg, run_dir, progress=progress)
     shown = progress and cfg.workers <= 1
     missing = [m for m in pc.methods if not method_model(run_dir, m).exists()]
-    order = [m for m in missing if m in cfg.model.baselines] + [m for m in missing if m not in cfg.model.baselines]
+    order = sorted(missing, key=lambda m: m not in cfg.model.baselines)  # baselines first, else as listed
     jobs: list[tuple[Job, int | None]] = [(_model_jobs(cfg, run_dir, [m], shown)[0], None) for m in order]
     for m in pc.methods:
         after = order.index(m) if m in order else None
         for s in pc.seeds:
-            out = run_dir / "policies" / m / f"seed{s}"
+            out = policy_dir(run_dir, m, s)
             if not (out / "policy.pt").exists():
                 jobs.append(((_train_one, (cfg, run_dir, m, s, out, shown, None)), after))
     run_after(jobs, cfg.workers)

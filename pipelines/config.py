@@ -103,6 +103,10 @@ class StageConfig:
     """Step 2.2: every interaction-pattern edge on during the warm-up, so dNRI edges become informative first"""
     decay_every: int = 100
     """epochs between halvings of the learning rate (D.2.3)"""
+    open_loop: float = 0.0
+    """weight of the open-loop term (not in the paper; 0: off): each window is also imagined from its
+    first state with its logged actions and scored step by step against the real one
+    (``WorldModel.open_loop_loss``), so errors that compound in imagination cost in training"""
 
 
 @dataclass
@@ -152,6 +156,10 @@ class ModelConfig:
         ):
             if value < 0:
                 raise ConfigError(f"model.{key}: a length must be ≥ 0 (0: the agent's spread), got {value}")
+        for name in ("step1", "step2_1", "step2_2", "e2e", "baseline"):
+            w = getattr(self, name).open_loop
+            if w < 0:
+                raise ConfigError(f"model.{name}.open_loop: a loss weight must be ≥ 0 (0: off), got {w}")
 
 
 @dataclass

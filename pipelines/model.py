@@ -101,6 +101,7 @@ def _module(model: WorldModel, stage_name: str, s: StageConfig) -> WorldModelMod
         gamma_uniform=s.gamma_uniform,
         gamma_edge=s.gamma_edge,
         hold_patterns=s.hold_patterns,
+        open_loop=s.open_loop,
     )
 
 

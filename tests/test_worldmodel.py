@@ -471,3 +471,30 @@ def test_grouped_linear_is_each_objects_own_class_maps(classes):
     ref_grads = torch.autograd.grad((ref * w).sum(), (x, lin.weight, lin.bias))
     for g, r in zip(grads, ref_grads):
         torch.testing.assert_close(g, r)
+
+
+def test_the_open_loop_pass_scores_what_a_rollout_imagines():
+    """Each open-loop step's loss is the squared gap (per σ of the step's change) between the real next
+    state and the one ``rollout`` imagines from the window's first state with its logged actions."""
+    gen = torch.Generator().manual_seed(0)
+    model = DAFTWorldModel(toy_spec(), DAFTConfig(mlp=16, gru=16))
+    batch = toy_batch(4, 6, gen)
+    model.norm.fit([batch], model.tensors)
+    model.eval()  # graphs read at their threshold: both passes see the same ones
+    with torch.no_grad():
+        pred, agent_err = model.open_loop_loss(batch, model.infer(batch))
+        attrs, _, agent = model.rollout(State.at(batch, 0), batch.actions[:, :-1], model.start_context(None))
+    sigma = model.norm.delta_std[0]  # [D]
+    want = ((batch.attrs[:, 1:] - attrs) / sigma) ** 2  # [B, T-1, M, D]: one dim per slot here
+    assert torch.allclose(pred, want, rtol=1e-4, atol=1e-5)
+    assert torch.allclose(
+        agent_err, ((batch.agent[:, 1:] - agent) / model.norm.agent_delta_std) ** 2, rtol=1e-4, atol=1e-5
+    )
+    # its first step is the teacher-forced one; the weight adds the term to the loss, with gradients
+    tf = model.loss(batch)
+    assert torch.allclose(pred[:, 0], tf["per_attribute"][:, 0], atol=1e-5)
+    model.train()
+    out = model.loss(batch, open_loop=0.5)
+    assert "open" in out and "open" not in tf
+    out["loss"].backward()
+    assert model.inp.weight.grad is not None and model.inp.weight.grad.abs().sum() > 0

@@ -290,16 +290,20 @@ class WorldModel(nn.Module, ABC):
         return x, torch.cat([batch.actions, self.norm.agent(batch.agent)], -1)
 
     # ------------------------------------------------------------------ training
-    def loss(self, batch: ObjectBatch, ctx: Context | None = None) -> dict[str, Tensor]:
+    def loss(self, batch: ObjectBatch, ctx: Context | None = None, open_loop: float = 0.0) -> dict[str, Tensor]:
         """Teacher-forced one-step losses over the window: per-attribute prediction, reward, agent.
 
-        ``ctx`` (latents, interactions) is inferred from the window unless given.
+        ``ctx`` (latents, interactions) is inferred from the window unless given. ``open_loop`` > 0 adds
+        that weight times the same prediction and agent losses of a free-running pass (``open``), in
+        which every step starts from the model's own previous prediction: what imagination and planning
+        feed it (not in the paper; A1 is one-step).
         """
         ctx = self.infer(batch) if ctx is None else ctx
         cls, present = batch.cls.long(), batch.present.bool()
         x, u = self.inputs(batch)  # [B, T, M, D], [B, T, A + G]
         T = x.shape[1]
         outs, agents = [], []
+        start = ctx
         for t in range(T - 1):
             o = self.step(x[:, t], cls, present, u[:, t], ctx)
             ctx = o.ctx
@@ -319,19 +323,58 @@ class WorldModel(nn.Module, ABC):
             "reward": ((reward - r_target) ** 2)[r_mask].mean(),
             "agent": ((agent - a_target) ** 2).mean(),
         }
+        if open_loop > 0:
+            pred, agent_err = self.open_loop_loss(batch, start)
+            parts["open"] = open_loop * (pred[slots].mean() + agent_err.mean())
         parts.update(self.regularizer(ctx))
         parts["loss"] = sum(parts.values())
         parts["per_attribute"] = attr_loss.detach()  # [B, T-1, M, L], for metrics
         return parts
 
-    def attribute_loss(self, out: Tensor, attrs: Tensor, cls: Tensor, present: Tensor) -> Tensor:
+    def open_loop_loss(self, batch: ObjectBatch, ctx: Context) -> tuple[Tensor, Tensor]:
+        """The window imagined from its first state with its logged actions, each step scored against
+        the real next state: per-attribute losses ``[B, T-1, M, L]`` (as :meth:`attribute_loss`, the
+        target being the real next state minus the imagined one) and squared agent errors ``[B, T-1, G]``.
+
+        Teacher forcing never shows a model its own errors, so a small bias (a box at rest creeping
+        a millimetre a step) compounds unchecked over an imagined rollout; here it costs.
+        """
+        cls, present = batch.cls.long(), batch.present.bool()
+        cont = self.tensors.continuous_dims[cls]  # [B, M, D]
+        width = self.tensors.width[cls] * present[..., None]
+        attrs, agent = batch.attrs[:, 0], batch.agent[:, 0]
+        outs, prevs, agent_err = [], [], []
+        for t in range(batch.attrs.shape[1] - 1):
+            x = self.norm.states(attrs, cls)
+            u = torch.cat([batch.actions[:, t], self.norm.agent(agent)], -1)
+            o = self.step(x, cls, present, u, ctx)
+            ctx = o.ctx
+            outs.append(o.out)
+            prevs.append(attrs)
+            moved = attrs + o.out * self.norm.delta_std[cls]
+            # categorical attributes (colour, shape) never change: they are carried over as observed
+            attrs = torch.where(cont.bool(), moved, batch.attrs[:, t + 1]) * width
+            new_agent = agent + o.agent * self.norm.agent_delta_std
+            agent_err.append(((batch.agent[:, t + 1] - new_agent) / self.norm.agent_delta_std) ** 2)
+            agent = new_agent
+        prev = torch.stack(prevs, 1)  # [B, T-1, M, D]: where each imagined step started
+        pred = self.attribute_loss(torch.stack(outs, 1), batch.attrs, cls, present, prev)
+        return pred, torch.stack(agent_err, 1)
+
+    def attribute_loss(
+        self, out: Tensor, attrs: Tensor, cls: Tensor, present: Tensor, prev: Tensor | None = None
+    ) -> Tensor:
         """Per (step, object, attribute slot) loss: squared error of normalised deltas (a unit-variance
-        Gaussian) for continuous attributes, cross-entropy for one-hot ones. [B, T-1, M, L]"""
+        Gaussian) for continuous attributes, cross-entropy for one-hot ones. [B, T-1, M, L]
+
+        The deltas lead from ``prev`` [B, T-1, M, D] (default: the real states ``attrs[:, :-1]``) to
+        the real next states."""
         if out.requires_grad:
             out.register_hook(_flush_tiny)
         member = self.tensors.member[cls][:, None]  # [B, 1, M, L, D]
         cat = self.tensors.categorical[cls][:, None]  # [B, 1, M, L]
-        delta = (attrs[:, 1:] - attrs[:, :-1]) / self.norm.delta_std[cls][:, None]  # [B, T-1, M, D]
+        prev = attrs[:, :-1] if prev is None else prev
+        delta = (attrs[:, 1:] - prev) / self.norm.delta_std[cls][:, None]  # [B, T-1, M, D]
         sq = (((out - delta) ** 2).unsqueeze(-2) * member).sum(-1)  # [B, T-1, M, L]
         logits = out.unsqueeze(-2).masked_fill(member == 0, -1e9)  # [B, T-1, M, L, D]
         target = (attrs[:, 1:].unsqueeze(-2) * member).argmax(-1)  # [B, T-1, M, L]

@@ -55,6 +55,7 @@ class WorldModelModule(L.LightningModule):
         gamma_uniform: float = 0.0,
         gamma_edge: float = 0.0,
         hold_patterns: bool = False,
+        open_loop: float = 0.0,
     ):
         super().__init__()
         self.model, self.stage, self.lr, self.decay_every = model, stage, lr, decay_every
@@ -62,6 +63,7 @@ class WorldModelModule(L.LightningModule):
         self.max_steps, self.sparse_warmup = max_steps, sparse_warmup
         self.gamma_sparse, self.gamma_uniform, self.gamma_edge = gamma_sparse, gamma_uniform, gamma_edge
         self.hold_patterns = hold_patterns
+        self.open_loop = open_loop
         if isinstance(model, DAFTWorldModel):
             model.set_stage(stage)
             model.gamma_sparse, model.gamma_kl = gamma_sparse, gamma_kl
@@ -92,7 +94,7 @@ class WorldModelModule(L.LightningModule):
             self.model.patterns.G.hold = False
 
     def training_step(self, batch: ObjectBatch, batch_idx: int) -> Tensor:
-        out = self.model.loss(batch)
+        out = self.model.loss(batch, open_loop=self.open_loop)
         self.log_dict(
             {f"train/{k}": v for k, v in out.items() if v.ndim == 0}, prog_bar=False, batch_size=batch.attrs.shape[0]
         )

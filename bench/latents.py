@@ -8,10 +8,11 @@ and in how many steps the difference exceeds a tenth of that unit: a latent that
 cannot be read off a trajectory, whatever the encoder.
 
 The second table (``--run RUN_DIR``, a run directory with D_multi) is an upper bound on the θ R²
-the model stage reports: the DAFT θ encoder's architecture trained *supervised* on the true mass
-and friction of whole training episodes, scored by R² on the held-out ones.
+the model stage reports: the DAFT θ encoder's architecture (as ``--config``, ``--profile`` and
+``--set`` build it) trained *supervised* on the true mass and friction of whole training episodes,
+scored by R² on the held-out ones, over all objects and per class.
 
-python bench/latents.py [--episodes 20] [--run RUN_DIR --steps 600]
+python bench/latents.py [--episodes 20] [--run RUN_DIR --steps 600 --profile cpu --set model.daft.latent_context=false]
 """
 
 from __future__ import annotations
@@ -54,6 +55,9 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--run", help="run directory with D_multi: also print the supervised bound on θ R²")
     ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--config", default="configs/push_switch.yaml", help="the DAFT settings of the encoder")
+    ap.add_argument("--profile", default="cpu")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a config override")
     args = ap.parse_args()
     env = make("daft/PushSwitch-Single-v2", terminate_on_success=False)
     train = LATENT_SETS["train"]
@@ -90,10 +94,14 @@ def main() -> None:
         )
     Console().print(table)
     if args.run:
-        supervised_bound(Path(args.run), args.steps)
+        from pipelines.config import load_config
+        from pipelines.model import daft_config
+
+        cfg = load_config(args.config, args.profile, args.set)
+        supervised_bound(Path(args.run), args.steps, daft_config(cfg.model, None))
 
 
-def supervised_bound(run: Path, steps: int) -> None:
+def supervised_bound(run: Path, steps: int, config) -> None:
     """R² of the θ encoder trained on the true latents: what reading θ off one episode can reach."""
     import torch
 
@@ -104,7 +112,7 @@ def supervised_bound(run: Path, steps: int) -> None:
     torch.manual_seed(0)
     torch.set_num_threads(1)
     files = [run / "data" / "multi_push.h5", run / "data" / "multi_switch.h5"]
-    model = DAFTWorldModel(SPEC.with_max_objects(2))
+    model = DAFTWorldModel(SPEC.with_max_objects(2), config)
     train = TrajectoryDataModule(files, window=50, batch_size=50, spec=model.spec)
     train.setup()
     model.norm.fit([b for _, b in zip(range(10), train.train_dataloader())], model.tensors)
@@ -113,15 +121,21 @@ def supervised_bound(run: Path, steps: int) -> None:
     std = torch.tensor([np.std(sets["mass"]), np.std(sets["friction"])], dtype=torch.float32)
     opt = torch.optim.Adam(model.latent_encoder.parameters(), lr=1e-3)
 
-    def r2() -> np.ndarray:
-        pred, true = [], []
+    def r2() -> list[float]:
+        """R² of mass and friction: over all objects, then over the boxes and over the switches."""
+        pred, true, cls = [], [], []
         with torch.no_grad():
             for b in train.eval_dataloader():
                 present = b.present.bool()
                 pred.append(model.infer_latents(b)[present].numpy())
                 true.append(((b.extras["latents"] - mean) / std)[present].numpy())
-        P, Y = np.concatenate(pred), np.concatenate(true)
-        return 1 - ((P - Y) ** 2).sum(0) / ((Y - Y.mean(0)) ** 2).sum(0)
+                cls.append(b.cls[present].numpy())
+        P, Y, C = np.concatenate(pred), np.concatenate(true), np.concatenate(cls)
+        out = []
+        for rows in (C >= 0, C == 0, C == 1):
+            p, y = P[rows], Y[rows]
+            out += list(1 - ((p - y) ** 2).sum(0) / ((y - y.mean(0)) ** 2).sum(0))
+        return out
 
     batches, step, rows = iter(train.train_dataloader()), 0, []
     while step <= steps:
@@ -139,10 +153,12 @@ def supervised_bound(run: Path, steps: int) -> None:
             rows.append((step, loss.item(), *r2()))
         step += 1
     table = Table(title=f"θ encoder trained on the true latents ({run}: whole 50-step D_multi episodes)")
-    for col in ("step", "training loss (σ²)", "held-out R² mass", "held-out R² friction"):
+    cols = ["step", "training loss (σ²)"]
+    cols += [f"held-out R² {k}{w}" for w in ("", ", boxes", ", switches") for k in ("mass", "friction")]
+    for col in cols:
         table.add_column(col, justify="right")
     for r in rows:
-        table.add_row(str(r[0]), f"{r[1]:.3f}", f"{r[2]:.3f}", f"{r[3]:.3f}")
+        table.add_row(str(r[0]), f"{r[1]:.3f}", *(f"{v:.3f}" for v in r[2:]))
     Console().print(table)
 
 

@@ -117,7 +117,10 @@ profiles:
     model:
       step1: {steps: 1500, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.003}
       step2_1: {steps: 300, lr: 1.0e-3}
-      # 20-step windows: θ is read off the first half, which then holds a few pushes
+      # 20-step windows: θ is read off the first half, which then holds a few pushes. The open-loop term
+      # (model.<stage>.open_loop, not in the paper) stays off: at 1 in Step 2.2 and the baselines the
+      # scripted expert solved 2-P in DAFT's imagination (0.9, against 0.0) but 2-S less (0.1 against
+      # 0.4), and the main job took 15 min 7 s and solved nothing (README: The world model)
       step2_2: {steps: 150, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
       e2e: {steps: 600, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
       baseline: {steps: 500, lr: 1.0e-3}

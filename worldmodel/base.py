@@ -340,8 +340,6 @@ class WorldModel(nn.Module, ABC):
         a millimetre a step) compounds unchecked over an imagined rollout; here it costs.
         """
         cls, present = batch.cls.long(), batch.present.bool()
-        cont = self.tensors.continuous_dims[cls]  # [B, M, D]
-        width = self.tensors.width[cls] * present[..., None]
         attrs, agent = batch.attrs[:, 0], batch.agent[:, 0]
         outs, prevs, agent_err = [], [], []
         for t in range(batch.attrs.shape[1] - 1):
@@ -351,9 +349,8 @@ class WorldModel(nn.Module, ABC):
             ctx = o.ctx
             outs.append(o.out)
             prevs.append(attrs)
-            moved = attrs + o.out * self.norm.delta_std[cls]
             # categorical attributes (colour, shape) never change: they are carried over as observed
-            attrs = torch.where(cont.bool(), moved, batch.attrs[:, t + 1]) * width
+            attrs = self.advance(attrs, o.out, cls, present, batch.attrs[:, t + 1])
             new_agent = agent + o.agent * self.norm.agent_delta_std
             agent_err.append(((batch.agent[:, t + 1] - new_agent) / self.norm.agent_delta_std) ** 2)
             agent = new_agent
@@ -388,13 +385,18 @@ class WorldModel(nn.Module, ABC):
         x = self.norm.states(state.attrs, cls)
         u = torch.cat([action, self.norm.agent(state.agent)], -1)
         o = self.step(x, cls, state.present, u, ctx)
-        cont = self.tensors.continuous_dims[cls]  # [B, M, D]
-        moved = state.attrs + o.out * self.norm.delta_std[cls]
         hot = onehot_argmax(o.out, self.tensors.member[cls] * self.tensors.categorical[cls][..., None])
-        attrs = torch.where(cont.bool(), moved, hot) * self.tensors.width[cls] * state.present[..., None]
+        attrs = self.advance(state.attrs, o.out, cls, state.present, hot)
         agent = state.agent + o.agent * self.norm.agent_delta_std
         nxt = replace(state, attrs=attrs, agent=agent)
         return nxt, self.state_reward(nxt), o.ctx
+
+    def advance(self, attrs: Tensor, out: Tensor, cls: Tensor, present: Tensor, categorical: Tensor) -> Tensor:
+        """The next object states in env units ``[B, M, D]``: continuous dims moved by the predicted
+        deltas ``out``, one-hot dims taken from ``categorical``, padding zeroed."""
+        moved = attrs + out * self.norm.delta_std[cls]
+        cont = self.tensors.continuous_dims[cls].bool()  # [B, M, D]
+        return torch.where(cont, moved, categorical) * self.tensors.width[cls] * present[..., None]
 
     def state_reward(self, state: State) -> Tensor:
         """Per-object reward ``[B, M]`` (env units) of arriving in ``state``: what ``predict`` pays for it."""

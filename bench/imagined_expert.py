@@ -13,7 +13,6 @@ Nothing is written to the run directory.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from rich.table import Table  # noqa: E402
 
 from envs.push_switch.scripted import K, scripted_action  # noqa: E402
 from envs.push_switch.task import SUCCESS_DISTANCE  # noqa: E402
+from pipelines.cli import bench_parser  # noqa: E402
 from pipelines.config import load_config  # noqa: E402
 from pipelines.policy import CurveProbe, load_method  # noqa: E402
 from policy.imagination import observation  # noqa: E402
@@ -59,12 +59,7 @@ def episode(env, model, latents: np.ndarray, theta, seed: int) -> tuple[bool, bo
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--run-dir", required=True)
-    ap.add_argument("--method", default="daft")
-    ap.add_argument("--config", default="configs/push_switch.yaml")
-    ap.add_argument("--profile", default="cpu")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
+    ap = bench_parser(__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=10)
     args = ap.parse_args()
     torch.set_num_threads(1)

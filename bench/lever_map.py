@@ -35,6 +35,7 @@ from rich.table import Table  # noqa: E402
 
 from envs.push_switch.scripted import LEVER_Z, TRAVEL_Z, K  # noqa: E402
 from envs.registry import make  # noqa: E402
+from pipelines.cli import bench_parser  # noqa: E402
 from pipelines.config import load_config  # noqa: E402
 from pipelines.policy import adaptation_context, load_method, new_env_latents  # noqa: E402
 from policy.deploy import adapt  # noqa: E402
@@ -52,7 +53,7 @@ class Scene:
     context, and a snapshot to return to before each push."""
 
     def __init__(self, args: argparse.Namespace):
-        cfg = load_config(args.config, args.profile, [])
+        cfg = load_config(args.config, args.profile, args.set)
         self.model = load_method(Path(args.run_dir), args.method)
         self.env = make("daft/PushSwitch-2S-v2")
         self.base = self.env.unwrapped
@@ -111,11 +112,7 @@ def post_map(scene: Scene) -> list[tuple[str, float, str, float, float]]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--run-dir", required=True)
-    ap.add_argument("--method", default="daft")
-    ap.add_argument("--config", default="configs/push_switch.yaml")
-    ap.add_argument("--profile", default="cpu")
+    ap = bench_parser(__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=3, help="the scene (and the new env's latents)")
     ap.add_argument("--across", type=float, default=0.03, help="gripper's distance beside the arm's line (m)")
     ap.add_argument("--z", type=float, default=0.03, help="grip-site height (m); the arm spans 2-4 cm")

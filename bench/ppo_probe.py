@@ -20,7 +20,6 @@ Nothing is written to the run directory.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -35,6 +34,7 @@ from rich.table import Table  # noqa: E402
 
 from envs.push_switch.scripted import K  # noqa: E402
 from envs.push_switch.task import SUCCESS_DISTANCE  # noqa: E402
+from pipelines.cli import bench_parser  # noqa: E402
 from pipelines.config import load_config  # noqa: E402
 from pipelines.policy import CurveProbe, imagined_env, load_method, make_net, start_pool  # noqa: E402
 from policy.imagination import observation  # noqa: E402
@@ -80,12 +80,7 @@ def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) ->
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--run-dir", required=True)
-    ap.add_argument("--method", default="daft")
-    ap.add_argument("--config", default="configs/push_switch.yaml")
-    ap.add_argument("--profile", default="cpu")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
+    ap = bench_parser(__doc__.split("\n\n")[0])
     ap.add_argument("--iterations", type=int, default=100)
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--episodes", type=int, default=10)

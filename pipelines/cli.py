@@ -36,6 +36,18 @@ def _non_negative_int(text: str) -> int:
 SUBPARSERS: dict[str, argparse.ArgumentParser] = {}
 
 
+def bench_parser(description: str) -> argparse.ArgumentParser:
+    """The options of the ``bench/`` scripts that study a run directory's models: ``--run-dir``,
+    ``--method`` (daft), ``--config`` and ``--profile`` (the main job's) and ``--set`` overrides."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--run-dir", required=True)
+    ap.add_argument("--method", default="daft")
+    ap.add_argument("--config", default="configs/push_switch.yaml")
+    ap.add_argument("--profile", default="cpu")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
+    return ap
+
+
 def _add_run_options(p: argparse.ArgumentParser) -> None:
     """The options every stage shares: which config, which profile, which run directory, overrides."""
     p.add_argument("--config", metavar="FILE", help="benchmark config, e.g. configs/push_switch.yaml")

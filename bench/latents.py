@@ -12,7 +12,7 @@ the model stage reports: the DAFT θ encoder's architecture (as ``--config``, ``
 ``--set`` build it) trained *supervised* on the true mass and friction of whole training episodes,
 scored by R² on the held-out ones, over all objects and per class.
 
-python bench/latents.py [--episodes 20] [--run RUN_DIR --steps 600 --profile cpu --set model.daft.latent_context=false]
+python bench/latents.py [--episodes 20] [--run RUN_DIR --steps 600 --profile cpu --set model.daft.latent_hidden=128]
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from envs.datasets import behaviour_policy  # noqa: E402
 from envs.push_switch.scripted import K  # noqa: E402
 from envs.push_switch.task import LATENT_SETS  # noqa: E402
 from envs.registry import make  # noqa: E402
+from worldmodel.config import DAFTConfig  # noqa: E402
 
 #: the columns of an object row that the latents act on: box position and velocity, switch angle
 AFFECTED = {0: slice(K, K + 6), 1: slice(K + 3, K + 4)}
@@ -101,7 +102,7 @@ def main() -> None:
         supervised_bound(Path(args.run), args.steps, daft_config(cfg.model, None))
 
 
-def supervised_bound(run: Path, steps: int, config) -> None:
+def supervised_bound(run: Path, steps: int, config: DAFTConfig) -> None:
     """R² of the θ encoder trained on the true latents: what reading θ off one episode can reach."""
     import torch
 

@@ -28,6 +28,9 @@ defaults:
     step1: {steps: 20000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 80, window: 10, gamma_sparse: 0.015, sparse_warmup: 0.3}
     step2_1: {steps: 10000, lr: 2.5e-5, batch_size: 100, window: 10}
     step2_2: {steps: 10000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.2, gamma_uniform: 1.0, gamma_edge: 0.1, sparse_warmup: 0.3}
+    # Step 2.3 (not in the paper): the predictors alone refined on the one-step and the open-loop terms
+    # (model.<stage>.open_loop), θ, the interaction graph and binding as Step 2.2 left them; 0 steps: off
+    step2_3: {steps: 0, lr: 2.5e-5, batch_size: 100, window: 20, open_loop: 1.0}
     e2e: {steps: 20000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.9, gamma_sparse: 0.015, gamma_uniform: 1.0, gamma_edge: 0.1, sparse_warmup: 0.3}
     baseline: {steps: 20000, lr: 2.5e-5, batch_size: 100, window: 10}
     # action reach (not in the paper; worldmodel/daft.py): the action reaches an object only within a
@@ -90,6 +93,7 @@ profiles:
       step1: {steps: 4, batch_size: 8, window: 6}
       step2_1: {steps: 3, batch_size: 8, window: 6}
       step2_2: {steps: 3, batch_size: 8, window: 6}
+      step2_3: {steps: 2, batch_size: 8, window: 6}
       e2e: {steps: 3, batch_size: 8, window: 6}
       baseline: {steps: 3, batch_size: 8, window: 6}
       baseline_hidden: 32
@@ -122,6 +126,10 @@ profiles:
       # scripted expert solved 2-P in DAFT's imagination (0.9, against 0.0) but 2-S less (0.1 against
       # 0.4), and the main job took 15 min 7 s and solved nothing (README: The world model)
       step2_2: {steps: 150, lr: 1.0e-3, graph_lr: 1.0e-2, window: 20, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
+      # Step 2.3 off: at 150 steps (147 s) the expert solved 2-P in DAFT's imagination (1.0, against 0.0)
+      # but 2-S less (0.1 against 0.4), and PPO's 2-S success in the main job fell from 0.2 to 0
+      # (README: The world model)
+      step2_3: {steps: 0, lr: 1.0e-3}
       e2e: {steps: 600, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
       baseline: {steps: 500, lr: 1.0e-3}
     policy:

@@ -118,7 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--stage",
         choices=MODEL_STAGES,
         default="all",
-        help="1, 2.1, 2.2 (each after the one before), all (DAFT + baselines), e2e, baselines",
+        help="1, 2.1, 2.2, 2.3 (each after the one before; 2.3, the open-loop refinement, needs "
+        "model.step2_3.steps > 0), all (DAFT + baselines), e2e, baselines",
     )
     m.add_argument("--variant", choices=sorted(VARIANTS), help="an ablation of Fig. A3")
     m.add_argument("--no-progress", action="store_true", help="no progress bars")

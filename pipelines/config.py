@@ -29,7 +29,7 @@ from policy.config import CEMSettings, PPOSettings
 from worldmodel.config import DAFTConfig
 
 #: what `daft-rl model --stage` accepts: one DAFT step, all of them (+ baselines), end to end, baselines
-MODEL_STAGES = ("1", "2.1", "2.2", "all", "e2e", "baselines")
+MODEL_STAGES = ("1", "2.1", "2.2", "2.3", "all", "e2e", "baselines")
 #: ablations of Fig. A3 by name → the DAFTConfig switch they flip
 VARIANTS: dict[str, dict[str, bool]] = {
     "no_latents": {"latents": False},  # I
@@ -131,6 +131,12 @@ class ModelConfig:
     step2_2: StageConfig
     e2e: StageConfig
     baseline: StageConfig
+    step2_3: StageConfig = field(
+        default_factory=lambda: StageConfig(steps=0, lr=1.0e-3, batch_size=100, window=20, open_loop=1.0)
+    )
+    """open-loop refinement after Step 2.2 (not in the paper; ``steps: 0`` skips it): the predictors
+    alone train on the one-step and open-loop terms (``open_loop`` weighs the second), with θ, the
+    dynamic interaction graph, binding and every graph as Step 2.2 left them"""
     daft: DAFTConfig = field(default_factory=DAFTConfig)
     single: str = "single"
     """dataset of D_single (a key of collect.datasets)"""
@@ -156,7 +162,7 @@ class ModelConfig:
         ):
             if value < 0:
                 raise ConfigError(f"model.{key}: a length must be ≥ 0 (0: the agent's spread), got {value}")
-        for name in ("step1", "step2_1", "step2_2", "e2e", "baseline"):
+        for name in ("step1", "step2_1", "step2_2", "step2_3", "e2e", "baseline"):
             w = getattr(self, name).open_loop
             if w < 0:
                 raise ConfigError(f"model.{name}.open_loop: a loss weight must be ≥ 0 (0: off), got {w}")

@@ -69,7 +69,7 @@ def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
         for seed in pc.seeds:
             path = run_dir / "adapt" / method / f"{slug(env_id)}-seed{seed}.json"
             if not path.exists():
-                model = model or load_method(run_dir, method)
+                model = model or load_method(run_dir, method, cfg)
                 env = make(env_id)
                 t0 = time.perf_counter()
                 latents = new_env_latents(env, seed)
@@ -121,7 +121,7 @@ def _evaluate_method(
                 a = adapted[f"{method}/{slug(env_id)}/seed{seed}"]
                 theta = None if a["theta"] is None else torch.tensor(a["theta"], dtype=torch.float32)[None]
                 latents = np.asarray(a["true_latents"])
-                model = model or load_method(run_dir, method)
+                model = model or load_method(run_dir, method, cfg)
                 env = make(env_id)
                 t0 = time.perf_counter()
                 if pc.learner == "mpc":  # every episode's search in one batch (policy/mpc.py)

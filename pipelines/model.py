@@ -1,6 +1,7 @@
 """The model stage: DAFT's Steps 1, 2.1, 2.2 (or end to end) and the baselines, on a run directory.
 
     RUN_DIR/models/daft[-VARIANT]/step1.pt, step2.1.pt, step2.2.pt   the model after each step
+    RUN_DIR/models/daft[-VARIANT]/step2.3.pt     after the open-loop refinement (when model.step2_3.steps > 0)
     RUN_DIR/models/daft[-VARIANT]/lightning/STEP/last.ckpt           to resume an interrupted step
     RUN_DIR/models/baseline-NAME.pt
     RUN_DIR/metrics/model[-VARIANT].json, RUN_DIR/figures/graphs[-VARIANT].png
@@ -40,7 +41,7 @@ from worldmodel.metrics import (
     one_step_error,
     rollout_error,
 )
-from worldmodel.training import CheckpointError, WorldModelModule, load_model, save_model
+from worldmodel.training import MODEL_STAGE, CheckpointError, WorldModelModule, load_model, save_model
 
 
 def daft_config(mc: ModelConfig, variant: str | None) -> DAFTConfig:
@@ -139,7 +140,7 @@ def run_model(
     spec = _check_datasets(cfg, run_dir, [mc.single, *mc.multi])
     name = "daft" + (f"-{variant}" if variant else "")
     mdir = run_dir / "models" / name
-    path = {s: mdir / f"step{s}.pt" for s in ("1", "2.1", "2.2")}
+    path = {s: mdir / f"step{s}.pt" for s in ("1", "2.1", "2.2", "2.3")}
     path["e2e"] = mdir / "e2e.pt"
     timings: dict[str, float] = {}
 
@@ -168,6 +169,10 @@ def run_model(
         train_daft("2.1", "1", mc.multi)
     if stage in ("2.2", "all"):
         train_daft("2.2", "2.1", mc.multi)
+    if stage == "2.3" and mc.step2_3.steps <= 0:
+        raise ConfigError("stage 2.3 needs model.step2_3.steps > 0 (0 skips the open-loop refinement)")
+    if stage in ("2.3", "all") and mc.step2_3.steps > 0:
+        train_daft("2.3", "2.2", mc.multi)
     if stage == "e2e":
         train_daft("e2e", None, mc.multi)
     trained: dict[str, WorldModel] = {}
@@ -176,15 +181,15 @@ def run_model(
             trained[b] = train_baseline(cfg, run_dir, spec, b, progress)
     if not measure:
         return {}
-    final = next((path[s] for s in ("e2e", "2.2", "2.1", "1") if path[s].exists()), None)
+    final = next((path[s] for s in ("e2e", "2.3", "2.2", "2.1", "1") if path[s].exists()), None)
     if final is None and not trained:
         raise CheckpointError(f"no trained model in {mdir}")
     return evaluate(cfg, run_dir, spec, final, trained, variant)
 
 
 def daft_stage(mc: ModelConfig, step: str) -> StageConfig:
-    """The config's settings for DAFT step ``step`` ("1", "2.1", "2.2", "e2e")."""
-    return {"1": mc.step1, "2.1": mc.step2_1, "2.2": mc.step2_2, "e2e": mc.e2e}[step]
+    """The config's settings for DAFT step ``step`` ("1", "2.1", "2.2", "2.3", "e2e")."""
+    return {"1": mc.step1, "2.1": mc.step2_1, "2.2": mc.step2_2, "2.3": mc.step2_3, "e2e": mc.e2e}[step]
 
 
 def train_daft_step(
@@ -200,7 +205,7 @@ def train_daft_step(
     )
     t0 = time.perf_counter()
     _fit(_module(model, step, s), dm, s, mc, work, progress)
-    model.set_stage(step)
+    model.set_stage(MODEL_STAGE.get(step, step))
     return time.perf_counter() - t0
 
 

@@ -37,14 +37,20 @@ from worldmodel.training import CheckpointError, load_model
 
 
 # ------------------------------------------------------------------------------ methods
-def method_model(run_dir: Path, method: str) -> Path:
-    """Where a method's world model lives (whether or not it exists yet)."""
+def method_model(run_dir: Path, method: str, cfg: Config | None = None) -> Path:
+    """Where a method's world model lives (whether or not it exists yet).
+
+    For DAFT with ``cfg``: the last step the config asks for (Step 2.3 when ``model.step2_3.steps``
+    > 0, else 2.2), so a run that turns the refinement on trains it; without: the last step on disk.
+    """
     models = Path(run_dir) / "models"
     if method == "daft-e2e":
         return models / "daft" / "e2e.pt"
     if method == "daft" or method.startswith("daft-"):
         d = models / method
-        for step in ("2.2", "2.1", "1"):
+        if cfg is not None and cfg.model is not None:
+            return d / ("step2.3.pt" if cfg.model.step2_3.steps > 0 else "step2.2.pt")
+        for step in ("2.3", "2.2", "2.1", "1"):
             if (d / f"step{step}.pt").exists():
                 return d / f"step{step}.pt"
         return d / "step2.2.pt"
@@ -93,7 +99,7 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
     from pipelines.model import run_model
 
     check_methods(cfg, methods)
-    missing = [m for m in methods if not method_model(run_dir, m).exists()]
+    missing = [m for m in methods if not method_model(run_dir, m, cfg).exists()]
     if not missing:
         metrics = Path(run_dir) / "metrics"
         expected = ["model.json"] if "daft" in methods or any(m in cfg.model.baselines for m in methods) else []
@@ -114,8 +120,8 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
             run_model(cfg, run_dir, "all", variant=m[5:], progress=progress, baselines=[])
 
 
-def load_method(run_dir: Path, method: str) -> WorldModel:
-    path = method_model(run_dir, method)
+def load_method(run_dir: Path, method: str, cfg: Config | None = None) -> WorldModel:
+    path = method_model(run_dir, method, cfg)
     if not path.exists():
         raise CheckpointError(f"method {method!r} has no world model at {path}; run `daft-rl model` first")
     model, _ = load_model(path)
@@ -255,7 +261,7 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     run_dir = Path(run_dir)
     run_collect(cfg, run_dir, progress=progress)
     shown = progress and cfg.workers <= 1
-    missing = [m for m in pc.methods if not method_model(run_dir, m).exists()]
+    missing = [m for m in pc.methods if not method_model(run_dir, m, cfg).exists()]
     order = sorted(missing, key=lambda m: m not in cfg.model.baselines)  # baselines first, else as listed
     jobs: list[tuple[Job, int | None]] = [(_model_jobs(cfg, run_dir, [m], shown)[0], None) for m in order]
     for m in pc.methods:
@@ -275,7 +281,7 @@ def _train_one(
 
     pc = cfg.policy
     torch.set_num_threads(cfg.model.trainer.threads)
-    model = load_method(run_dir, method)
+    model = load_method(run_dir, method, cfg)
     torch.manual_seed(seed)
     if pc.imagination:
         pool = start_pool(run_dir, model, pc)

@@ -13,7 +13,7 @@ from conftest import fit_on_two_ranks
 from envs.errors import DaftError
 from pipelines.cli import main
 from pipelines.collect import dataset_path
-from pipelines.config import VARIANTS, load_config
+from pipelines.config import VARIANTS, ConfigError, load_config
 from pipelines.model import run_model
 from worldmodel.training import CheckpointError
 
@@ -30,8 +30,9 @@ def tiny_run(tmp_path_factory):
 
 def test_tiny_run_trains_every_step_and_writes_metrics(tiny_run):
     cfg, run, metrics = tiny_run
-    for step in ("1", "2.1", "2.2"):
+    for step in ("1", "2.1", "2.2", "2.3"):  # the tiny profile runs the open-loop refinement too
         assert (run / "models" / "daft" / f"step{step}.pt").exists()
+    assert metrics["daft_stage"] == "2.2"
     assert set(metrics["one_step_error"]) == {"daft", "gnn", "self_attention", "deep_sets"}
     assert set(metrics["rollout_error"]) == set(metrics["one_step_error"])
     assert all(v["state"] >= 0 and v["return"] >= 0 for v in metrics["rollout_error"].values())
@@ -56,6 +57,11 @@ def test_a_step_before_its_predecessor_is_a_clear_error(tmp_path):
     run_model(cfg, run, stage="1", progress=False)
     with pytest.raises(CheckpointError, match=r"step 2\.2 needs step 2\.1 first"):
         run_model(cfg, run, stage="2.2", progress=False)
+    with pytest.raises(CheckpointError, match=r"step 2\.3 needs step 2\.2 first"):
+        run_model(cfg, run, stage="2.3", progress=False)
+    off = load_config(CONFIG, "tiny", ["model.step2_3.steps=0"])
+    with pytest.raises(ConfigError, match=r"model\.step2_3\.steps > 0"):
+        run_model(off, run, stage="2.3", progress=False)
     assert (
         main(
             [

@@ -498,3 +498,24 @@ def test_the_open_loop_pass_scores_what_a_rollout_imagines():
     assert "open" in out and "open" not in tf
     out["loss"].backward()
     assert model.inp.weight.grad is not None and model.inp.weight.grad.abs().sum() > 0
+
+
+def test_the_open_loop_refinement_trains_the_predictors_alone():
+    """Step 2.3 moves only the predictors: θ's encoder, the dynamic interaction graph, binding and
+    every graph stay as Step 2.2 left them, and the model is still a Step 2.2 model."""
+    gen = torch.Generator().manual_seed(0)
+    model = DAFTWorldModel(toy_spec(max_objects=3), SMALL)
+    model.norm.fit([toy_batch(32, 6, gen, M=3)], model.tensors)
+    WorldModelModule(model, "2.2", lr=1e-3)  # a Step 2.2 model: every part in use
+    before = {n: p.detach().clone() for n, p in model.named_parameters()}
+    module = WorldModelModule(model, "2.3", lr=1e-2, open_loop=1.0)
+    assert model.stage == "2.2"
+    opt = module.configure_optimizers()["optimizer"]
+    for _ in range(3):
+        out = model.loss(toy_batch(8, 6, gen, M=3), open_loop=module.open_loop)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    owned = {id(p) for p in model.parameter_groups()["predictors"]}
+    for n, p in model.named_parameters():
+        assert torch.equal(p, before[n]) != (id(p) in owned), n

@@ -6,6 +6,8 @@ parameters in use):
 * ``1``   -- class template graphs and predictors, on D_single (A1–A3)
 * ``2.1`` -- action binding (key, query, value) and predictors, on D_multi (A4)
 * ``2.2`` -- predictors, θ encoder and G_θs, interaction patterns, dNRI, on D_multi (A5–A8)
+* ``2.3`` -- predictors alone, on D_multi, with the open-loop term (not in the paper); the model
+  stays a Step 2.2 model, everything but the predictors as Step 2.2 left it
 * ``e2e`` -- everything at once on D_multi (Table A8)
 * ``baseline`` -- a baseline world model, all of it
 """
@@ -30,8 +32,11 @@ STAGE_GROUPS = {
     "1": ("template", "predictors"),
     "2.1": ("binding", "predictors"),
     "2.2": ("predictors", "latents", "interaction"),
+    "2.3": ("predictors",),
     "e2e": ("template", "predictors", "binding", "latents", "interaction"),
 }
+#: the model stage a training stage runs the model in (the refinement adds no part of its own)
+MODEL_STAGE = {"2.3": "2.2"}
 
 
 class CheckpointError(DaftError):
@@ -65,7 +70,7 @@ class WorldModelModule(L.LightningModule):
         self.hold_patterns = hold_patterns
         self.open_loop = open_loop
         if isinstance(model, DAFTWorldModel):
-            model.set_stage(stage)
+            model.set_stage(MODEL_STAGE.get(stage, stage))
             model.gamma_sparse, model.gamma_kl = gamma_sparse, gamma_kl
             groups = model.parameter_groups()
             owned = {id(p) for g in STAGE_GROUPS[stage] for p in groups[g]}

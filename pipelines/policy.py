@@ -102,9 +102,7 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
     missing = [m for m in methods if not method_model(run_dir, m, cfg).exists()]
     if not missing:
         metrics = Path(run_dir) / "metrics"
-        expected = ["model.json"] if "daft" in methods or any(m in cfg.model.baselines for m in methods) else []
-        expected += [f"model-{m[5:]}.json" for m in methods if m.startswith("daft-") and m != "daft-e2e"]
-        if all((metrics / name).exists() for name in expected):
+        if all((metrics / name).exists() for name in _metrics_files(cfg, methods)):
             return
         # trained, but the measurement was interrupted: measure again, train nothing
         missing_jobs: list[Job] = []
@@ -118,6 +116,12 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
     for m in methods:
         if m.startswith("daft-") and m != "daft-e2e":
             run_model(cfg, run_dir, "all", variant=m[5:], progress=progress, baselines=[])
+
+
+def _metrics_files(cfg: Config, methods: list[str]) -> list[str]:
+    """The files under ``RUN_DIR/metrics`` that measure these methods' world models."""
+    names = ["model.json"] if "daft" in methods or any(m in cfg.model.baselines for m in methods) else []
+    return names + [f"model-{m[5:]}.json" for m in methods if m.startswith("daft-") and m != "daft-e2e"]
 
 
 def load_method(run_dir: Path, method: str, cfg: Config | None = None) -> WorldModel:
@@ -262,6 +266,8 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     run_collect(cfg, run_dir, progress=progress)
     shown = progress and cfg.workers <= 1
     missing = [m for m in pc.methods if not method_model(run_dir, m, cfg).exists()]
+    for name in _metrics_files(cfg, missing):  # what measured the models before these are trained is stale
+        (run_dir / "metrics" / name).unlink(missing_ok=True)
     order = sorted(missing, key=lambda m: m not in cfg.model.baselines)  # baselines first, else as listed
     jobs: list[tuple[Job, int | None]] = [(_model_jobs(cfg, run_dir, [m], shown)[0], None) for m in order]
     for m in pc.methods:

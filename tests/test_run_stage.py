@@ -65,6 +65,22 @@ def test_a_model_stage_interrupted_while_measuring_measures_again_without_traini
     assert json.loads(metrics.read_text())["one_step_error"] == kept["one_step_error"]
 
 
+def test_a_step_the_config_adds_is_trained_and_measured_in_a_modelled_run(modelled, tmp_path):
+    """Step 2.3 turned on in a run directory modelled without it: ``run`` trains it, and the metrics
+    measured before are replaced by the refined model's."""
+    run = _copy(modelled, tmp_path / "run")
+    (run / "models" / "daft" / "step2.3.pt").unlink()
+    shutil.rmtree(run / "models" / "daft" / "lightning" / "2.3")
+    metrics = run / "metrics" / "model.json"
+    stale = json.loads(metrics.read_text())
+    stale["one_step_error"]["daft"] = -1.0
+    metrics.write_text(json.dumps(stale))
+    cfg = load_config(CONFIG, "tiny", ["policy.methods=[daft]", "workers=2"])
+    run_all(cfg, run, until="policy", progress=False)
+    assert (run / "models" / "daft" / "step2.3.pt").exists()
+    assert json.loads(metrics.read_text())["one_step_error"]["daft"] >= 0
+
+
 def test_an_interrupted_policy_stage_resumes_to_the_same_metrics(modelled, tmp_path):
     cfg = load_config(CONFIG, "tiny", ["policy.methods=[daft, gnn]", "policy.iterations=3"])
     clean = _copy(modelled, tmp_path / "clean")
@@ -154,7 +170,7 @@ def test_models_and_policies_trained_side_by_side_match_the_stages_in_turn(model
     out_two = run_all(load_config(CONFIG, "tiny", [*base, "workers=2"]), two, progress=False)
     assert "model" in out_one["seconds"] and "policy" in out_one["seconds"]
     assert "model+policy" in out_two["seconds"] and "policy" not in out_two["seconds"]
-    for path in ("models/daft/step2.2.pt", "models/baseline-gnn.pt"):
+    for path in ("models/daft/step2.2.pt", "models/daft/step2.3.pt", "models/baseline-gnn.pt"):
         a, b = torch.load(one / path, weights_only=False)["state"], torch.load(two / path, weights_only=False)["state"]
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), path
     ma, mb = (json.loads((d / "metrics" / "model.json").read_text())["one_step_error"] for d in (one, two))

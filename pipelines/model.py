@@ -241,6 +241,7 @@ def evaluate(
     if final is not None:
         model, _ = load_model(final, spec)
         metrics["daft_stage"] = model.stage
+        metrics["daft_model"] = final.name  # step2.3.pt: refined open loop (a Step 2.2 model all the same)
         metrics["one_step_error"]["daft"] = one_step_error(model, held_out)
         metrics["rollout_error"]["daft"] = rollout_error(model, held_out)
         metrics["graphs"] = {k: {"nshd": v[0], "wrong": v[1], "edges": v[2]} for k, v in graph_scores(model).items()}

@@ -32,7 +32,7 @@ def test_tiny_run_trains_every_step_and_writes_metrics(tiny_run):
     cfg, run, metrics = tiny_run
     for step in ("1", "2.1", "2.2", "2.3"):  # the tiny profile runs the open-loop refinement too
         assert (run / "models" / "daft" / f"step{step}.pt").exists()
-    assert metrics["daft_stage"] == "2.2"
+    assert metrics["daft_stage"] == "2.2" and metrics["daft_model"] == "step2.3.pt"
     assert set(metrics["one_step_error"]) == {"daft", "gnn", "self_attention", "deep_sets"}
     assert set(metrics["rollout_error"]) == set(metrics["one_step_error"])
     assert all(v["state"] >= 0 and v["return"] >= 0 for v in metrics["rollout_error"].values())

@@ -133,6 +133,8 @@ def run_model(
     if stage not in MODEL_STAGES:
         raise ConfigError(f"unknown stage {stage!r}; stages are {MODEL_STAGES}")
     mc = cfg.model
+    if stage == "2.3" and mc.step2_3.steps <= 0:
+        raise ConfigError("stage 2.3 needs model.step2_3.steps > 0 (0 skips the open-loop refinement)")
     dcfg = daft_config(mc, variant)
     run_dir = Path(run_dir)
     run_collect(cfg, run_dir, progress=progress)  # collects only what is missing
@@ -169,8 +171,6 @@ def run_model(
         train_daft("2.1", "1", mc.multi)
     if stage in ("2.2", "all"):
         train_daft("2.2", "2.1", mc.multi)
-    if stage == "2.3" and mc.step2_3.steps <= 0:
-        raise ConfigError("stage 2.3 needs model.step2_3.steps > 0 (0 skips the open-loop refinement)")
     if stage in ("2.3", "all") and mc.step2_3.steps > 0:
         train_daft("2.3", "2.2", mc.multi)
     if stage == "e2e":

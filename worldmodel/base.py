@@ -339,23 +339,18 @@ class WorldModel(nn.Module, ABC):
         Teacher forcing never shows a model its own errors, so a small bias (a box at rest creeping
         a millimetre a step) compounds unchecked over an imagined rollout; here it costs.
         """
-        cls, present = batch.cls.long(), batch.present.bool()
-        attrs, agent = batch.attrs[:, 0], batch.agent[:, 0]
+        state = State.at(batch, 0)
         outs, prevs, agent_err = [], [], []
         for t in range(batch.attrs.shape[1] - 1):
-            x = self.norm.states(attrs, cls)
-            u = torch.cat([batch.actions[:, t], self.norm.agent(agent)], -1)
-            o = self.step(x, cls, present, u, ctx)
+            # categorical attributes (colour, shape) never change: they are carried over as observed
+            o, nxt = self.free_step(state, batch.actions[:, t], ctx, categorical=batch.attrs[:, t + 1])
             ctx = o.ctx
             outs.append(o.out)
-            prevs.append(attrs)
-            # categorical attributes (colour, shape) never change: they are carried over as observed
-            attrs = self.advance(attrs, o.out, cls, present, batch.attrs[:, t + 1])
-            new_agent = agent + o.agent * self.norm.agent_delta_std
-            agent_err.append(((batch.agent[:, t + 1] - new_agent) / self.norm.agent_delta_std) ** 2)
-            agent = new_agent
+            prevs.append(state.attrs)
+            agent_err.append(((batch.agent[:, t + 1] - nxt.agent) / self.norm.agent_delta_std) ** 2)
+            state = nxt
         prev = torch.stack(prevs, 1)  # [B, T-1, M, D]: where each imagined step started
-        pred = self.attribute_loss(torch.stack(outs, 1), batch.attrs, cls, present, prev)
+        pred = self.attribute_loss(torch.stack(outs, 1), batch.attrs, state.cls, state.present, prev)
         return pred, torch.stack(agent_err, 1)
 
     def attribute_loss(
@@ -381,22 +376,26 @@ class WorldModel(nn.Module, ABC):
     # ---------------------------------------------------------------- prediction
     def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
         """One step in env units: the next state (one-hot attributes as argmax), per-object rewards."""
+        o, nxt = self.free_step(state, action, ctx)
+        return nxt, self.state_reward(nxt), o.ctx
+
+    def free_step(
+        self, state: State, action: Tensor, ctx: Context, categorical: Tensor | None = None
+    ) -> tuple[StepOutput, State]:
+        """One step from ``state`` in env units, as imagination takes it: continuous dims moved by the
+        predicted deltas, one-hot dims from ``categorical`` [B, M, D] (default: the predicted argmax),
+        padding zeroed, the agent moved by its predicted delta. Also returns the raw step output."""
         cls = state.cls
         x = self.norm.states(state.attrs, cls)
         u = torch.cat([action, self.norm.agent(state.agent)], -1)
         o = self.step(x, cls, state.present, u, ctx)
-        hot = onehot_argmax(o.out, self.tensors.member[cls] * self.tensors.categorical[cls][..., None])
-        attrs = self.advance(state.attrs, o.out, cls, state.present, hot)
-        agent = state.agent + o.agent * self.norm.agent_delta_std
-        nxt = replace(state, attrs=attrs, agent=agent)
-        return nxt, self.state_reward(nxt), o.ctx
-
-    def advance(self, attrs: Tensor, out: Tensor, cls: Tensor, present: Tensor, categorical: Tensor) -> Tensor:
-        """The next object states in env units ``[B, M, D]``: continuous dims moved by the predicted
-        deltas ``out``, one-hot dims taken from ``categorical``, padding zeroed."""
-        moved = attrs + out * self.norm.delta_std[cls]
+        if categorical is None:
+            categorical = onehot_argmax(o.out, self.tensors.member[cls] * self.tensors.categorical[cls][..., None])
+        moved = state.attrs + o.out * self.norm.delta_std[cls]
         cont = self.tensors.continuous_dims[cls].bool()  # [B, M, D]
-        return torch.where(cont, moved, categorical) * self.tensors.width[cls] * present[..., None]
+        attrs = torch.where(cont, moved, categorical) * self.tensors.width[cls] * state.present[..., None]
+        agent = state.agent + o.agent * self.norm.agent_delta_std
+        return o, replace(state, attrs=attrs, agent=agent)
 
     def state_reward(self, state: State) -> Tensor:
         """Per-object reward ``[B, M]`` (env units) of arriving in ``state``: what ``predict`` pays for it."""

@@ -339,6 +339,8 @@ class PolicyConfig:
             raise ConfigError(f"policy.reach_threshold: must be > 0, got {self.reach_threshold}")
         if self.ppo.relative < 0:
             raise ConfigError(f"policy.ppo.relative: a length scale must be ≥ 0 (0: off), got {self.ppo.relative}")
+        if self.ppo.goal_offset < 0:
+            raise ConfigError(f"policy.ppo.goal_offset: a scale must be ≥ 0 (0: off), got {self.ppo.goal_offset}")
         if self.cem.disagreement < 0:
             raise ConfigError(f"policy.cem.disagreement: a penalty weight must be ≥ 0, got {self.cem.disagreement}")
 

@@ -175,6 +175,7 @@ def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCri
         agent_std=n.agent_std,
         relative=pc.ppo.relative,
         separate_critic=pc.ppo.separate_critic,
+        goal_offset=pc.ppo.goal_offset,
     )
 
 
@@ -372,6 +373,7 @@ def _net_config(pc: PolicyConfig, n_latents: int) -> dict[str, Any]:
         "embed": pc.ppo.embed,
         "relative": pc.ppo.relative,
         "separate_critic": pc.ppo.separate_critic,
+        "goal_offset": pc.ppo.goal_offset,
     }
 
 
@@ -389,6 +391,7 @@ def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
             embed=c["embed"],
             relative=c.get("relative", 0.0),
             separate_critic=c.get("separate_critic", False),  # checkpoints from before the option shared it
+            goal_offset=c.get("goal_offset", 0.0),
         )
         net.load_state_dict(d["net"])
     except (KeyError, RuntimeError, EOFError) as e:

@@ -29,6 +29,9 @@ class PPOSettings:
     relative: float = 0.0
     """each object's position relative to the agent's as an extra input, divided by this length (env
     units; not in the paper; 0: off)"""
+    goal_offset: float = 0.0
+    """each object's goal offset (goal − position for a box, goal angle − angle for a switch) as an
+    extra input, divided by this scale (env units; not in the paper; 0: off)"""
 
 
 @dataclass

@@ -1,8 +1,9 @@
 """A set-structured actor-critic: one policy for any number of objects.
 
 Each object row (its attributes, class one-hot and learned θ, next to the agent's state, so relative
-positions are one layer away; optionally its position relative to the agent's, at a scale of its own,
-since per-attribute normalisation leaves a few millimetres of difference too small to act on) goes
+positions are one layer away; optionally its position relative to the agent's, and its goal offset --
+goal minus the attribute the goal is for -- at scales of their own, since per-attribute normalisation
+leaves a few millimetres of difference too small to act on) goes
 through a shared encoder; an attention readout queried by the agent state, plus a masked mean,
 pools the set (:class:`SetReadout`; the critic has one of its own unless ``separate_critic`` is
 off); MLP heads (256-128 in the paper, D.2.4) give a Gaussian over the continuous action and the
@@ -21,6 +22,42 @@ from torch.distributions import Normal
 
 from envs.spec import EnvSpec
 from worldmodel.base import State, position_columns
+
+
+def goal_columns(spec: EnvSpec) -> tuple[Tensor, Tensor, Tensor]:
+    """Where each class keeps its goals and what they are goals for: ``goal`` is the goal of
+    ``position``, ``goal_<x>`` that of ``<x>`` (box: goal − position; switch: goal angle − angle).
+
+    Returns ``[C, W]`` column indices of the goals and of their attributes, and a ``[C, W]`` mask (a
+    class with fewer goal dims than the widest is padded; one with none is all padding)."""
+    pairs: list[tuple[list[int], list[int]]] = []
+    for c in spec.classes:
+        sl = c.slices()
+        goal, of = [], []
+        for a in c.attributes:
+            target = (
+                "position" if a.name == "goal" else a.name.removeprefix("goal_") if a.name.startswith("goal_") else None
+            )
+            if target is None:
+                continue
+            if target not in sl or sl[target].stop - sl[target].start != a.size:
+                raise ValueError(
+                    f"spec {spec.name!r}: class {c.name!r} has goal {a.name!r} but no {target!r} of its size"
+                )
+            goal += list(range(sl[a.name].start, sl[a.name].stop))
+            of += list(range(sl[target].start, sl[target].stop))
+        pairs.append((goal, of))
+    W = max((len(g) for g, _ in pairs), default=0)
+    if W == 0:
+        raise ValueError(f"spec {spec.name!r}: no class has a goal attribute ('goal' or 'goal_<attribute>')")
+    goals, ofs, mask = (torch.zeros(len(pairs), W, dtype=torch.long) for _ in range(3))
+    for k, (g, o) in enumerate(pairs):
+        goals[k, : len(g)], ofs[k, : len(o)], mask[k, : len(g)] = (
+            torch.tensor(g, dtype=torch.long),
+            torch.tensor(o, dtype=torch.long),
+            1,
+        )
+    return goals, ofs, mask.bool()
 
 
 @dataclass
@@ -97,6 +134,7 @@ class SetActorCritic(nn.Module):
         agent_std: Tensor | None = None,
         relative: float = 0.0,
         separate_critic: bool = True,
+        goal_offset: float = 0.0,
     ):
         super().__init__()
         C, D, G, A = spec.n_classes, spec.D, spec.agent_size, spec.action_size
@@ -108,6 +146,15 @@ class SetActorCritic(nn.Module):
         if self.relative:
             self.register_buffer("position_columns", position_columns(spec), persistent=False)  # from the spec
             n_rel = self.position_columns.shape[1]
+        if goal_offset < 0:
+            raise ValueError(f"goal_offset: a scale must be ≥ 0 (0: off), got {goal_offset}")
+        self.goal_offset = float(goal_offset)
+        if self.goal_offset:
+            goals, ofs, mask = goal_columns(spec)
+            self.register_buffer("goal_columns", goals, persistent=False)
+            self.register_buffer("goal_of_columns", ofs, persistent=False)
+            self.register_buffer("goal_mask", mask, persistent=False)
+            n_rel += goals.shape[1]
         # normalisation statistics, taken from the world model the policy is trained with
         self.register_buffer("mean", torch.zeros(C, D) if mean is None else mean.clone())
         self.register_buffer("std", torch.ones(C, D) if std is None else std.clone())
@@ -140,6 +187,9 @@ class SetActorCritic(nn.Module):
             cols = self.position_columns[cls]  # [B, M, P]
             position = obs.attrs.gather(-1, cols)
             parts.append((position - obs.agent[:, None, : cols.shape[-1]]) / self.relative)
+        if self.goal_offset:
+            offset = obs.attrs.gather(-1, self.goal_columns[cls]) - obs.attrs.gather(-1, self.goal_of_columns[cls])
+            parts.append(offset * self.goal_mask[cls] / self.goal_offset)
         return torch.cat(parts, -1), g
 
     def _policy(self, f: Tensor) -> Normal:

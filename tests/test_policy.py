@@ -550,6 +550,34 @@ def test_a_policy_checkpoint_keeps_its_relative_inputs(tmp_path):
     assert loaded.critic_readout is not None and torch.equal(loaded(obs)[1], net(obs)[1])
 
 
+def test_goal_offsets_pair_each_goal_with_the_attribute_it_is_for(tmp_path):
+    from pipelines.config import PolicyConfig
+    from pipelines.policy import _net_config, load_policy, make_net
+    from policy.networks import goal_columns
+    from worldmodel.baselines import make_baseline
+
+    goals, of, mask = goal_columns(SPEC)
+    box, switch = (SPEC.classes[k].slices() for k in range(2))
+    assert goals[0].tolist() == list(range(box["goal"].start, box["goal"].stop))
+    assert of[0].tolist() == list(range(box["position"].start, box["position"].stop))
+    assert goals[1, 0] == switch["goal_angle"].start and of[1, 0] == switch["angle"].start
+    assert mask.tolist() == [[True] * 3, [True, False, False]]
+    # the net's extra columns are the scaled offsets, zero where a class has no goal dim
+    net = SetActorCritic(SPEC, 0, hidden=(16,), embed=8, goal_offset=0.1)
+    obs, _ = _offset_task(4)
+    obs.attrs[:, 0, box["goal"]] = obs.attrs[:, 0, box["position"]] + torch.tensor([0.1, -0.2, 0.0])
+    rows, _ = net.rows(obs)
+    assert torch.allclose(rows[:, 0, -3:], torch.tensor([1.0, -2.0, 0.0]).expand(4, 3), atol=1e-5)
+    with pytest.raises(ValueError, match="goal_offset"):
+        SetActorCritic(SPEC, 0, goal_offset=-1.0)
+    # and a checkpoint keeps them
+    model = make_baseline("deep_sets", SPEC, hidden=16)
+    pc = PolicyConfig(ppo=PPOSettings(hidden=[16], embed=8, goal_offset=0.1))
+    net = make_net(model, pc, 0)
+    torch.save({"net": net.state_dict(), "config": _net_config(pc, 0)}, tmp_path / "policy.pt")
+    assert torch.equal(load_policy(tmp_path / "policy.pt", model).act(obs), net.act(obs))
+
+
 def test_the_value_loss_reaches_the_actor_only_when_the_readout_is_shared():
     obs, _ = _offset_task(16)
     for separate in (True, False):

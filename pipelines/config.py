@@ -325,6 +325,8 @@ class PolicyConfig:
     potential form over its plan: w(Φ(s_H) − Φ(s_0))"""
     reach_threshold: float = 0.05
     """an object counts as off its goal, for the reach shaping, while its reward is below minus this"""
+    reach_bonus: float = 0.0
+    """PPO's reach shaping also pays this per object on its goal (Φ − c·n_open; policy/shaping.py; 0: off)"""
     checkpoint_every: int = 10
     """iterations between checkpoints of the learner (and points of the learning curve in the real env)"""
     curve_episodes: int = 4
@@ -337,6 +339,8 @@ class PolicyConfig:
             raise ConfigError(f"policy.reach: a shaping weight must be ≥ 0 (0: off), got {self.reach}")
         if self.reach_threshold <= 0:
             raise ConfigError(f"policy.reach_threshold: must be > 0, got {self.reach_threshold}")
+        if self.reach_bonus < 0:
+            raise ConfigError(f"policy.reach_bonus: must be ≥ 0 (0: off), got {self.reach_bonus}")
         if self.ppo.relative < 0:
             raise ConfigError(f"policy.ppo.relative: a length scale must be ≥ 0 (0: off), got {self.ppo.relative}")
         if self.ppo.goal_offset < 0:

@@ -158,6 +158,7 @@ def imagined_env(model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int
         reach_threshold=pc.reach_threshold,
         gamma=pc.ppo.gamma,
         form=pc.ppo_reach,
+        reach_bonus=pc.reach_bonus,
     )
 
 
@@ -296,7 +297,7 @@ def _train_one(
         n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
     else:
         ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(pc.envs)]
-        potential = ReachPotential(model.spec, pc.reach_threshold) if pc.reach else None
+        potential = ReachPotential(model.spec, pc.reach_threshold, pc.reach_bonus) if pc.reach else None
         source = RealEnv([lambda i=i: make(i) for i in ids], seed, potential, pc.reach, pc.ppo.gamma, pc.ppo_reach)
         n_latents = 0  # no model in the loop, no θ
     net = make_net(model, pc, n_latents)

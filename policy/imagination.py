@@ -88,11 +88,12 @@ class ImaginedEnv:
         reach_threshold: float = 0.05,
         gamma: float = 1.0,
         form: ReachForm = "potential",
+        reach_bonus: float = 0.0,
     ):
         self.model, self.pool, self.n, self.horizon = model.eval(), pool, n, horizon
         self.generator = torch.Generator().manual_seed(seed)
         self.reach, self.gamma, self.form = reach, gamma, form
-        self.potential = ReachPotential(model.spec, reach_threshold) if reach else None
+        self.potential = ReachPotential(model.spec, reach_threshold, reach_bonus) if reach else None
         self._state: State | None = None
         self._latents: Tensor | None = None
         self._ctx: Context | None = None

@@ -18,6 +18,11 @@ neither PPO in imagination nor CEM finds the objects in a short budget. Both rea
   pays), which is the point for PPO. When an object reaches its goal the target moves to the next
   open one, so the term drops by ``w`` × their distance: the task reward has to outweigh that.
 
+``bonus`` c (``policy.reach_bonus``) adds −c per object still off its goal, Φ(s) = −min_i d_i − c·n_open:
+with c at least the largest distance between two objects, an object reaching its goal raises Φ even
+as the target moves on, so the shaping stops paying the learner to keep a box just outside its
+tolerance beside the gripper (with c = 0 it drops by w × the distance to the next object).
+
 Whether an object is off its goal is read off the model's own per-object reward (r_i <
 −``threshold``), so the same shaping serves any world model, imagined or real states alike. Not part
 of DAFT-RL: an option (``policy.reach``, ``policy.ppo_reach``), the same for every method.
@@ -38,10 +43,13 @@ class ReachPotential:
     """Φ over a batch of states: ``attrs [..., M, D]``, ``cls``, ``present [..., M]``, ``agent [..., G]``,
     per-object rewards ``[..., M]``; returns ``[...]``."""
 
-    def __init__(self, spec: EnvSpec, threshold: float):
+    def __init__(self, spec: EnvSpec, threshold: float, bonus: float = 0.0):
         self.columns = position_columns(spec)  # [C, P] each class's position in the padded row
         self.size = self.columns.shape[1]
         self.threshold = float(threshold)
+        if bonus < 0:
+            raise ValueError(f"bonus: a reach bonus must be ≥ 0 (0: off), got {bonus}")
+        self.bonus = float(bonus)
 
     def __call__(self, attrs: Tensor, cls: Tensor, present: Tensor, agent: Tensor, rewards: Tensor) -> Tensor:
         cols = self.columns.to(cls.device)[cls.long()]  # [..., M, P], broadcast to the states' batch shape
@@ -49,7 +57,8 @@ class ReachPotential:
         dist = (pos - agent[..., None, : self.size]).norm(dim=-1)  # [..., M]
         open_ = present.bool() & (rewards < -self.threshold)
         nearest = dist.masked_fill(~open_, float("inf")).min(-1).values
-        return -torch.where(open_.any(-1), nearest, torch.zeros_like(nearest))
+        phi = -torch.where(open_.any(-1), nearest, torch.zeros_like(nearest))
+        return phi - self.bonus * open_.sum(-1) if self.bonus else phi
 
 
 ReachForm = Literal["potential", "dense"]

@@ -304,6 +304,22 @@ def test_reach_potential_is_the_distance_to_the_nearest_object_off_its_goal():
     assert torch.allclose(phi(absent.attrs, absent.cls, absent.present, absent.agent, off), torch.tensor([-0.2]))
 
 
+def test_a_reach_bonus_makes_an_object_reaching_its_goal_raise_the_potential():
+    from policy.shaping import ReachPotential
+
+    s = two_boxes()
+    off, on = torch.tensor([[-0.3, -0.3]]), torch.tensor([[-0.3, -0.01]])
+    for bonus, rises in ((0.0, False), (0.3, True)):
+        phi = ReachPotential(SPEC, threshold=0.05, bonus=bonus)
+        before, after = (phi(s.attrs, s.cls, s.present, s.agent, r).item() for r in (off, on))
+        assert (after > before) == rises, (bonus, before, after)
+    phi = ReachPotential(SPEC, threshold=0.05, bonus=0.3)
+    assert phi(s.attrs, s.cls, s.present, s.agent, off).item() == pytest.approx(-0.1 - 0.6)
+    assert phi(s.attrs, s.cls, s.present, s.agent, torch.full((1, 2), -0.01)).item() == 0.0
+    with pytest.raises(ValueError, match="bonus"):
+        ReachPotential(SPEC, threshold=0.05, bonus=-1.0)
+
+
 def test_reach_shaping_leads_the_planner_to_an_object_the_reward_is_silent_about():
     model = FarObjectModel(SPEC)
 

@@ -10,7 +10,10 @@ episodes of each training env (θ̂ from Step 4's context, as the learning curve
 * moving   -- share of steps in which a lever turned by more than 0.005 rad or a box moved more than 5 mm;
 * worst    -- median over the episodes of the largest per-object goal error at the end;
 * on goal  -- the share of objects within the success tolerance (0.05) of their goal at the end;
-* success.
+* success;
+* imagined -- success of the same policy from the same starts closed loop through the world model
+  (scored by the task's own success test on the imagined states): high here and low in the real env is
+  a model the policy exploits, low in both a policy that has not learned the task.
 
     python bench/ppo_probe.py --run-dir runs/demo [--method daft] [--iterations 100] [--every 10]
         [--set policy.ppo_reach=potential ...]
@@ -38,17 +41,33 @@ from pipelines.cli import bench_parser  # noqa: E402
 from pipelines.config import load_config  # noqa: E402
 from pipelines.policy import CurveProbe, imagined_env, load_method, make_net, start_pool  # noqa: E402
 from policy.imagination import observation  # noqa: E402
-from policy.networks import SetActorCritic  # noqa: E402
+from policy.networks import Observation, SetActorCritic  # noqa: E402
 from policy.ppo import PPO  # noqa: E402
 
 TURN, SHIFT = 0.005, 0.005  # rad, m: a lever turn, a box displacement, that counts as moving it
 
 
-def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) -> dict[str, float]:
+@torch.no_grad()
+def imagine(env, model, net: SetActorCritic, sym: dict, theta, pool) -> bool:
+    """Whether the policy solves the episode starting at ``sym`` in the world model's imagination."""
+    state = observation(sym, theta)
+    ctx = model.start_context(state.latents)
+    task = env.unwrapped.task
+    for _ in range(task.max_steps):
+        s, _, ctx = model.predict(state, net.act(state), ctx)
+        s.agent = torch.maximum(torch.minimum(s.agent, pool.agent_high), pool.agent_low)  # as ImaginedEnv
+        state = Observation(s.attrs, s.cls, s.present, s.agent, state.latents)
+        if task.is_success(state.attrs[0][state.present[0]].numpy()):
+            return True
+    return False
+
+
+def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int, model, pool) -> dict[str, float]:
     """The probe's measures over ``episodes`` deterministic episodes (seeds 500, 501, …)."""
-    dist, touch, moving, worst, success, on_goal = [], [], [], [], [], []
+    dist, touch, moving, worst, success, on_goal, imagined = [], [], [], [], [], [], []
     for e in range(episodes):
         sym, info = env.reset(seed=500 + e, options={"latents": latents})
+        imagined.append(float(imagine(env, model, net, sym, theta, pool)))
         cls = sym["cls"]
         prev = sym["objects"][:, K : K + 4].copy()
         d, c, m = [], [], []
@@ -76,6 +95,7 @@ def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int) ->
         "worst": float(np.median(worst)),
         "success": float(np.mean(success)),
         "on goal": float(np.mean(on_goal)),
+        "imagined": float(np.mean(imagined)),
     }
 
 
@@ -100,9 +120,9 @@ def main() -> None:
     probes = CurveProbe(cfg, model, args.seed, n_latents)  # the learning curve's envs, each adapted once
 
     table = Table(title=f"PPO in imagination through {args.method} (policy.ppo_reach={pc.ppo_reach}, reach {pc.reach})")
-    for col in ("it", "imagined r", "env", "distance", "touching", "moving", "worst", "on goal", "success"):
+    for col in ("it", "imagined r", "env", "distance", "touching", "moving", "worst", "on goal", "success", "imagined"):
         table.add_column(col, justify="right")
-    console = Console(width=120)  # the table's nine columns, also when printed to a file
+    console = Console(width=130)  # the table's ten columns, also when printed to a file
     t0 = time.perf_counter()
     reward = float("nan")
     for it in range(args.iterations + 1):
@@ -111,7 +131,7 @@ def main() -> None:
         if it % args.every and it != args.iterations:
             continue
         for k, (env_id, env, latents, theta) in enumerate(probes.items):
-            p = play(env, net, latents, theta, args.episodes)
+            p = play(env, net, latents, theta, args.episodes, model, pool)
             cells = [
                 f"{p['distance'] * 100:.1f} cm",
                 f"{p['touching']:.2f}",
@@ -120,7 +140,9 @@ def main() -> None:
                 f"{p['on goal']:.2f}",
             ]
             head = [str(it), f"{reward:.3f}"] if k == 0 else ["", ""]
-            table.add_row(*head, env_id.removeprefix("daft/PushSwitch-"), *cells, f"{p['success']:.2f}")
+            table.add_row(
+                *head, env_id.removeprefix("daft/PushSwitch-"), *cells, f"{p['success']:.2f}", f"{p['imagined']:.2f}"
+            )
         console.print(f"iteration {it}: {time.perf_counter() - t0:.0f} s", highlight=False)
     probes.close()
     console.print(table)

@@ -24,40 +24,46 @@ from envs.spec import EnvSpec
 from worldmodel.base import State, position_columns
 
 
+def _goal_of(name: str) -> str | None:
+    """The attribute a goal attribute is for: ``goal`` → ``position``, ``goal_<x>`` → ``<x>``."""
+    if name == "goal":
+        return "position"
+    return name.removeprefix("goal_") if name.startswith("goal_") else None
+
+
 def goal_columns(spec: EnvSpec) -> tuple[Tensor, Tensor, Tensor]:
-    """Where each class keeps its goals and what they are goals for: ``goal`` is the goal of
-    ``position``, ``goal_<x>`` that of ``<x>`` (box: goal − position; switch: goal angle − angle).
+    """Where each class keeps its goals and what they are goals for (box: goal − position; switch:
+    goal angle − angle).
 
     Returns ``[C, W]`` column indices of the goals and of their attributes, and a ``[C, W]`` mask (a
     class with fewer goal dims than the widest is padded; one with none is all padding)."""
     pairs: list[tuple[list[int], list[int]]] = []
     for c in spec.classes:
         sl = c.slices()
-        goal, of = [], []
+        goal: list[int] = []
+        of: list[int] = []
         for a in c.attributes:
-            target = (
-                "position" if a.name == "goal" else a.name.removeprefix("goal_") if a.name.startswith("goal_") else None
-            )
+            target = _goal_of(a.name)
             if target is None:
                 continue
             if target not in sl or sl[target].stop - sl[target].start != a.size:
                 raise ValueError(
                     f"spec {spec.name!r}: class {c.name!r} has goal {a.name!r} but no {target!r} of its size"
                 )
-            goal += list(range(sl[a.name].start, sl[a.name].stop))
-            of += list(range(sl[target].start, sl[target].stop))
+            goal += range(sl[a.name].start, sl[a.name].stop)
+            of += range(sl[target].start, sl[target].stop)
         pairs.append((goal, of))
-    W = max((len(g) for g, _ in pairs), default=0)
+    W = max(len(g) for g, _ in pairs)
     if W == 0:
         raise ValueError(f"spec {spec.name!r}: no class has a goal attribute ('goal' or 'goal_<attribute>')")
-    goals, ofs, mask = (torch.zeros(len(pairs), W, dtype=torch.long) for _ in range(3))
+    goals = torch.zeros(len(pairs), W, dtype=torch.long)
+    ofs = torch.zeros_like(goals)
+    mask = torch.zeros(len(pairs), W, dtype=torch.bool)
     for k, (g, o) in enumerate(pairs):
-        goals[k, : len(g)], ofs[k, : len(o)], mask[k, : len(g)] = (
-            torch.tensor(g, dtype=torch.long),
-            torch.tensor(o, dtype=torch.long),
-            1,
-        )
-    return goals, ofs, mask.bool()
+        goals[k, : len(g)] = torch.tensor(g, dtype=torch.long)
+        ofs[k, : len(o)] = torch.tensor(o, dtype=torch.long)
+        mask[k, : len(g)] = True
+    return goals, ofs, mask
 
 
 @dataclass

@@ -181,7 +181,10 @@ def run_model(
             trained[b] = train_baseline(cfg, run_dir, spec, b, progress)
     if not measure:
         return {}
-    final = next((path[s] for s in ("e2e", "2.3", "2.2", "2.1", "1") if path[s].exists()), None)
+    # the model the policy stage will use (pipelines/policy.py: method_model): a refinement left on disk
+    # by an earlier config counts only while the config asks for it
+    last = ("e2e", "2.3", "2.2", "2.1", "1") if mc.step2_3.steps > 0 else ("e2e", "2.2", "2.1", "1")
+    final = next((path[s] for s in last if path[s].exists()), None)
     if final is None and not trained:
         raise CheckpointError(f"no trained model in {mdir}")
     return evaluate(cfg, run_dir, spec, final, trained, variant)

@@ -49,6 +49,16 @@ def test_complete_steps_are_skipped(tiny_run):
     assert again["one_step_error"] == pytest.approx(metrics["one_step_error"])
 
 
+def test_a_refinement_the_config_no_longer_asks_for_is_not_what_is_measured(tiny_run, tmp_path):
+    import shutil
+
+    _, run, _ = tiny_run
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    off = load_config(CONFIG, "tiny", ["model.step2_3.steps=0"])
+    assert run_model(off, copy, stage="all", progress=False)["daft_model"] == "step2.2.pt"
+
+
 def test_a_step_before_its_predecessor_is_a_clear_error(tmp_path):
     cfg = load_config(CONFIG, "tiny")
     run = tmp_path / "run"

@@ -55,8 +55,7 @@ def imagine(env, model, net: SetActorCritic, sym: dict, theta, pool) -> bool:
     task = env.unwrapped.task
     for _ in range(task.max_steps):
         s, _, ctx = model.predict(state, net.act(state), ctx)
-        s.agent = torch.maximum(torch.minimum(s.agent, pool.agent_high), pool.agent_low)  # as ImaginedEnv
-        state = Observation(s.attrs, s.cls, s.present, s.agent, state.latents)
+        state = Observation(s.attrs, s.cls, s.present, pool.clamp_agent(s.agent), state.latents)  # as ImaginedEnv
         if task.is_success(state.attrs[0][state.present[0]].numpy()):
             return True
     return False

@@ -60,6 +60,10 @@ class StartPool:
         agents = torch.cat([ep.agent.flatten(0, 1) for ep in episodes])
         self.agent_low, self.agent_high = agents.min(0).values, agents.max(0).values
 
+    def clamp_agent(self, agent: Tensor) -> Tensor:
+        """An imagined agent state held to the range the real episodes visited."""
+        return torch.maximum(torch.minimum(agent, self.agent_high), self.agent_low)
+
     def sample(self, n: int, generator: torch.Generator) -> Observation:
         return self.obs.index(torch.randint(self.size, (n,), generator=generator))
 
@@ -119,7 +123,7 @@ class ImaginedEnv:
     def step(self, action: Tensor) -> tuple[Observation, Tensor, Tensor, Tensor]:
         assert self._state is not None and self._ctx is not None, "reset() first"
         state, rewards, self._ctx = self.model.predict(self._state, action.clamp(-1, 1), self._ctx)
-        state.agent = torch.maximum(torch.minimum(state.agent, self.pool.agent_high), self.pool.agent_low)
+        state.agent = self.pool.clamp_agent(state.agent)
         self._state = state
         self._t += 1
         reward = (rewards * state.present).sum(-1)

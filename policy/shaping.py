@@ -57,8 +57,7 @@ class ReachPotential:
         dist = (pos - agent[..., None, : self.size]).norm(dim=-1)  # [..., M]
         open_ = present.bool() & (rewards < -self.threshold)
         nearest = dist.masked_fill(~open_, float("inf")).min(-1).values
-        phi = -torch.where(open_.any(-1), nearest, torch.zeros_like(nearest))
-        return phi - self.bonus * open_.sum(-1) if self.bonus else phi
+        return -torch.where(open_.any(-1), nearest, torch.zeros_like(nearest)) - self.bonus * open_.sum(-1)
 
 
 ReachForm = Literal["potential", "dense"]

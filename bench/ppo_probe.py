@@ -104,6 +104,13 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0, help="PPO's seed and the probe envs' latents")
+    ap.add_argument(
+        "--member",
+        action="append",
+        default=[],
+        metavar="RUN_DIR",
+        help="a further ensemble member: the method's world model of this run directory (policy.disagreement)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
@@ -111,22 +118,36 @@ def main() -> None:
     pc = cfg.policy
     run_dir = Path(args.run_dir)
     model = load_method(run_dir, args.method)
-    pool = start_pool(run_dir, model, pc)
-    source = imagined_env(model, pool, pc, args.seed)
+    members = [load_method(Path(d), args.method) for d in args.member]
+    pool = start_pool(run_dir, model, pc, members)
+    source = imagined_env(model, pool, pc, args.seed, members)
     n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
     net = make_net(model, pc, n_latents)
     learner = PPO(net, pc.ppo, pc.horizon, seed=args.seed)
     probes = CurveProbe(cfg, model, args.seed, n_latents)  # the learning curve's envs, each adapted once
 
     table = Table(title=f"PPO in imagination through {args.method} (policy.ppo_reach={pc.ppo_reach}, reach {pc.reach})")
-    for col in ("it", "imagined r", "env", "distance", "touching", "moving", "worst", "on goal", "success", "imagined"):
+    for col in (
+        "it",
+        "imagined r",
+        "spread",
+        "env",
+        "distance",
+        "touching",
+        "moving",
+        "worst",
+        "on goal",
+        "success",
+        "imagined",
+    ):
         table.add_column(col, justify="right")
-    console = Console(width=130)  # the table's ten columns, also when printed to a file
+    console = Console(width=140)  # the table's eleven columns, also when printed to a file
     t0 = time.perf_counter()
-    reward = float("nan")
+    reward, spread = float("nan"), float("nan")
     for it in range(args.iterations + 1):
         if it:
             reward = learner.iteration(source)["reward"]
+            spread = source.spread
         if it % args.every and it != args.iterations:
             continue
         for k, (env_id, env, latents, theta) in enumerate(probes.items):
@@ -138,7 +159,7 @@ def main() -> None:
                 f"{p['worst']:.2f}",
                 f"{p['on goal']:.2f}",
             ]
-            head = [str(it), f"{reward:.3f}"] if k == 0 else ["", ""]
+            head = [str(it), f"{reward:.3f}", f"{spread:.3f}"] if k == 0 else ["", "", ""]
             table.add_row(
                 *head, env_id.removeprefix("daft/PushSwitch-"), *cells, f"{p['success']:.2f}", f"{p['imagined']:.2f}"
             )

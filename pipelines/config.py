@@ -327,6 +327,9 @@ class PolicyConfig:
     """an object counts as off its goal, for the reach shaping, while its reward is below minus this"""
     reach_bonus: float = 0.0
     """PPO's reach shaping also pays this per object on its goal (Φ − c·n_open; policy/shaping.py; 0: off)"""
+    disagreement: float = 0.0
+    """with an ensemble of world models in imagination: PPO's reward loses this × the members' spread
+    (policy/imagination.py: ImaginedEnv; not in the paper)"""
     checkpoint_every: int = 10
     """iterations between checkpoints of the learner (and points of the learning curve in the real env)"""
     curve_episodes: int = 4
@@ -345,6 +348,8 @@ class PolicyConfig:
             raise ConfigError(f"policy.ppo.relative: a length scale must be ≥ 0 (0: off), got {self.ppo.relative}")
         if self.ppo.goal_offset < 0:
             raise ConfigError(f"policy.ppo.goal_offset: a scale must be ≥ 0 (0: off), got {self.ppo.goal_offset}")
+        if self.disagreement < 0:
+            raise ConfigError(f"policy.disagreement: a penalty weight must be ≥ 0 (0: off), got {self.disagreement}")
         if self.cem.disagreement < 0:
             raise ConfigError(f"policy.cem.disagreement: a penalty weight must be ≥ 0, got {self.cem.disagreement}")
 

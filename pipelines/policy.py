@@ -133,8 +133,11 @@ def load_method(run_dir: Path, method: str, cfg: Config | None = None) -> WorldM
 
 
 # ------------------------------------------------------------------------------ pieces
-def start_pool(run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
-    """Real start states from the ``starts`` datasets' episodes, every ``start_stride`` steps."""
+def start_pool(
+    run_dir: Path, model: WorldModel, pc: PolicyConfig, members: list[WorldModel] | None = None
+) -> StartPool:
+    """Real start states from the ``starts`` datasets' episodes, every ``start_stride`` steps (with θ as
+    ``model`` and each further ensemble member read it)."""
     episodes = []
     for name in pc.starts:
         path = dataset_path(run_dir, name)
@@ -143,11 +146,14 @@ def start_pool(run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
         ds = TrajectoryWindows(path, window=shortest)
         for k in range(0, len(ds), 256):
             episodes.append(collate([ds[i] for i in range(k, min(k + 256, len(ds)))]))
-    return StartPool(model, episodes, pc.start_stride)
+    return StartPool(model, episodes, pc.start_stride, members)
 
 
-def imagined_env(model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int) -> ImaginedEnv:
-    """PPO's imagined experience as the policy config asks for it (reach shaping included)."""
+def imagined_env(
+    model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int, members: list[WorldModel] | None = None
+) -> ImaginedEnv:
+    """PPO's imagined experience as the policy config asks for it (reach shaping, and with further
+    ensemble members their disagreement penalty, included)."""
     return ImaginedEnv(
         model,
         pool,
@@ -159,6 +165,8 @@ def imagined_env(model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int
         gamma=pc.ppo.gamma,
         form=pc.ppo_reach,
         reach_bonus=pc.reach_bonus,
+        members=members,
+        disagreement=pc.disagreement,
     )
 
 

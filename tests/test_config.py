@@ -115,6 +115,7 @@ def test_run_dir_collect_skips_complete_and_refuses_changed_settings(tmp_path, c
         "policy.ppo.relative=-0.1",
         "policy.ppo.goal_offset=-1",
         "policy.reach_bonus=-0.5",
+        "policy.disagreement=-1",
         "model.daft.relative_scale=-0.02",
         "model.baseline_relative_scale=-1",
         "model.step2_2.open_loop=-1",

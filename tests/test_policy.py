@@ -481,6 +481,51 @@ def test_an_ensembles_disagreement_keeps_the_planner_off_one_members_mirage():
         MPCAgent(members, CEMSettings()).act(State.at(start, 0), [None, None])
 
 
+class DriftModel(ReachModel):
+    """Reaching, but the box also drifts by ``drift`` in x every step: a member that disagrees on objects."""
+
+    def __init__(self, spec, drift: float):
+        super().__init__(spec)
+        self.drift = drift
+
+    def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
+        nxt, r, ctx = super().predict(state, action, ctx)
+        attrs = nxt.attrs.clone()
+        attrs[..., 0] = attrs[..., 0] + self.drift
+        return replace(nxt, attrs=attrs), r, ctx
+
+
+def test_an_imagined_ensemble_pays_its_spread_and_steps_with_its_members():
+    """ImaginedEnv with further members (policy.disagreement): a penalty of λ × spread, zero for identical
+    members, and next states drawn from the members' predictions."""
+    model, starts = ReachModel(SPEC), reach_starts(64, 0)
+    action = torch.full((16, 4), 0.5)
+
+    def episode(members, disagreement: float) -> tuple[list[Tensor], list[Tensor]]:
+        pool = StartPool(model, [starts], stride=1, members=members)
+        env = ImaginedEnv(model, pool, n=16, horizon=3, seed=0, members=members, disagreement=disagreement)
+        env.reset()
+        rewards, xs = [], []
+        for _ in range(3):
+            obs, r, *_ = env.step(action)
+            rewards.append(r)
+            xs.append(obs.attrs[:, 0, 0])
+        return rewards, xs
+
+    alone, _ = episode(None, 0.0)
+    twins, _ = episode([ReachModel(SPEC)], 1.0)
+    assert all(torch.allclose(a, b) for a, b in zip(alone, twins))  # identical members: no spread
+
+    drift = 0.3  # std of {0, 0.3} is 0.15 in this one dim (the normaliser is the identity here)
+    free, xs = episode([DriftModel(SPEC, drift)], 0.0)
+    paid, _ = episode([DriftModel(SPEC, drift)], 2.0)
+    assert all(torch.allclose(p, f - 2.0 * 0.15) for p, f in zip(paid, free))
+    moved = xs[0]  # dim 0 is 0 in every start: after one step, either member's prediction, both drawn
+    assert sorted({round(x, 4) for x in moved.tolist()}) == [0.0, drift]
+    with pytest.raises(ValueError, match="θ for 0 further members, the ensemble 1"):
+        ImaginedEnv(model, StartPool(model, [starts]), n=4, horizon=2, members=[ReachModel(SPEC)])
+
+
 def test_real_env_adds_the_same_reach_shaping_as_imagination():
     """No imagination (Table A9) shapes the env's own reward as ImaginedEnv shapes the model's."""
     from envs.registry import make

@@ -327,9 +327,12 @@ class PolicyConfig:
     """an object counts as off its goal, for the reach shaping, while its reward is below minus this"""
     reach_bonus: float = 0.0
     """PPO's reach shaping also pays this per object on its goal (Φ − c·n_open; policy/shaping.py; 0: off)"""
+    members: list[str] = field(default_factory=list)
+    """run directories whose world model of the same method joins the run's own as an ensemble in
+    imagination (trained with other seeds: ``daft-rl model --set seed=K --run-dir DIR``; not in the paper)"""
     disagreement: float = 0.0
-    """with an ensemble of world models in imagination: PPO's reward loses this × the members' spread
-    (policy/imagination.py: ImaginedEnv; not in the paper)"""
+    """with ``members``: PPO's imagined reward loses this × the ensemble's spread (policy/imagination.py:
+    ImaginedEnv; 0: the members only share the stepping)"""
     checkpoint_every: int = 10
     """iterations between checkpoints of the learner (and points of the learning curve in the real env)"""
     curve_episodes: int = 4
@@ -350,6 +353,11 @@ class PolicyConfig:
             raise ConfigError(f"policy.ppo.goal_offset: a scale must be ≥ 0 (0: off), got {self.ppo.goal_offset}")
         if self.disagreement < 0:
             raise ConfigError(f"policy.disagreement: a penalty weight must be ≥ 0 (0: off), got {self.disagreement}")
+        if self.disagreement > 0 and not self.members:
+            raise ConfigError(
+                "policy.disagreement prices an ensemble's spread: name its further members' run directories "
+                "in policy.members"
+            )
         if self.cem.disagreement < 0:
             raise ConfigError(f"policy.cem.disagreement: a penalty weight must be ≥ 0, got {self.cem.disagreement}")
 

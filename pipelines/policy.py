@@ -73,6 +73,18 @@ def check_methods(cfg: Config, methods: list[str]) -> None:
             )
 
 
+def check_members(pc: PolicyConfig) -> None:
+    """Every ensemble member's run directory holds a world model of every method, before any work."""
+    if pc.learner != "ppo" or not pc.imagination:
+        return
+    for d in pc.members:
+        for m in pc.methods:
+            if not method_model(Path(d), m).exists():
+                raise ConfigError(
+                    f"policy.members: {d} has no world model for method {m!r} ({method_model(Path(d), m)})"
+                )
+
+
 def _model_jobs(cfg: Config, run_dir: Path, missing: list[str], progress: bool) -> list[Job]:
     """One training job per missing world model (DAFT chains first: they are the longest)."""
     from pipelines.model import run_model
@@ -236,6 +248,7 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     if cfg.model is None:
         raise ConfigError("the policy stage needs the config's 'model' section")
     run_dir = Path(run_dir)
+    check_members(pc)
     ensure_models(cfg, run_dir, pc.methods, progress)
     torch.set_num_threads(cfg.model.trainer.threads)
     summary: dict[str, Any] = {}
@@ -272,6 +285,7 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     if pc is None or cfg.model is None:
         raise ConfigError("training models and policies together needs the config's 'model' and 'policy' sections")
     check_methods(cfg, pc.methods)
+    check_members(pc)
     run_dir = Path(run_dir)
     run_collect(cfg, run_dir, progress=progress)
     shown = progress and cfg.workers <= 1
@@ -300,8 +314,9 @@ def _train_one(
     model = load_method(run_dir, method, cfg)
     torch.manual_seed(seed)
     if pc.imagination:
-        pool = start_pool(run_dir, model, pc)
-        source: Any = imagined_env(model, pool, pc, seed)
+        members = [load_method(Path(d), method) for d in pc.members]  # an ensemble with the run's own
+        pool = start_pool(run_dir, model, pc, members)
+        source: Any = imagined_env(model, pool, pc, seed, members)
         n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
     else:
         ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(pc.envs)]

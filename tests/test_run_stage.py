@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -217,6 +218,23 @@ def test_no_imagination_and_finetuning_options_run(modelled, tmp_path):
     out = run_all(cfg, run, progress=False)
     assert json.loads((run / "policies" / "daft" / "seed0" / "curve.json").read_text())["meta"]["n_latents"] == 0
     assert out["evaluate"]["table"]["daft"]["3-P (L+O)"]["seeds"] == 1
+
+
+def test_ppo_through_an_ensemble_of_run_directories(modelled, tmp_path):
+    """policy.members: another run's world model of the method joins the run's own in imagination."""
+    run = _copy(modelled, tmp_path / "run")
+    member = _copy(modelled, tmp_path / "member")
+    sets = ["policy.methods=[daft]", f"policy.members=[{member}]", "policy.disagreement=1"]
+    run_policy(load_config(CONFIG, "tiny", sets), run, progress=False)
+    assert (run / "policies" / "daft" / "seed0" / "policy.pt").exists()
+
+    with pytest.raises(ConfigError, match="disagreement prices an ensemble's spread"):
+        load_config(CONFIG, "tiny", ["policy.disagreement=1"])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ConfigError, match=re.escape(f"policy.members: {empty} has no world model for method 'daft'")):
+        run_all(load_config(CONFIG, "tiny", [f"policy.members=[{empty}]"]), tmp_path / "fresh", progress=False)
+    assert not (tmp_path / "fresh").exists()
 
 
 def test_a_damaged_policy_checkpoint_is_a_clear_error(modelled, tmp_path):

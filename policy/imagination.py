@@ -101,9 +101,9 @@ class ImaginedEnv:
     Every member predicts each step from the shared state with its own θ and recurrent context, a
     member drawn per episode and step supplies the next state and reward (as MBPO does), and the
     reward loses ``disagreement`` × the members' spread (MOPO's penalty): the largest, over the present
-    objects and the agent, of the norm of the per-dim std of their normalised next states. A policy that steers into
-    states where the models disagree, which is where a single model's errors are there to exploit,
-    pays for it.
+    objects and the agent, of the norm of the per-dim std of their normalised next states. A policy
+    that steers into states where the models disagree, which is where a single model's errors are
+    there to exploit, pays for it.
     """
 
     episodic = True
@@ -130,7 +130,8 @@ class ImaginedEnv:
                 f"the start pool has θ for {len(pool.member_latents)} further members, the ensemble {len(self.members)}"
             )
         self.disagreement = disagreement
-        self.spread = 0.0  # the members' mean spread over the last episode (0 without members)
+        self.spread = 0.0  # the members' mean spread so far in the episode (0 without members)
+        self._spread_sum = 0.0
         self._member_ctx: list[Context] = []
         self.generator = torch.Generator().manual_seed(seed)
         self.reach, self.gamma, self.form = reach, gamma, form

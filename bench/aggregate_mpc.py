@@ -19,7 +19,6 @@ whose world model learns from the behaviour policy's data alone.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -32,13 +31,12 @@ from rich.table import Table  # noqa: E402
 
 from envs.datasets import collect  # noqa: E402
 from envs.registry import make  # noqa: E402
-from pipelines.collect import dataset_path  # noqa: E402
+from pipelines.cli import aggregation_parser  # noqa: E402
 from pipelines.config import load_config  # noqa: E402
-from pipelines.model import train_daft_step  # noqa: E402
+from pipelines.model import retrain_with  # noqa: E402
 from pipelines.policy import adaptation_context, load_method, new_env_latents  # noqa: E402
 from policy.deploy import LockstepPlanner, adapt  # noqa: E402
 from policy.mpc import MPCAgent  # noqa: E402
-from worldmodel.training import load_model, save_model  # noqa: E402
 
 SEED = 700_000  # round k's episodes are reset with seeds SEED + 1000 k + e
 
@@ -66,23 +64,12 @@ def plan_episodes(cfg, model, env_id: str, episodes: int, out: Path, k: int):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--run-dir", required=True, help="a run directory with DAFT's Steps 1-2.2 and D_multi")
-    ap.add_argument("--work", required=True, help="where the rounds' episodes and models go")
-    ap.add_argument("--config", default="configs/push_switch.yaml")
-    ap.add_argument("--profile", default="cpu")
-    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--weight", type=int, default=4, help="how many times each round's file counts")
-    ap.add_argument("--env", default="daft/PushSwitch-2S-v2")
+    ap = aggregation_parser(__doc__.split("\n\n")[0], episodes=20, env="daft/PushSwitch-2S-v2")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    cfg = load_config(args.config, args.profile, args.sets)
+    cfg = load_config(args.config, args.profile, args.set)
     run, work = Path(args.run_dir), Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    multi = [dataset_path(run, n) for n in cfg.model.multi]
-    step1 = run / "models" / "daft" / "step1.pt"
     model, planned_with = load_method(run, "daft"), str(run)
     rows, collected = [], []
     for k in range(1, args.rounds + 1):
@@ -91,12 +78,7 @@ def main() -> None:
         rows.append((k, planned_with, summary.success_rate, summary.mean_return, summary.contact_rate, summary.seconds))
         print(rows[-1], flush=True)
         collected.append(out)
-        model, _ = load_model(step1)
-        paths = multi + [p for p in collected for _ in range(args.weight)]
-        for step in ("2.1", "2.2"):
-            train_daft_step(cfg, model, step, paths, model.spec, work / f"r{k}" / "lightning" / step, progress=False)
-        save_model(model, work / f"r{k}" / "step2.2.pt", "daft", {"aggregated": [str(p) for p in collected]})
-        model, planned_with = model.eval(), str(work / f"r{k}")
+        model, planned_with = retrain_with(cfg, run, collected, args.weight, work / f"r{k}"), str(work / f"r{k}")
     table = Table(title=f"CEM through DAFT on {args.env}, {args.episodes} episodes a round (success at the last step)")
     for col in ("round", "planned through", "success", "return", "contact rate", "seconds"):
         table.add_column(col, justify="right")

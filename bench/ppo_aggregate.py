@@ -24,7 +24,6 @@ whose world model learns from the behaviour policy's data alone. The run directo
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import sys
 import time
@@ -39,14 +38,13 @@ from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from envs.datasets import collect  # noqa: E402
-from pipelines.collect import dataset_path  # noqa: E402
+from pipelines.cli import aggregation_parser  # noqa: E402
 from pipelines.config import load_config  # noqa: E402
-from pipelines.model import train_daft_step  # noqa: E402
+from pipelines.model import retrain_with  # noqa: E402
 from pipelines.policy import CurveProbe, imagined_env, load_method, make_net, start_pool  # noqa: E402
 from policy.imagination import observation  # noqa: E402
 from policy.networks import SetActorCritic  # noqa: E402
 from policy.ppo import PPO  # noqa: E402
-from worldmodel.training import load_model, save_model  # noqa: E402
 
 SEED = 800_000  # round k's episodes are reset with seeds SEED + 1000 k + e
 
@@ -76,28 +74,17 @@ def sampling_actor(net: SetActorCritic, theta, seed: int):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--run-dir", required=True, help="a run directory with DAFT's Steps 1-2.2 and D_multi")
-    ap.add_argument("--work", required=True, help="where the rounds' episodes and models go")
-    ap.add_argument("--config", default="configs/push_switch.yaml")
-    ap.add_argument("--profile", default="cpu")
-    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--rounds", type=int, default=3)
+    ap = aggregation_parser(__doc__.split("\n\n")[0], episodes=30, env="daft/PushSwitch-2P-v2")
     ap.add_argument("--iterations", type=int, default=200, help="PPO iterations a round")
-    ap.add_argument("--episodes", type=int, default=30, help="real episodes the policy adds a round")
-    ap.add_argument("--weight", type=int, default=4, help="how many times each round's file counts")
-    ap.add_argument("--env", default="daft/PushSwitch-2P-v2")
     ap.add_argument("--probe-episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0, help="PPO's seed and the probe envs' latents")
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
-    cfg = load_config(args.config, args.profile, args.sets)
+    cfg = load_config(args.config, args.profile, args.set)
     pc = cfg.policy
     run, work = Path(args.run_dir), Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    multi = [dataset_path(run, n) for n in cfg.model.multi]
-    step1 = run / "models" / "daft" / "step1.pt"
     model, through = load_method(run, "daft"), "the run's"
     pool = start_pool(run, model, pc)
     n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
@@ -126,12 +113,7 @@ def main() -> None:
         collect(args.env, args.episodes, out, policy="ppo", seed=SEED + 1000 * k, overwrite=True,
                 env_kwargs=env_kwargs, progress=False, actor=actor)  # fmt: skip
         collected.append(out)
-        model, _ = load_model(step1)
-        paths = multi + [p for p in collected for _ in range(args.weight)]
-        for step in ("2.1", "2.2"):
-            train_daft_step(cfg, model, step, paths, model.spec, work / f"r{k}" / "lightning" / step, progress=False)
-        save_model(model, work / f"r{k}" / "step2.2.pt", "daft", {"aggregated": [str(p) for p in collected]})
-        model, through = model.eval(), f"round {k}'s"
+        model, through = retrain_with(cfg, run, collected, args.weight, work / f"r{k}"), f"round {k}'s"
         pool = start_pool(run, model, pc)
     table = Table(title=f"PPO through DAFT, {args.episodes} real episodes of {args.env} added a round ×{args.weight}")
     for col in ("round", "it", "model", "imagined r", "env", "touching", "worst", "on goal", "success", "imagined"):

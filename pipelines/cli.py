@@ -36,15 +36,30 @@ def _non_negative_int(text: str) -> int:
 SUBPARSERS: dict[str, argparse.ArgumentParser] = {}
 
 
-def bench_parser(description: str) -> argparse.ArgumentParser:
+def bench_parser(description: str, method: bool = True) -> argparse.ArgumentParser:
     """The options of the ``bench/`` scripts that study a run directory's models: ``--run-dir``,
-    ``--method`` (daft), ``--config`` and ``--profile`` (the main job's) and ``--set`` overrides."""
+    ``--method`` (daft; not for scripts that retrain DAFT), ``--config`` and ``--profile`` (the main
+    job's) and ``--set`` overrides."""
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--run-dir", required=True)
-    ap.add_argument("--method", default="daft")
+    if method:
+        ap.add_argument("--method", default="daft")
     ap.add_argument("--config", default="configs/push_switch.yaml")
     ap.add_argument("--profile", default="cpu")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
+    return ap
+
+
+def aggregation_parser(description: str, episodes: int, env: str) -> argparse.ArgumentParser:
+    """``bench_parser``'s options for the model-data aggregation scripts, which retrain DAFT in rounds:
+    ``--work`` (the rounds' episodes and models), ``--rounds``, ``--episodes`` a round, ``--weight``
+    (how many times each round's file counts) and ``--env`` (where the episodes are played)."""
+    ap = bench_parser(description, method=False)
+    ap.add_argument("--work", required=True, help="where the rounds' episodes and models go")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--episodes", type=int, default=episodes, help="real episodes added a round")
+    ap.add_argument("--weight", type=int, default=4, help="how many times each round's file counts")
+    ap.add_argument("--env", default=env)
     return ap
 
 

@@ -212,6 +212,21 @@ def train_daft_step(
     return time.perf_counter() - t0
 
 
+def retrain_with(cfg: Config, run_dir: Path, extra: list[Path], weight: int, out: Path) -> DAFTWorldModel:
+    """DAFT's Steps 2.1 and 2.2 again from the run's Step 1, on D_multi plus the ``extra`` files (each
+    counted ``weight`` times), saved to ``out/step2.2.pt``: model-data aggregation (not in the paper),
+    for the bench scripts that add a policy's or a planner's own episodes to the model's data."""
+    step1 = Path(run_dir) / "models" / "daft" / "step1.pt"
+    if not step1.exists():
+        raise CheckpointError(f"retraining from Step 1 needs {step1}; run `daft-rl model --stage 1` first")
+    model, _ = load_model(step1)
+    paths = [dataset_path(run_dir, n) for n in cfg.model.multi] + [p for p in extra for _ in range(weight)]
+    for step in ("2.1", "2.2"):
+        train_daft_step(cfg, model, step, paths, model.spec, out / "lightning" / step, progress=False)
+    save_model(model, out / "step2.2.pt", "daft", {"aggregated": [str(p) for p in extra], "weight": weight})
+    return model.eval()
+
+
 def train_baseline(cfg: Config, run_dir: Path, spec, b: str, progress: bool = True) -> WorldModel:
     """One baseline world model on D_single and D_multi together (skipped when its file exists)."""
     mc = cfg.model

@@ -237,6 +237,27 @@ def test_ppo_through_an_ensemble_of_run_directories(modelled, tmp_path):
     assert not (tmp_path / "fresh").exists()
 
 
+def test_retraining_with_added_episodes_starts_from_step1_and_leaves_the_run_alone(modelled, tmp_path):
+    """pipelines.model.retrain_with, the bench scripts' model-data aggregation."""
+    import torch
+
+    from pipelines.collect import dataset_path
+    from pipelines.model import retrain_with
+    from worldmodel.training import CheckpointError, load_model
+
+    run = _copy(modelled, tmp_path / "run")
+    cfg = load_config(CONFIG, "tiny")
+    before = (run / "models" / "daft" / "step2.2.pt").read_bytes()
+    extra = dataset_path(run, cfg.model.multi[0])
+    model = retrain_with(cfg, run, [extra], 2, tmp_path / "r1")
+    saved, _ = load_model(tmp_path / "r1" / "step2.2.pt")
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), saved.state_dict().values()))
+    assert (run / "models" / "daft" / "step2.2.pt").read_bytes() == before
+    (run / "models" / "daft" / "step1.pt").unlink()
+    with pytest.raises(CheckpointError, match="retraining from Step 1 needs"):
+        retrain_with(cfg, run, [extra], 2, tmp_path / "r2")
+
+
 def test_a_damaged_policy_checkpoint_is_a_clear_error(modelled, tmp_path):
     from worldmodel.training import CheckpointError
 

@@ -39,7 +39,7 @@ from envs.push_switch.scripted import K  # noqa: E402
 from envs.push_switch.task import SUCCESS_DISTANCE  # noqa: E402
 from pipelines.cli import bench_parser  # noqa: E402
 from pipelines.config import load_config  # noqa: E402
-from pipelines.policy import CurveProbe, imagined_env, load_method, make_net, start_pool  # noqa: E402
+from pipelines.policy import CurveProbe, imagined_env, load_members, load_method, make_net, start_pool  # noqa: E402
 from policy.imagination import observation  # noqa: E402
 from policy.networks import Observation, SetActorCritic  # noqa: E402
 from policy.ppo import PPO  # noqa: E402
@@ -104,13 +104,6 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0, help="PPO's seed and the probe envs' latents")
-    ap.add_argument(
-        "--member",
-        action="append",
-        default=[],
-        metavar="RUN_DIR",
-        help="a further ensemble member: the method's world model of this run directory (policy.disagreement)",
-    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
@@ -118,7 +111,7 @@ def main() -> None:
     pc = cfg.policy
     run_dir = Path(args.run_dir)
     model = load_method(run_dir, args.method)
-    members = [load_method(Path(d), args.method) for d in args.member]
+    members = load_members(pc, args.method)  # policy.members: an ensemble with the run's own model
     pool = start_pool(run_dir, model, pc, members)
     source = imagined_env(model, pool, pc, args.seed, members)
     n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]

@@ -79,10 +79,9 @@ def check_members(pc: PolicyConfig) -> None:
         return
     for d in pc.members:
         for m in pc.methods:
-            if not method_model(Path(d), m).exists():
-                raise ConfigError(
-                    f"policy.members: {d} has no world model for method {m!r} ({method_model(Path(d), m)})"
-                )
+            path = method_model(Path(d), m)
+            if not path.exists():
+                raise ConfigError(f"policy.members: {d} has no world model for method {m!r} ({path})")
 
 
 def _model_jobs(cfg: Config, run_dir: Path, missing: list[str], progress: bool) -> list[Job]:
@@ -142,6 +141,11 @@ def load_method(run_dir: Path, method: str, cfg: Config | None = None) -> WorldM
         raise CheckpointError(f"method {method!r} has no world model at {path}; run `daft-rl model` first")
     model, _ = load_model(path)
     return model.eval()
+
+
+def load_members(pc: PolicyConfig, method: str) -> list[WorldModel]:
+    """The further ensemble members of ``policy.members``: each directory's world model of ``method``."""
+    return [load_method(Path(d), method) for d in pc.members]
 
 
 # ------------------------------------------------------------------------------ pieces
@@ -314,7 +318,7 @@ def _train_one(
     model = load_method(run_dir, method, cfg)
     torch.manual_seed(seed)
     if pc.imagination:
-        members = [load_method(Path(d), method) for d in pc.members]  # an ensemble with the run's own
+        members = load_members(pc, method)
         pool = start_pool(run_dir, model, pc, members)
         source: Any = imagined_env(model, pool, pc, seed, members)
         n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]

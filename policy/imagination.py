@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from envs.spec import ObjectBatch
-from policy.networks import Observation
+from policy.networks import Observation, pad_slots
 from policy.shaping import ReachForm, ReachPotential, shape
 from worldmodel.base import Context, State, WorldModel
 
@@ -84,7 +84,7 @@ def _cat_latents(parts: list[Tensor | None], slots: int) -> Tensor | None:
     """Per-episode θ [E, M, K] repeated per start, padded to ``slots`` objects as ``Observation.cat`` pads."""
     if not parts or parts[0] is None:
         return None
-    return torch.cat([torch.nn.functional.pad(p, [0, 0, 0, slots - p.shape[1]]) for p in parts])
+    return torch.cat([pad_slots(p, slots) for p in parts])
 
 
 class ImaginedEnv:
@@ -130,7 +130,6 @@ class ImaginedEnv:
                 f"the start pool has θ for {len(pool.member_latents)} further members, the ensemble {len(self.members)}"
             )
         self.disagreement = disagreement
-        self.spread = 0.0  # the members' mean spread so far in the episode (0 without members)
         self._spread_sum = 0.0
         self._member_ctx: list[Context] = []
         self.generator = torch.Generator().manual_seed(seed)
@@ -181,11 +180,15 @@ class ImaginedEnv:
         if penalty is not None:
             reward = reward - self.disagreement * penalty
             self._spread_sum += float(penalty.mean())
-            self.spread = self._spread_sum / self._t
         done = torch.full((self.n,), self._t >= self.horizon)
         obs = Observation(state.attrs, state.cls, state.present, state.agent, self._latents)
         self.final = obs
         return obs, reward, torch.zeros(self.n, dtype=torch.bool), done
+
+    @property
+    def spread(self) -> float:
+        """The members' mean spread so far in the episode (0 without members)."""
+        return self._spread_sum / max(self._t, 1)
 
     def _ensemble_step(self, own: State, own_rewards: Tensor, action: Tensor) -> tuple[State, Tensor, Tensor]:
         """Every member's next state from the shared one; the one of a member drawn per episode, its

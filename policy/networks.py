@@ -81,20 +81,21 @@ class Observation(State):
     def cat(obs: list[Observation]) -> Observation:
         """Concatenate along the batch, padding object slots to the largest M."""
         M = max(o.attrs.shape[1] for o in obs)
-
-        def pad(x: Tensor, value: float = 0) -> Tensor:
-            return F.pad(x, [0, 0] * (x.dim() - 2) + [0, M - x.shape[1]], value=value)
-
         lat = None
         if obs[0].latents is not None:
-            lat = torch.cat([pad(o.latents) for o in obs])
+            lat = torch.cat([pad_slots(o.latents, M) for o in obs])
         return Observation(
-            torch.cat([pad(o.attrs) for o in obs]),
-            torch.cat([pad(o.cls) for o in obs]),
-            torch.cat([pad(o.present) for o in obs]),
+            torch.cat([pad_slots(o.attrs, M) for o in obs]),
+            torch.cat([pad_slots(o.cls, M) for o in obs]),
+            torch.cat([pad_slots(o.present, M) for o in obs]),
             torch.cat([o.agent for o in obs]),
             lat,
         )
+
+
+def pad_slots(x: Tensor, slots: int) -> Tensor:
+    """``x [B, M, ...]`` padded with zeros to ``slots`` object slots (a batch of fewer objects)."""
+    return F.pad(x, [0, 0] * (x.dim() - 2) + [0, slots - x.shape[1]])
 
 
 def mlp(sizes: list[int], out: int) -> nn.Sequential:

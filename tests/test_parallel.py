@@ -15,8 +15,10 @@ def _append(path, text: str, delay: float = 0.0):
 
 
 def _jobs(path):
-    # job 1 waits for job 0 (slow); job 2 waits for nothing, so a second worker runs it at once
-    return [(_append(path, "a", 0.5), None), (_append(path, "b"), 0), (_append(path, "c"), None)]
+    # job 1 waits for job 0 (slow); job 2 waits for nothing, so a second worker runs it at once. Job 0
+    # sleeps long enough for the second worker to be spawned on a loaded machine (at 0.5 s a fresh-clone
+    # CI run once saw job 0 end first)
+    return [(_append(path, "a", 3.0), None), (_append(path, "b"), 0), (_append(path, "c"), None)]
 
 
 def test_a_job_waits_for_the_one_it_needs_and_a_free_worker_takes_the_rest(tmp_path):

@@ -143,8 +143,10 @@ def main() -> None:
             spread = source.spread
         if it % args.every and it != args.iterations:
             continue
+        done = []
         for k, (env_id, env, latents, theta) in enumerate(probes.items):
             p = play(env, net, latents, theta, args.episodes, model, pool)
+            done.append(f"{env_id.removeprefix('daft/PushSwitch-')} {p['success']:.2f}")
             cells = [
                 f"{p['distance'] * 100:.1f} cm",
                 f"{p['touching']:.2f}",
@@ -156,7 +158,9 @@ def main() -> None:
             table.add_row(
                 *head, env_id.removeprefix("daft/PushSwitch-"), *cells, f"{p['success']:.2f}", f"{p['imagined']:.2f}"
             )
-        console.print(f"iteration {it}: {time.perf_counter() - t0:.0f} s", highlight=False)
+        # the probe as it goes, so a long run that is stopped still tells what it reached
+        line = f"iteration {it}: {time.perf_counter() - t0:.0f} s, imagined r {reward:.3f}, success {', '.join(done)}"
+        console.print(line, highlight=False)
     probes.close()
     console.print(table)
 

@@ -201,6 +201,7 @@ def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCri
         relative=pc.ppo.relative,
         separate_critic=pc.ppo.separate_critic,
         goal_offset=pc.ppo.goal_offset,
+        actor_init=pc.ppo.actor_init,
     )
 
 

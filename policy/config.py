@@ -32,6 +32,12 @@ class PPOSettings:
     goal_offset: float = 0.0
     """each object's goal offset (goal − position for a box, goal angle − angle for a switch) as an
     extra input, divided by this scale (env units; not in the paper; 0: off)"""
+    value_norm: bool = False
+    """the critic predicts returns standardised by their running mean and std, so its loss and the
+    policy's are of one scale whatever the reward's (not in the paper)"""
+    actor_init: float = 1.0
+    """scale of the actor's last layer at initialisation: 0.01 starts every action mean near 0, so
+    early exploration does not depend on the input (not in the paper; 1: torch's default)"""
 
 
 @dataclass

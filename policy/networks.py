@@ -142,6 +142,7 @@ class SetActorCritic(nn.Module):
         relative: float = 0.0,
         separate_critic: bool = True,
         goal_offset: float = 0.0,
+        actor_init: float = 1.0,
     ):
         super().__init__()
         C, D, G, A = spec.n_classes, spec.D, spec.agent_size, spec.action_size
@@ -175,6 +176,12 @@ class SetActorCritic(nn.Module):
         self.critic_readout = SetReadout(d_obj, G, embed) if separate_critic else None
         d_head = 2 * embed + G
         self.actor = mlp([d_head, *hidden], A)
+        if actor_init <= 0:
+            raise ValueError(f"actor_init: a scale must be > 0 (1: torch's default), got {actor_init}")
+        if actor_init != 1.0:  # every action mean starts near 0 whatever the input
+            with torch.no_grad():
+                self.actor[-1].weight.mul_(actor_init)
+                self.actor[-1].bias.zero_()
         self.critic = mlp([d_head, *hidden], 1)
         self.log_std = nn.Parameter(torch.full((A,), float(init_log_std)))
 

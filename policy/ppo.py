@@ -30,6 +30,29 @@ class PPO:
         self.generator = torch.Generator().manual_seed(seed)
         self.iterations = 0
         self._obs: Observation | None = None
+        # value_norm: debiased moving moments of the returns; the critic predicts (G - mean) / std
+        self.value_moments = torch.zeros(3, dtype=torch.float64)  # Σw·mean, Σw·mean², Σw
+
+    # ------------------------------------------------------- value scale
+    RETURN_DECAY = 0.9
+    """per iteration: the returns' scale follows the policy as it improves"""
+
+    def _value_scale(self) -> tuple[float, float]:
+        """The returns' running (mean, std): what the critic's output is in units of."""
+        m1, m2, w = self.value_moments.tolist()
+        if not self.s.value_norm or w == 0.0:
+            return 0.0, 1.0
+        mean = m1 / w
+        return mean, max(m2 / w - mean * mean, 1e-8) ** 0.5
+
+    def _value(self, v: Tensor) -> Tensor:
+        mean, std = self._value_scale()
+        return v * std + mean
+
+    def _track_returns(self, ret: Tensor) -> None:
+        d = self.RETURN_DECAY
+        batch = torch.tensor([ret.mean().item(), (ret.double() ** 2).mean().item(), 1.0], dtype=torch.float64)
+        self.value_moments = d * self.value_moments + batch
 
     # -------------------------------------------------------------- collect
     @torch.no_grad()
@@ -40,6 +63,7 @@ class PPO:
         for _ in range(self.horizon):
             obs = self._obs
             dist, v = self.net(obs)
+            v = self._value(v)
             noise = torch.randn(dist.mean.shape, generator=self.generator)
             a = dist.mean + dist.stddev * noise
             obs_list.append(obs)
@@ -51,8 +75,8 @@ class PPO:
             term.append(te)
             trunc.append(tr)
             # the value of the state an episode was cut off in (the source keeps it as `final`)
-            final_values.append(self.net(source.final)[1] if bool(tr.any()) else torch.zeros_like(r))
-        _, last_value = self.net(self._obs)
+            final_values.append(self._value(self.net(source.final)[1]) if bool(tr.any()) else torch.zeros_like(r))
+        last_value = self._value(self.net(self._obs)[1])
         return {
             "obs": obs_list,
             "actions": torch.stack(actions),
@@ -88,6 +112,10 @@ class PPO:
         actions, logp_old = b["actions"].flatten(0, 1), b["logp"].flatten(0, 1)
         adv, ret = adv.flatten(), ret.flatten()
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        if self.s.value_norm:  # the critic's targets in the returns' updated units
+            self._track_returns(ret)
+            mean, std = self._value_scale()
+            ret = (ret - mean) / std
         N = adv.shape[0]
         stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0}
         count = 0
@@ -128,6 +156,7 @@ class PPO:
             "opt": self.opt.state_dict(),
             "generator": self.generator.get_state(),
             "iterations": self.iterations,
+            "value_moments": self.value_moments.clone(),
         }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
@@ -135,6 +164,7 @@ class PPO:
         self.opt.load_state_dict(d["opt"])
         self.generator.set_state(d["generator"])
         self.iterations = d["iterations"]
+        self.value_moments = d.get("value_moments", torch.zeros(3, dtype=torch.float64)).clone()
         self._obs = None  # episodes restart after a resume
 
 

@@ -77,6 +77,50 @@ def test_ppo_in_imagination_solves_reach_with_a_perfect_model():
     assert after < 0.04, (before, after)  # within a step of the goal: 12 steps reach 0.6 m
 
 
+class LoudReachModel(ReachModel):
+    """The reach task with every reward 50 times larger: returns in the hundreds."""
+
+    def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
+        s, r, ctx = super().predict(state, action, ctx)
+        return s, 50.0 * r, ctx
+
+
+def test_value_norm_keeps_the_critic_at_unit_scale_and_ppo_still_solves_reach():
+    torch.manual_seed(0)
+    model = LoudReachModel(SPEC)
+    pool = StartPool(model, [reach_starts(512, 0)], stride=1)
+    env = ImaginedEnv(model, pool, n=128, horizon=12, seed=0)
+    net = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32, actor_init=0.01)
+    settings = PPOSettings(lr=3e-3, entropy=0.0, minibatch=256, epochs=4, value_norm=True, actor_init=0.01)
+    learner = PPO(net, settings, horizon=12, seed=0)
+    for _ in range(60):
+        learner.iteration(env)
+    after = mean_final_distance(net, ImaginedEnv(model, pool, 256, 12, seed=1), 12)
+    assert after < 0.04, after
+    batch = learner.collect(env)
+    _, ret = learner.advantages(batch)
+    raw = net(Observation.cat(batch["obs"]))[1]
+    assert ret.abs().mean() > 20  # the returns are of tens to hundreds …
+    assert raw.abs().mean() < 3  # … the critic's own outputs of one
+    assert (batch["values"].mean() - ret.mean()).abs() < 0.2 * ret.abs().mean()  # and stand for the returns
+    resumed = PPO(net, settings, horizon=12, seed=0)
+    resumed.load_state_dict(learner.state_dict())
+    assert resumed._value_scale() == learner._value_scale()
+
+
+def test_a_small_actor_init_starts_every_action_mean_near_zero():
+    obs = Observation.cat(
+        [ImaginedEnv(ReachModel(SPEC), StartPool(ReachModel(SPEC), [reach_starts(64, 0)], 1), 64, 4).reset()]
+    )
+    torch.manual_seed(0)
+    default = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32)(obs)[0].mean
+    torch.manual_seed(0)
+    small = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32, actor_init=0.01)(obs)[0].mean
+    assert default.abs().max() > 0.05 and small.abs().max() < 0.01
+    with pytest.raises(ValueError, match="actor_init"):
+        SetActorCritic(SPEC, 0, actor_init=0.0)
+
+
 def test_cem_finds_the_optimum_of_a_known_cost():
     target = torch.tensor([[0.3, -0.5], [0.8, 0.1], [-0.2, 0.0]])
 

@@ -184,6 +184,9 @@ class SetActorCritic(nn.Module):
                 self.actor[-1].bias.zero_()
         self.critic = mlp([d_head, *hidden], 1)
         self.log_std = nn.Parameter(torch.full((A,), float(init_log_std)))
+        # the returns' moving moments (Σw·mean, Σw·mean², Σw) that PPO's value_norm keeps: the units of
+        # the critic's output, saved with the policy so a refinement in a new env reads it in them
+        self.register_buffer("return_moments", torch.zeros(3, dtype=torch.float64))
 
     def rows(self, obs: Observation) -> tuple[Tensor, Tensor]:
         """Each object's input row ``[B, M, d_obj]`` and the normalised agent state ``[B, G]``."""
@@ -219,9 +222,11 @@ class SetActorCritic(nn.Module):
         return self._policy(f), self.critic(f_critic).squeeze(-1)
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):  # type: ignore[override]
-        """Also reads checkpoints from before :class:`SetReadout`, whose readout weights sat on the net."""
+        """Also reads checkpoints from before :class:`SetReadout`, whose readout weights sat on the net,
+        and from before ``return_moments``."""
         old = ("encoder.", "query.", "key.")
         state_dict = {(f"readout.{k}" if k.startswith(old) else k): v for k, v in state_dict.items()}
+        state_dict.setdefault("return_moments", torch.zeros(3, dtype=torch.float64))  # before value_norm
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     @torch.no_grad()

@@ -30,8 +30,6 @@ class PPO:
         self.generator = torch.Generator().manual_seed(seed)
         self.iterations = 0
         self._obs: Observation | None = None
-        # value_norm: debiased moving moments of the returns; the critic predicts (G - mean) / std
-        self.value_moments = torch.zeros(3, dtype=torch.float64)  # Σw·mean, Σw·mean², Σw
 
     # ------------------------------------------------------- value scale
     RETURN_DECAY = 0.9
@@ -39,7 +37,7 @@ class PPO:
 
     def _value_scale(self) -> tuple[float, float]:
         """The returns' running (mean, std): what the critic's output is in units of."""
-        m1, m2, w = self.value_moments.tolist()
+        m1, m2, w = self.net.return_moments.tolist()
         if not self.s.value_norm or w == 0.0:
             return 0.0, 1.0
         mean = m1 / w
@@ -52,7 +50,7 @@ class PPO:
     def _track_returns(self, ret: Tensor) -> None:
         d = self.RETURN_DECAY
         batch = torch.tensor([ret.mean().item(), (ret.double() ** 2).mean().item(), 1.0], dtype=torch.float64)
-        self.value_moments = d * self.value_moments + batch
+        self.net.return_moments.copy_(d * self.net.return_moments + batch)
 
     # -------------------------------------------------------------- collect
     @torch.no_grad()
@@ -156,7 +154,6 @@ class PPO:
             "opt": self.opt.state_dict(),
             "generator": self.generator.get_state(),
             "iterations": self.iterations,
-            "value_moments": self.value_moments.clone(),
         }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
@@ -164,7 +161,6 @@ class PPO:
         self.opt.load_state_dict(d["opt"])
         self.generator.set_state(d["generator"])
         self.iterations = d["iterations"]
-        self.value_moments = d.get("value_moments", torch.zeros(3, dtype=torch.float64)).clone()
         self._obs = None  # episodes restart after a resume
 
 

@@ -103,9 +103,12 @@ def test_value_norm_keeps_the_critic_at_unit_scale_and_ppo_still_solves_reach():
     assert ret.abs().mean() > 20  # the returns are of tens to hundreds …
     assert raw.abs().mean() < 3  # … the critic's own outputs of one
     assert (batch["values"].mean() - ret.mean()).abs() < 0.2 * ret.abs().mean()  # and stand for the returns
-    resumed = PPO(net, settings, horizon=12, seed=0)
-    resumed.load_state_dict(learner.state_dict())
-    assert resumed._value_scale() == learner._value_scale()
+    saved = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32)  # the scale travels with the policy
+    saved.load_state_dict(net.state_dict())
+    assert PPO(saved, settings, horizon=12)._value_scale() == learner._value_scale() != (0.0, 1.0)
+    older = {k: v for k, v in net.state_dict().items() if k != "return_moments"}  # before value_norm
+    saved.load_state_dict(older)
+    assert PPO(saved, settings, horizon=12)._value_scale() == (0.0, 1.0)
 
 
 def test_a_small_actor_init_starts_every_action_mean_near_zero():

@@ -351,6 +351,10 @@ class PolicyConfig:
             raise ConfigError(f"policy.ppo.relative: a length scale must be ≥ 0 (0: off), got {self.ppo.relative}")
         if self.ppo.goal_offset < 0:
             raise ConfigError(f"policy.ppo.goal_offset: a scale must be ≥ 0 (0: off), got {self.ppo.goal_offset}")
+        if self.ppo.actor_init <= 0:
+            raise ConfigError(
+                f"policy.ppo.actor_init: a scale must be > 0 (1: torch's default), got {self.ppo.actor_init}"
+            )
         if self.disagreement < 0:
             raise ConfigError(f"policy.disagreement: a penalty weight must be ≥ 0 (0: off), got {self.disagreement}")
         if self.disagreement > 0 and not self.members:

@@ -114,6 +114,7 @@ def test_run_dir_collect_skips_complete_and_refuses_changed_settings(tmp_path, c
         "policy.cem.disagreement=-0.5",
         "policy.ppo.relative=-0.1",
         "policy.ppo.goal_offset=-1",
+        "policy.ppo.actor_init=0",
         "policy.reach_bonus=-0.5",
         "policy.disagreement=-1",
         "model.daft.relative_scale=-0.02",

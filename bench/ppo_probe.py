@@ -146,7 +146,8 @@ def main() -> None:
         done = []
         for k, (env_id, env, latents, theta) in enumerate(probes.items):
             p = play(env, net, latents, theta, args.episodes, model, pool)
-            done.append(f"{env_id.removeprefix('daft/PushSwitch-')} {p['success']:.2f}")
+            name = env_id.removeprefix("daft/PushSwitch-")
+            done.append(f"{name} {p['success']:.2f}")
             cells = [
                 f"{p['distance'] * 100:.1f} cm",
                 f"{p['touching']:.2f}",
@@ -155,9 +156,7 @@ def main() -> None:
                 f"{p['on goal']:.2f}",
             ]
             head = [str(it), f"{reward:.3f}", f"{spread:.3f}"] if k == 0 else ["", "", ""]
-            table.add_row(
-                *head, env_id.removeprefix("daft/PushSwitch-"), *cells, f"{p['success']:.2f}", f"{p['imagined']:.2f}"
-            )
+            table.add_row(*head, name, *cells, f"{p['success']:.2f}", f"{p['imagined']:.2f}")
         # the probe as it goes, so a long run that is stopped still tells what it reached
         line = f"iteration {it}: {time.perf_counter() - t0:.0f} s, imagined r {reward:.3f}, success {', '.join(done)}"
         console.print(line, highlight=False)

@@ -1,7 +1,6 @@
 """The model stage: DAFT's Steps 1, 2.1, 2.2 (or end to end) and the baselines, on a run directory.
 
     RUN_DIR/models/daft[-VARIANT]/step1.pt, step2.1.pt, step2.2.pt   the model after each step
-    RUN_DIR/models/daft[-VARIANT]/step2.3.pt     after the open-loop refinement (when model.step2_3.steps > 0)
     RUN_DIR/models/daft[-VARIANT]/lightning/STEP/last.ckpt           to resume an interrupted step
     RUN_DIR/models/baseline-NAME.pt
     RUN_DIR/metrics/model[-VARIANT].json, RUN_DIR/figures/graphs[-VARIANT].png
@@ -41,7 +40,7 @@ from worldmodel.metrics import (
     one_step_error,
     rollout_error,
 )
-from worldmodel.training import MODEL_STAGE, CheckpointError, WorldModelModule, load_model, save_model
+from worldmodel.training import CheckpointError, WorldModelModule, load_model, save_model
 
 
 def daft_config(mc: ModelConfig, variant: str | None) -> DAFTConfig:
@@ -101,8 +100,6 @@ def _module(model: WorldModel, stage_name: str, s: StageConfig) -> WorldModelMod
         sparse_warmup=s.sparse_warmup,
         gamma_uniform=s.gamma_uniform,
         gamma_edge=s.gamma_edge,
-        hold_patterns=s.hold_patterns,
-        open_loop=s.open_loop,
     )
 
 
@@ -133,8 +130,6 @@ def run_model(
     if stage not in MODEL_STAGES:
         raise ConfigError(f"unknown stage {stage!r}; stages are {MODEL_STAGES}")
     mc = cfg.model
-    if stage == "2.3" and mc.step2_3.steps <= 0:
-        raise ConfigError("stage 2.3 needs model.step2_3.steps > 0 (0 skips the open-loop refinement)")
     dcfg = daft_config(mc, variant)
     run_dir = Path(run_dir)
     run_collect(cfg, run_dir, progress=progress)  # collects only what is missing
@@ -142,7 +137,7 @@ def run_model(
     spec = _check_datasets(cfg, run_dir, [mc.single, *mc.multi])
     name = "daft" + (f"-{variant}" if variant else "")
     mdir = run_dir / "models" / name
-    path = {s: mdir / f"step{s}.pt" for s in ("1", "2.1", "2.2", "2.3")}
+    path = {s: mdir / f"step{s}.pt" for s in ("1", "2.1", "2.2")}
     path["e2e"] = mdir / "e2e.pt"
     timings: dict[str, float] = {}
 
@@ -171,8 +166,6 @@ def run_model(
         train_daft("2.1", "1", mc.multi)
     if stage in ("2.2", "all"):
         train_daft("2.2", "2.1", mc.multi)
-    if stage in ("2.3", "all") and mc.step2_3.steps > 0:
-        train_daft("2.3", "2.2", mc.multi)
     if stage == "e2e":
         train_daft("e2e", None, mc.multi)
     trained: dict[str, WorldModel] = {}
@@ -181,18 +174,16 @@ def run_model(
             trained[b] = train_baseline(cfg, run_dir, spec, b, progress)
     if not measure:
         return {}
-    # the model the policy stage will use (pipelines/policy.py: method_model): a refinement left on disk
-    # by an earlier config counts only while the config asks for it
-    last = ("e2e", "2.3", "2.2", "2.1", "1") if mc.step2_3.steps > 0 else ("e2e", "2.2", "2.1", "1")
-    final = next((path[s] for s in last if path[s].exists()), None)
+    # the last step on disk: the model the policy stage will use (pipelines/policy.py: method_model)
+    final = next((path[s] for s in ("e2e", "2.2", "2.1", "1") if path[s].exists()), None)
     if final is None and not trained:
         raise CheckpointError(f"no trained model in {mdir}")
     return evaluate(cfg, run_dir, spec, final, trained, variant)
 
 
 def daft_stage(mc: ModelConfig, step: str) -> StageConfig:
-    """The config's settings for DAFT step ``step`` ("1", "2.1", "2.2", "2.3", "e2e")."""
-    return {"1": mc.step1, "2.1": mc.step2_1, "2.2": mc.step2_2, "2.3": mc.step2_3, "e2e": mc.e2e}[step]
+    """The config's settings for DAFT step ``step`` ("1", "2.1", "2.2", "e2e")."""
+    return {"1": mc.step1, "2.1": mc.step2_1, "2.2": mc.step2_2, "e2e": mc.e2e}[step]
 
 
 def train_daft_step(
@@ -208,23 +199,8 @@ def train_daft_step(
     )
     t0 = time.perf_counter()
     _fit(_module(model, step, s), dm, s, mc, work, progress)
-    model.set_stage(MODEL_STAGE.get(step, step))
+    model.set_stage(step)
     return time.perf_counter() - t0
-
-
-def retrain_with(cfg: Config, run_dir: Path, extra: list[Path], weight: int, out: Path) -> DAFTWorldModel:
-    """DAFT's Steps 2.1 and 2.2 again from the run's Step 1, on D_multi plus the ``extra`` files (each
-    counted ``weight`` times), saved to ``out/step2.2.pt``: model-data aggregation (not in the paper),
-    for the bench scripts that add a policy's or a planner's own episodes to the model's data."""
-    step1 = Path(run_dir) / "models" / "daft" / "step1.pt"
-    if not step1.exists():
-        raise CheckpointError(f"retraining from Step 1 needs {step1}; run `daft-rl model --stage 1` first")
-    model, _ = load_model(step1)
-    paths = [dataset_path(run_dir, n) for n in cfg.model.multi] + [p for p in extra for _ in range(weight)]
-    for step in ("2.1", "2.2"):
-        train_daft_step(cfg, model, step, paths, model.spec, out / "lightning" / step, progress=False)
-    save_model(model, out / "step2.2.pt", "daft", {"aggregated": [str(p) for p in extra], "weight": weight})
-    return model.eval()
 
 
 def train_baseline(cfg: Config, run_dir: Path, spec, b: str, progress: bool = True) -> WorldModel:
@@ -233,9 +209,7 @@ def train_baseline(cfg: Config, run_dir: Path, spec, b: str, progress: bool = Tr
     bpath = Path(run_dir) / "models" / f"baseline-{b}.pt"
     if not bpath.exists():
         L.seed_everything(cfg.seed, workers=True, verbose=False)
-        model = make_baseline(
-            b, spec, hidden=mc.baseline_hidden, relative=mc.relative_action, relative_scale=mc.baseline_relative_scale
-        )
+        model = make_baseline(b, spec, hidden=mc.baseline_hidden, relative=mc.relative_action)
         _fit_normaliser(model, cfg, run_dir, mc.baseline, spec)
         dm = _datamodule(cfg, run_dir, [mc.single, *mc.multi], mc.baseline, spec)
         t0 = time.perf_counter()
@@ -259,7 +233,7 @@ def evaluate(
     if final is not None:
         model, _ = load_model(final, spec)
         metrics["daft_stage"] = model.stage
-        metrics["daft_model"] = final.name  # step2.3.pt: refined open loop (a Step 2.2 model all the same)
+        metrics["daft_model"] = final.name
         metrics["one_step_error"]["daft"] = one_step_error(model, held_out)
         metrics["rollout_error"]["daft"] = rollout_error(model, held_out)
         metrics["graphs"] = {k: {"nshd": v[0], "wrong": v[1], "edges": v[2]} for k, v in graph_scores(model).items()}

@@ -10,6 +10,7 @@ from envs.push_switch import SPEC
 from envs.spec import ObjectBatch
 from worldmodel.base import Context, State
 from worldmodel.baselines import BASELINES, make_baseline
+from worldmodel.training import WorldModelModule
 
 NAMES = sorted(BASELINES)
 
@@ -44,10 +45,11 @@ def random_inputs(batch: ObjectBatch) -> tuple[torch.Tensor, torch.Tensor, torch
 @pytest.mark.parametrize("name", NAMES)
 def test_loss_is_finite_with_its_parts(name, batch):
     model = fitted(name, batch, hidden=128)
-    parts = model.loss(batch)
-    assert {"loss", "pred", "reward", "agent"} <= set(parts)
+    parts = WorldModelModule(model, "baseline", lr=1e-3).loss(batch)
+    assert set(parts) == {"loss", "pred", "reward", "agent", "per_attribute"}  # no regularizers
     for key in ("loss", "pred", "reward", "agent"):
         assert parts[key].ndim == 0 and torch.isfinite(parts[key]), key
+    assert torch.equal(parts["loss"], parts["pred"] + parts["reward"] + parts["agent"])
     x, cls, present, u = random_inputs(batch)
     o = model.step(x, cls, present, u, Context())
     B, M = cls.shape
@@ -59,15 +61,16 @@ def test_loss_is_finite_with_its_parts(name, batch):
 @pytest.mark.parametrize("name", NAMES)
 def test_overfits_a_fixed_batch(name, batch):
     model = fitted(name, batch)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    module = WorldModelModule(model, "baseline", lr=3e-3)
+    opt = module.configure_optimizers()["optimizer"]
     with torch.no_grad():
-        before = model.loss(batch)["loss"].item()
+        before = module.loss(batch)["loss"].item()
     for _ in range(40):
         opt.zero_grad()
-        model.loss(batch)["loss"].backward()
+        module.loss(batch)["loss"].backward()
         opt.step()
     with torch.no_grad():
-        after = model.loss(batch)["loss"].item()
+        after = module.loss(batch)["loss"].item()
     print(f"{name}: loss {before:.3f} -> {after:.3f}")
     assert after < 0.5 * before, (before, after)
 

@@ -1,7 +1,9 @@
 """The DAFT world model: straight-through graphs, recovery of a known sparse graph, action binding,
-checkpoints, stage order and a tiny run of the whole model stage."""
+θ refinement, checkpoints (retired options included), the loss terms and how a stage weighs them."""
 
 from __future__ import annotations
+
+import re
 
 import numpy as np
 import pytest
@@ -73,11 +75,13 @@ def toy_batch(B: int, T: int, gen: torch.Generator, M: int = 1) -> ObjectBatch:
 
 
 def train(model, stage, batches, steps, lr=3e-3, graph_lr=3e-2, gamma_sparse=0.003):
-    module = WorldModelModule(model, stage, lr=lr, graph_lr=graph_lr, gamma_sparse=gamma_sparse)
+    module = WorldModelModule(
+        model, stage, lr=lr, graph_lr=graph_lr, gamma_sparse=gamma_sparse, max_steps=steps, sparse_warmup=0.3
+    )
     opt = module.configure_optimizers()["optimizer"]
     for step in range(steps):
-        model.gamma_sparse = gamma_sparse if step >= 0.3 * steps else 0.0  # the sparsity warm-up
-        out = model.loss(batches(step))
+        module.schedule(step)
+        out = module.loss(batches(step))
         opt.zero_grad()
         out["loss"].backward()
         opt.step()
@@ -90,18 +94,6 @@ def test_straight_through_samples_are_binary_and_pass_gradients():
     assert torch.allclose(g.detach(), g.detach().round(), atol=1e-6)
     (g * torch.arange(50.0)).sum().backward()
     assert logits.grad is not None and logits.grad.abs().sum() > 0
-
-
-def test_held_edges_are_all_on_and_learning_resumes_after():
-    from worldmodel.graphs import EdgeGroup
-
-    exists = torch.tensor([[True, False], [True, True]])
-    g = EdgeGroup((2, 2), exists, init=-5.0)  # every edge firmly off
-    g.hold = True
-    assert torch.equal(g.sample(), exists.float())
-    g.hold = False
-    g.eval()
-    assert not g.sample().any()
 
 
 def test_sparsity_recovers_a_known_sparse_graph():
@@ -185,10 +177,10 @@ def test_latent_refinement_lowers_the_prediction_loss_from_a_wrong_start():
     wrong = torch.full((32, 1, 1), 3.0)  # far from anything the encoder produces
     ctx = model.infer(b)
     ctx.latents = wrong
-    before = float(model.loss(b, ctx)["pred"])
+    before = float(model.loss_terms(b, ctx)["pred"].detach())
     theta = model.refine_latents(b, steps=60, lr=0.1, start=wrong)
     ctx.latents = theta
-    after = float(model.loss(b, ctx)["pred"])
+    after = float(model.loss_terms(b, ctx)["pred"].detach())
     assert after < 0.7 * before, (before, after)
     assert all(p.requires_grad for p in model.latent_encoder.parameters())  # unfrozen again
 
@@ -289,30 +281,98 @@ def test_step_2_1_lets_neighbours_inform_the_predictors_only_when_asked(dense):
     model = DAFTWorldModel(toy_spec(max_objects=3), replace(SMALL, binding_interactions=dense))
     gen = torch.Generator().manual_seed(0)
     model.norm.fit([toy_batch(64, 6, gen, M=3)], model.tensors)
-    WorldModelModule(model, "2.1", lr=1e-3)
-    model.loss(toy_batch(16, 5, gen, M=3))["loss"].backward()
+    WorldModelModule(model, "2.1", lr=1e-3).loss(toy_batch(16, 5, gen, M=3))["loss"].backward()
     D = model.tensors.D
     msg_grad = model.inp.weight.grad[:, :, D + model.d_u + 1 :].abs().sum()
     assert (msg_grad > 0) == dense
 
 
-def test_edge_sparsity_prices_the_posterior_edge_rate():
+def test_a_stage_weighs_and_sums_the_terms_in_a_fixed_order():
+    """A8 (Step 2.2): L_pred + γ_KL L_KL + γ_sparse L_sparse (A7), and the project's edge and uniform
+    terms, each with its weight; the terms themselves come unweighted from the model."""
     torch.manual_seed(0)
     model = DAFTWorldModel(toy_spec(max_objects=3), SMALL)
     gen = torch.Generator().manual_seed(0)
     b = toy_batch(8, 5, gen, M=3)
     model.norm.fit([b], model.tensors)
-    WorldModelModule(model, "2.2", lr=1e-3)
-    model.gamma_edge = 0.5
-    ctx = model.infer(b)
-    out = model.loss(b, ctx)
-    torch.testing.assert_close(out["edge_sparse"], 0.5 * ctx.extras["edge_rate"])
+    module = WorldModelModule(model, "2.2", lr=1e-3, gamma_sparse=0.2, gamma_kl=0.9, gamma_edge=0.5, gamma_uniform=2.0)
+    module.schedule(0)  # no max_steps: no schedule, the two warm-up terms stay off
+    assert module.weights == {"sparse": 0.2, "edge": 0.0, "kl_uniform": 0.0}
+    module.weights.update(edge=0.5, kl_uniform=2.0)
+    terms = model.loss_terms(b)
+    assert {"pred", "reward", "agent", "sparse", "kl", "edge", "kl_uniform"} <= set(terms)
+    assert "reach" not in terms  # no action reach in this model
+    expect = (
+        terms["pred"]
+        + terms["reward"]
+        + terms["agent"]
+        + 0.2 * terms["sparse"]
+        + 0.9 * terms["kl"]
+        + 0.5 * terms["edge"]
+        + 2.0 * terms["kl_uniform"]
+    )
+    assert torch.equal(module.total(terms), expect)
+    # the A7 term is the interaction patterns' and θ → s edges' expected count
+    from worldmodel import losses
+
+    torch.testing.assert_close(
+        terms["sparse"],
+        torch.sigmoid(model.patterns.G.logits)[model.patterns.G.free].sum()
+        + torch.sigmoid(model.template.G_θs.logits)[model.template.G_θs.free].sum(),
+    )
+    assert torch.equal(terms["sparse"], losses.pattern_sparsity(model.patterns.G, model.template.G_θs))
+    # a weight of 0 leaves its term out
+    module.weights.update(sparse=0.0, edge=0.0, kl_uniform=0.0)
+    module.gamma_kl = 0.0
+    assert torch.equal(module.total(terms), terms["pred"] + terms["reward"] + terms["agent"])
+
+
+def test_step_1_prices_the_class_template_graphs_and_schedules_the_warm_up():
+    """A3: L^1 = L_pred^1 + γ_sparse L_sparse^1, with L_sparse^1 (A2) over the four template groups
+    without θ; no sparsity during ``sparse_warmup``, the uniform-prior term annealed over 60 %."""
+    from worldmodel import losses
+
+    model = DAFTWorldModel(toy_spec(), SMALL)
+    module = WorldModelModule(
+        model, "1", lr=1e-3, gamma_sparse=0.01, gamma_edge=0.1, gamma_uniform=1.0, max_steps=10, sparse_warmup=0.3
+    )
+    groups = model.template.groups(latents=False)
+    assert set(groups) == {"G_ss", "G_as", "G_sr", "G_ar"}
+    b = toy_batch(4, 5, torch.Generator().manual_seed(0))
+    model.norm.fit([b], model.tensors)
+    terms = model.loss_terms(b)
+    assert torch.equal(terms["sparse"], losses.template_sparsity(groups.values()))
+    assert "kl" not in terms and "edge" not in terms  # no dynamic interaction graph in Step 1
+    module.schedule(2)  # within the warm-up
+    assert module.weights == {"sparse": 0.0, "edge": 0.0, "kl_uniform": pytest.approx(1 - 0.2 / 0.6)}
+    assert torch.equal(module.total(terms), terms["pred"] + terms["reward"] + terms["agent"])
+    module.schedule(7)
+    assert module.weights == {"sparse": 0.01, "edge": 0.1, "kl_uniform": 0.0}
+    assert torch.equal(module.total(terms), terms["pred"] + terms["reward"] + terms["agent"] + 0.01 * terms["sparse"])
+
+
+def test_the_prediction_terms_are_gaussian_and_categorical_negative_log_likelihoods():
+    """A1's summand: squared error of the normalised delta (continuous), cross-entropy (one-hot)."""
+    from worldmodel import losses
+
+    member = torch.zeros(1, 1, 2, 3)
+    member[0, 0, 0, 0] = 1  # slot 0: a continuous dim
+    member[0, 0, 1, 1:] = 1  # slot 1: a one-hot attribute of two dims
+    categorical = torch.tensor([[[False, True]]])
+    attrs = torch.tensor([[[[0.0, 1.0, 0.0]], [[0.3, 0.0, 1.0]]]])  # [B=1, T=2, M=1, D=3]
+    out = torch.tensor([[[[0.1, 2.0, 0.0]]]])  # predicted delta 0.1; logits favour the wrong category
+    nll = losses.attribute_nll(out, attrs, member, categorical, torch.full((1, 1, 3), 0.5))
+    assert nll.shape == (1, 1, 1, 2)
+    torch.testing.assert_close(nll[0, 0, 0, 0], torch.tensor((0.1 - 0.3 / 0.5) ** 2))
+    torch.testing.assert_close(nll[0, 0, 0, 1], -torch.log_softmax(torch.tensor([2.0, 0.0]), 0)[1])
+    slots = torch.tensor([[[[True, False]]]])
+    assert torch.equal(losses.prediction_nll(nll, slots), nll[0, 0, 0, 0])
 
 
 @pytest.mark.parametrize("scale", [0.0, 0.02])
 def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoint(tmp_path, scale):
-    """In the agent's spread (scale 0) or in a length of its own (model.daft.relative_scale,
-    model.baseline_relative_scale), kept on reload."""
+    """DAFT in the agent's spread (scale 0) or in a length of its own (model.daft.relative_scale), the
+    baselines in the spread; kept on reload."""
     from dataclasses import replace
 
     from envs.push_switch.task import SPEC
@@ -323,7 +383,7 @@ def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoi
     torch.manual_seed(0)
     models = {
         "daft": DAFTWorldModel(spec, replace(SMALL, relative_action=True, relative_scale=scale, action_reach=True)),
-        "gnn": make_baseline("gnn", spec, hidden=16, relative=True, relative_scale=scale),
+        "gnn": make_baseline("gnn", spec, hidden=16, relative=True),
     }
     B = 3
     attrs = torch.zeros(B, 2, spec.D)
@@ -339,7 +399,7 @@ def test_relative_action_sees_the_agent_from_each_object_and_survives_a_checkpoi
         x = n.states(attrs, cls)
         u = torch.cat([torch.zeros(B, spec.action_size), n.agent(agent)], -1)
         offset = agent[:, None, :3] - attrs[..., pos]
-        expect = offset / (n.agent_std[:3] if scale == 0 else scale)
+        expect = offset / (n.agent_std[:3] if scale == 0 or kind == "gnn" else scale)
         assert torch.allclose(model.relative_agent(x, cls, u), expect, atol=1e-5), kind
         if kind == "daft":  # the action reach is a distance on the table, whatever the input's unit
             unit = n.agent_std[:3].pow(2).mean().sqrt()
@@ -366,26 +426,70 @@ def _two_object_state(spec, gap: float):
     return State(attrs, torch.tensor([[0, 1]]), torch.ones(1, 2, dtype=torch.bool), agent)
 
 
-def test_null_binding_can_bind_the_action_to_nothing(tmp_path):
-    from dataclasses import replace
+@pytest.mark.parametrize(
+    "kind, key, on, name",
+    [
+        ("daft", "null_binding", True, "model.daft.null_binding"),
+        ("daft", "hard_reach", True, "model.daft.hard_reach"),
+        ("gnn", "relative_scale", 0.02, "model.baseline_relative_scale"),
+    ],
+)
+def test_a_checkpoint_with_a_retired_option_loads_when_it_was_off_and_names_it_when_on(tmp_path, kind, key, on, name):
+    from worldmodel.baselines import make_baseline
+    from worldmodel.training import RETIRED_BASELINE, RETIRED_DAFT
 
-    from envs.push_switch.task import SPEC
-
-    spec = SPEC.with_max_objects(2)
+    spec = toy_spec(max_objects=2)
     torch.manual_seed(0)
-    model = DAFTWorldModel(spec, replace(SMALL, null_binding=True))
-    model.set_stage("2.1")
-    s = _two_object_state(spec, 0.2)
-    x = model.norm.states(s.attrs, s.cls)
-    u = torch.cat([torch.zeros(1, spec.action_size), model.norm.agent(s.agent)], -1)
-    alpha, _ = model.bind(model.features(x, s.cls), None, s.present, u)
-    assert alpha.shape == (1, 2) and float(alpha.detach().sum()) < 1.0  # the null key takes a share
-    with torch.no_grad():
-        model.binding.null[-1] = 30.0  # certain that nothing is touched
-    alpha, _ = model.bind(model.features(x, s.cls), None, s.present, u)
-    assert float(alpha.detach().sum()) < 1e-6
-    again, _ = load_model(save_model(model, tmp_path / "null.pt", "daft"), spec)
-    assert again.config.null_binding and torch.equal(again.binding.null, model.binding.null)
+    model = DAFTWorldModel(spec, SMALL) if kind == "daft" else make_baseline(kind, spec, hidden=16)
+    path = save_model(model, tmp_path / "m.pt", kind)
+    blob = torch.load(path, weights_only=False)
+    off = (RETIRED_DAFT if kind == "daft" else RETIRED_BASELINE)[key]
+    blob["config"][key] = off  # as a checkpoint of the version before saved it
+    torch.save(blob, path)
+    again, _ = load_model(path, spec)
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), again.state_dict().values()))
+    blob["config"][key] = on
+    torch.save(blob, path)
+    with pytest.raises(CheckpointError, match=re.escape(f"{name}={on!r}") + ".*retired"):
+        load_model(path, spec)
+
+
+def test_the_model_sizes_reach_their_networks():
+    """mlp, gru, binding_hidden, latent_hidden, interaction_hidden (D.2.3's sizes are the defaults)."""
+    cfg = DAFTConfig(mlp=8, gru=12, binding_hidden=10, latent_hidden=6, interaction_hidden=5)
+    model = DAFTWorldModel(toy_spec(max_objects=2), cfg)
+    assert model.inp.weight.shape[-1] == 8 and model.out1.weight.shape[-1] == 8
+    assert model.gru.hh.weight.shape[-2:] == (12, 36)  # GRU hidden → its three gates
+    assert model.binding.f_k[0].out_features == 10 and model.binding.f_q[-1].out_features == 10
+    assert model.latent_encoder.net[0].out_features == 6
+    assert model.interaction.hidden == 5
+
+
+def test_the_graph_and_edge_temperatures_reach_their_samplers(monkeypatch):
+    """tau: the class template graphs' and patterns' Gumbel-sigmoid; edge_tau: the dNRI Gumbel-softmax."""
+    import torch.nn.functional as F
+
+    import worldmodel.graphs as graphs
+
+    seen: dict[str, set] = {"tau": set(), "edge_tau": set()}
+    sigmoid, softmax = graphs.gumbel_sigmoid, F.gumbel_softmax
+
+    def spy_sigmoid(logits, tau=1.0, hard=True):
+        seen["tau"].add(tau)
+        return sigmoid(logits, tau, hard)
+
+    def spy_softmax(logits, tau=1.0, hard=False, dim=-1):
+        seen["edge_tau"].add(tau)
+        return softmax(logits, tau=tau, hard=hard, dim=dim)
+
+    monkeypatch.setattr(graphs, "gumbel_sigmoid", spy_sigmoid)
+    monkeypatch.setattr(F, "gumbel_softmax", spy_softmax)
+    model = DAFTWorldModel(toy_spec(max_objects=3), DAFTConfig(mlp=8, gru=8, tau=0.7, edge_tau=0.3))
+    WorldModelModule(model, "e2e", lr=1e-3)  # every graph trains, so every graph is sampled
+    b = toy_batch(2, 4, torch.Generator().manual_seed(0), M=3)
+    model.norm.fit([b], model.tensors)
+    model.loss_terms(b)
+    assert seen == {"tau": {0.7}, "edge_tau": {0.3}}
 
 
 def test_action_reach_cuts_the_action_off_from_far_objects_and_is_priced():
@@ -417,7 +521,7 @@ def test_action_reach_cuts_the_action_off_from_far_objects_and_is_priced():
     assert not torch.allclose(outs[0][0, 0], outs[1][0, 0], atol=1e-4)
     # Step 1 trains the radii with the class template graphs, and pays for the share within reach
     model.train()
-    WorldModelModule(model, "1", lr=1e-3)
+    module = WorldModelModule(model, "1", lr=1e-3)
     assert model.reach_logits.requires_grad
     B, T = 2, 4
     batch = ObjectBatch(
@@ -428,29 +532,10 @@ def test_action_reach_cuts_the_action_off_from_far_objects_and_is_priced():
         torch.zeros(B, T, 2),
         s.agent[:, None].expand(B, T, -1).clone(),
     )
-    out = model.loss(batch)
+    out = module.loss(batch)
     torch.testing.assert_close(out["reach"], torch.tensor(0.5 * float(g.mean())), atol=1e-4, rtol=1e-4)
     out["loss"].backward()
     assert model.reach_logits.grad is not None and model.reach_logits.grad[0] > 0  # the price pulls r in
-
-
-def test_a_hard_reach_gate_is_zero_or_one_with_the_soft_gradient():
-    from dataclasses import replace
-
-    from envs.push_switch.task import SPEC
-
-    spec = SPEC.with_max_objects(2)
-    model = DAFTWorldModel(spec, replace(SMALL, action_reach=True, hard_reach=True))
-    model.norm.agent_std.fill_(0.1)
-    s = _two_object_state(spec, 0.12)  # the box at 0.3 radii, the switch at 1.2
-    x = model.norm.states(s.attrs, s.cls)
-    u = torch.cat([torch.zeros(1, spec.action_size), model.norm.agent(s.agent)], -1)
-    with torch.no_grad():
-        model.reach_logits.fill_(0.0)
-    g = model.reach(x, s.cls, u)
-    assert g.tolist() == [[1.0, 0.0]]
-    g.sum().backward()
-    assert model.reach_logits.grad is not None and bool((model.reach_logits.grad > 0).all())
 
 
 @pytest.mark.parametrize("classes", [[0, 1, 1, 0, 2, 1], [1, 1, 1, 1, 1, 1]])
@@ -471,51 +556,3 @@ def test_grouped_linear_is_each_objects_own_class_maps(classes):
     ref_grads = torch.autograd.grad((ref * w).sum(), (x, lin.weight, lin.bias))
     for g, r in zip(grads, ref_grads):
         torch.testing.assert_close(g, r)
-
-
-def test_the_open_loop_pass_scores_what_a_rollout_imagines():
-    """Each open-loop step's loss is the squared gap (per σ of the step's change) between the real next
-    state and the one ``rollout`` imagines from the window's first state with its logged actions."""
-    gen = torch.Generator().manual_seed(0)
-    model = DAFTWorldModel(toy_spec(), DAFTConfig(mlp=16, gru=16))
-    batch = toy_batch(4, 6, gen)
-    model.norm.fit([batch], model.tensors)
-    model.eval()  # graphs read at their threshold: both passes see the same ones
-    with torch.no_grad():
-        pred, agent_err = model.open_loop_loss(batch, model.infer(batch))
-        attrs, _, agent = model.rollout(State.at(batch, 0), batch.actions[:, :-1], model.start_context(None))
-    sigma = model.norm.delta_std[0]  # [D]
-    want = ((batch.attrs[:, 1:] - attrs) / sigma) ** 2  # [B, T-1, M, D]: one dim per slot here
-    assert torch.allclose(pred, want, rtol=1e-4, atol=1e-5)
-    assert torch.allclose(
-        agent_err, ((batch.agent[:, 1:] - agent) / model.norm.agent_delta_std) ** 2, rtol=1e-4, atol=1e-5
-    )
-    # its first step is the teacher-forced one; the weight adds the term to the loss, with gradients
-    tf = model.loss(batch)
-    assert torch.allclose(pred[:, 0], tf["per_attribute"][:, 0], atol=1e-5)
-    model.train()
-    out = model.loss(batch, open_loop=0.5)
-    assert "open" in out and "open" not in tf
-    out["loss"].backward()
-    assert model.inp.weight.grad is not None and model.inp.weight.grad.abs().sum() > 0
-
-
-def test_the_open_loop_refinement_trains_the_predictors_alone():
-    """Step 2.3 moves only the predictors: θ's encoder, the dynamic interaction graph, binding and
-    every graph stay as Step 2.2 left them, and the model is still a Step 2.2 model."""
-    gen = torch.Generator().manual_seed(0)
-    model = DAFTWorldModel(toy_spec(max_objects=3), SMALL)
-    model.norm.fit([toy_batch(32, 6, gen, M=3)], model.tensors)
-    WorldModelModule(model, "2.2", lr=1e-3)  # a Step 2.2 model: every part in use
-    before = {n: p.detach().clone() for n, p in model.named_parameters()}
-    module = WorldModelModule(model, "2.3", lr=1e-2, open_loop=1.0)
-    assert model.stage == "2.2"
-    opt = module.configure_optimizers()["optimizer"]
-    for _ in range(3):
-        out = model.loss(toy_batch(8, 6, gen, M=3), open_loop=module.open_loop)
-        opt.zero_grad()
-        out["loss"].backward()
-        opt.step()
-    owned = {id(p) for p in model.parameter_groups()["predictors"]}
-    for n, p in model.named_parameters():
-        assert torch.equal(p, before[n]) != (id(p) in owned), n

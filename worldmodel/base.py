@@ -2,7 +2,8 @@
 
 The interface, used by the policy learner and the planner, whatever the model (DAFT or a baseline):
 
-* ``loss(batch) -> dict`` -- teacher-forced one-step losses over a window (``"loss"`` is the total)
+* ``loss_terms(batch) -> dict`` -- the unweighted terms of the training loss, teacher-forced over a
+  window (worldmodel/losses.py); the training module weighs and sums them
 * ``infer(batch) -> Context`` -- from a context of real steps: latents θ, interactions, recurrent state
 * ``predict(state, action, ctx) -> (next state, per-object rewards, ctx)`` -- one step
 * ``rollout(state, actions [B, H, A], ctx)`` -- a horizon in one batched call
@@ -21,6 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from envs.spec import EnvSpec, ObjectBatch
+from worldmodel import losses
 
 
 @dataclass
@@ -74,13 +76,6 @@ class SpecTensors(nn.Module):
         self.register_buffer("valid", valid, persistent=False)
         self.register_buffer("width", width, persistent=False)  # [C, D] dims a class uses
         self.register_buffer("continuous_dims", (member * (~categorical)[..., None]).sum(1), persistent=False)
-
-
-def _flush_tiny(grad: Tensor) -> Tensor:
-    """Zero gradients below 1e-30. A saturated one-hot head (a colour copied with certainty) sends
-    gradients of ~1e-40 down its predictor; as denormal floats they made the CPU's backward matmuls
-    ~5× slower (a Step 2.1 batch: 1.4 s → 0.29 s here). Nothing that small moves a weight."""
-    return grad.masked_fill(grad.abs() < 1e-30, 0.0)
 
 
 class Normalizer(nn.Module):
@@ -171,8 +166,9 @@ def position_columns(spec: EnvSpec) -> Tensor:
 class WorldModel(nn.Module, ABC):
     """Base of every world model: one-step prediction in normalised space, and all that follows from it.
 
-    A subclass implements :meth:`step`; this class turns it into the training loss (teacher-forced
-    over a window, A1/A4/A5's prediction terms), one-step ``predict`` in env units, and ``rollout``.
+    A subclass implements :meth:`step`; this class turns it into the terms of the training loss
+    (teacher-forced over a window, A1/A4/A5's prediction terms), one-step ``predict`` in env units, and
+    ``rollout``.
 
     ``step`` sees normalised object states ``x [B, M, D]``, class ids, presence, the action input
     ``u [B, A + G]`` (action and normalised agent state: where the gripper is decides what a push
@@ -186,7 +182,7 @@ class WorldModel(nn.Module, ABC):
         self.spec = spec
         self.tensors = SpecTensors(spec)
         self.norm = Normalizer(spec)
-        self.relative_scale = 0.0  # relative_agent's length (env units; 0: the agent's spread): set_relative_scale
+        self.relative_scale = 0.0  # relative_agent's length (env units; 0: the agent's spread): DAFT's to set
         try:  # a buffer, so it follows the model to its device; not saved, so checkpoints are unchanged
             self.register_buffer("position_cols", position_columns(spec), persistent=False)
         except ValueError:
@@ -270,7 +266,7 @@ class WorldModel(nn.Module, ABC):
         try:
             for _ in range(steps):
                 ctx.latents = theta
-                loss = self.loss(batch, ctx)["pred"]
+                loss = self.loss_terms(batch, ctx)["pred"]
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -280,8 +276,8 @@ class WorldModel(nn.Module, ABC):
             self.train(was_training)
         return theta.detach()
 
-    def regularizer(self, ctx: Context) -> dict[str, Tensor]:
-        """Extra weighted loss terms (sparsity A2/A7, KL A6) added to the prediction loss; none by default."""
+    def regularizers(self, ctx: Context) -> dict[str, Tensor]:
+        """The model's terms beyond prediction (sparsity A2/A7, KL A6, …), unweighted; none by default."""
         return {}
 
     def inputs(self, batch: ObjectBatch) -> tuple[Tensor, Tensor]:
@@ -290,20 +286,15 @@ class WorldModel(nn.Module, ABC):
         return x, torch.cat([batch.actions, self.norm.agent(batch.agent)], -1)
 
     # ------------------------------------------------------------------ training
-    def loss(self, batch: ObjectBatch, ctx: Context | None = None, open_loop: float = 0.0) -> dict[str, Tensor]:
-        """Teacher-forced one-step losses over the window: per-attribute prediction, reward, agent.
-
-        ``ctx`` (latents, interactions) is inferred from the window unless given. ``open_loop`` > 0 adds
-        that weight times the same prediction and agent losses of a free-running pass (``open``), in
-        which every step starts from the model's own previous prediction: what imagination and planning
-        feed it (not in the paper; A1 is one-step).
-        """
+    def loss_terms(self, batch: ObjectBatch, ctx: Context | None = None) -> dict[str, Tensor]:
+        """The unweighted terms of the training loss, teacher-forced over the window: ``pred`` (A1, A4,
+        A5), ``reward`` (A1), ``agent``, and :meth:`regularizers`; ``per_attribute`` [B, T-1, M, L] for
+        the metrics. ``ctx`` (latents, interactions) is inferred from the window unless given."""
         ctx = self.infer(batch) if ctx is None else ctx
         cls, present = batch.cls.long(), batch.present.bool()
         x, u = self.inputs(batch)  # [B, T, M, D], [B, T, A + G]
         T = x.shape[1]
         outs, agents = [], []
-        start = ctx
         for t in range(T - 1):
             o = self.step(x[:, t], cls, present, u[:, t], ctx)
             ctx = o.ctx
@@ -313,89 +304,39 @@ class WorldModel(nn.Module, ABC):
         B = x.shape[0]
         rep = lambda v: v[:, None].expand(-1, T - 1, *v.shape[1:]).flatten(0, 1)  # noqa: E731
         reward = self.reward(x[:, 1:].flatten(0, 1), rep(cls), rep(present)).view(B, T - 1, -1)
-        attr_loss = self.attribute_loss(out, batch.attrs, cls, present)  # [B, T-1, M, L]
-        slots = (present[:, None, :, None] & self.tensors.valid[cls][:, None]).expand_as(attr_loss)
+        layout = self.tensors
+        per_attribute = losses.attribute_nll(
+            out, batch.attrs, layout.member[cls], layout.categorical[cls], self.norm.delta_std[cls]
+        )  # [B, T-1, M, L]
+        slots = (present[:, None, :, None] & layout.valid[cls][:, None]).expand_as(per_attribute)
         r_target = (batch.rewards[:, :-1] - self.norm.reward_mean) / self.norm.reward_std
         r_mask = present[:, None].expand_as(r_target)
         a_target = (batch.agent[:, 1:] - batch.agent[:, :-1]) / self.norm.agent_delta_std
-        parts = {
-            "pred": attr_loss[slots].mean(),
-            "reward": ((reward - r_target) ** 2)[r_mask].mean(),
-            "agent": ((agent - a_target) ** 2).mean(),
+        terms = {
+            "pred": losses.prediction_nll(per_attribute, slots),
+            "reward": losses.reward_nll(reward, r_target, r_mask),
+            "agent": losses.agent_nll(agent, a_target),
         }
-        if open_loop > 0:
-            pred, agent_err = self.open_loop_loss(batch, start)
-            parts["open"] = open_loop * (pred[slots].mean() + agent_err.mean())
-        parts.update(self.regularizer(ctx))
-        parts["loss"] = sum(parts.values())
-        parts["per_attribute"] = attr_loss.detach()  # [B, T-1, M, L], for metrics
-        return parts
-
-    def open_loop_loss(self, batch: ObjectBatch, ctx: Context) -> tuple[Tensor, Tensor]:
-        """The window imagined from its first state with its logged actions, each step scored against
-        the real next state: per-attribute losses ``[B, T-1, M, L]`` (as :meth:`attribute_loss`, the
-        target being the real next state minus the imagined one) and squared agent errors ``[B, T-1, G]``.
-
-        Teacher forcing never shows a model its own errors, so a small bias (a box at rest creeping
-        a millimetre a step) compounds unchecked over an imagined rollout; here it costs.
-        """
-        state = State.at(batch, 0)
-        outs, prevs, agent_err = [], [], []
-        for t in range(batch.attrs.shape[1] - 1):
-            # categorical attributes (colour, shape) never change: they are carried over as observed
-            o, nxt = self.free_step(state, batch.actions[:, t], ctx, categorical=batch.attrs[:, t + 1])
-            ctx = o.ctx
-            outs.append(o.out)
-            prevs.append(state.attrs)
-            agent_err.append(((batch.agent[:, t + 1] - nxt.agent) / self.norm.agent_delta_std) ** 2)
-            state = nxt
-        prev = torch.stack(prevs, 1)  # [B, T-1, M, D]: where each imagined step started
-        pred = self.attribute_loss(torch.stack(outs, 1), batch.attrs, state.cls, state.present, prev)
-        return pred, torch.stack(agent_err, 1)
-
-    def attribute_loss(
-        self, out: Tensor, attrs: Tensor, cls: Tensor, present: Tensor, prev: Tensor | None = None
-    ) -> Tensor:
-        """Per (step, object, attribute slot) loss: squared error of normalised deltas (a unit-variance
-        Gaussian) for continuous attributes, cross-entropy for one-hot ones. [B, T-1, M, L]
-
-        The deltas lead from ``prev`` [B, T-1, M, D] (default: the real states ``attrs[:, :-1]``) to
-        the real next states."""
-        if out.requires_grad:
-            out.register_hook(_flush_tiny)
-        member = self.tensors.member[cls][:, None]  # [B, 1, M, L, D]
-        cat = self.tensors.categorical[cls][:, None]  # [B, 1, M, L]
-        prev = attrs[:, :-1] if prev is None else prev
-        delta = (attrs[:, 1:] - prev) / self.norm.delta_std[cls][:, None]  # [B, T-1, M, D]
-        sq = (((out - delta) ** 2).unsqueeze(-2) * member).sum(-1)  # [B, T-1, M, L]
-        logits = out.unsqueeze(-2).masked_fill(member == 0, -1e9)  # [B, T-1, M, L, D]
-        target = (attrs[:, 1:].unsqueeze(-2) * member).argmax(-1)  # [B, T-1, M, L]
-        ce = torch.nn.functional.cross_entropy(logits.flatten(0, -2), target.flatten(), reduction="none")
-        return torch.where(cat, ce.view_as(sq), sq)
+        terms.update(self.regularizers(ctx))
+        terms["per_attribute"] = per_attribute.detach()
+        return terms
 
     # ---------------------------------------------------------------- prediction
     def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
-        """One step in env units: the next state (one-hot attributes as argmax), per-object rewards."""
-        o, nxt = self.free_step(state, action, ctx)
-        return nxt, self.state_reward(nxt), o.ctx
-
-    def free_step(
-        self, state: State, action: Tensor, ctx: Context, categorical: Tensor | None = None
-    ) -> tuple[StepOutput, State]:
-        """One step from ``state`` in env units, as imagination takes it: continuous dims moved by the
-        predicted deltas, one-hot dims from ``categorical`` [B, M, D] (default: the predicted argmax),
-        padding zeroed, the agent moved by its predicted delta. Also returns the raw step output."""
+        """One step in env units, as imagination takes it: continuous dims moved by the predicted deltas,
+        one-hot dims the predicted argmax, padding zeroed, the agent moved by its predicted delta; and
+        the per-object rewards of arriving there."""
         cls = state.cls
         x = self.norm.states(state.attrs, cls)
         u = torch.cat([action, self.norm.agent(state.agent)], -1)
         o = self.step(x, cls, state.present, u, ctx)
-        if categorical is None:
-            categorical = onehot_argmax(o.out, self.tensors.member[cls] * self.tensors.categorical[cls][..., None])
+        categorical = onehot_argmax(o.out, self.tensors.member[cls] * self.tensors.categorical[cls][..., None])
         moved = state.attrs + o.out * self.norm.delta_std[cls]
         cont = self.tensors.continuous_dims[cls].bool()  # [B, M, D]
         attrs = torch.where(cont, moved, categorical) * self.tensors.width[cls] * state.present[..., None]
         agent = state.agent + o.agent * self.norm.agent_delta_std
-        return o, replace(state, attrs=attrs, agent=agent)
+        nxt = replace(state, attrs=attrs, agent=agent)
+        return nxt, self.state_reward(nxt), o.ctx
 
     def state_reward(self, state: State) -> Tensor:
         """Per-object reward ``[B, M]`` (env units) of arriving in ``state``: what ``predict`` pays for it."""

@@ -116,12 +116,10 @@ class InteractionWorldModel(WorldModel):
         hidden: int = 128,
         recurrent: int = 128,
         relative: bool = False,
-        relative_scale: float = 0.0,
     ):
         super().__init__(spec)
         C, D, U, G = spec.n_classes, spec.D, spec.action_size + spec.agent_size, spec.agent_size
         self.hidden_size, self.recurrent_size, self.relative = hidden, recurrent, relative
-        self.set_relative_scale(relative_scale)
         P = position_columns(spec).shape[1] if relative else 0  # relative_action: the agent seen from i
         self.encoder = mlp(D + C + U + P, hidden, hidden)
         self.interaction = interaction
@@ -157,15 +155,8 @@ class InteractionWorldModel(WorldModel):
 class GNNWorldModel(InteractionWorldModel):
     """Fully connected message-passing GNN over objects."""
 
-    def __init__(
-        self,
-        spec: EnvSpec,
-        hidden: int = 128,
-        recurrent: int = 128,
-        relative: bool = False,
-        relative_scale: float = 0.0,
-    ):
-        super().__init__(spec, MessagePassing(hidden), hidden, recurrent, relative, relative_scale)
+    def __init__(self, spec: EnvSpec, hidden: int = 128, recurrent: int = 128, relative: bool = False):
+        super().__init__(spec, MessagePassing(hidden), hidden, recurrent, relative)
 
 
 class SelfAttentionWorldModel(InteractionWorldModel):
@@ -178,9 +169,8 @@ class SelfAttentionWorldModel(InteractionWorldModel):
         recurrent: int = 128,
         heads: int = 4,
         relative: bool = False,
-        relative_scale: float = 0.0,
     ):
-        super().__init__(spec, SelfAttention(hidden, heads), hidden, recurrent, relative, relative_scale)
+        super().__init__(spec, SelfAttention(hidden, heads), hidden, recurrent, relative)
 
 
 class DeepSetsWorldModel(InteractionWorldModel):
@@ -193,9 +183,8 @@ class DeepSetsWorldModel(InteractionWorldModel):
         recurrent: int = 128,
         pool: Literal["mean", "sum"] = "mean",
         relative: bool = False,
-        relative_scale: float = 0.0,
     ):
-        super().__init__(spec, DeepSet(hidden, pool), hidden, recurrent, relative, relative_scale)
+        super().__init__(spec, DeepSet(hidden, pool), hidden, recurrent, relative)
 
 
 BASELINES: dict[str, type[InteractionWorldModel]] = {
@@ -205,12 +194,10 @@ BASELINES: dict[str, type[InteractionWorldModel]] = {
 }
 
 
-def make_baseline(
-    name: str, spec: EnvSpec, hidden: int = 128, relative: bool = False, relative_scale: float = 0.0
-) -> WorldModel:
+def make_baseline(name: str, spec: EnvSpec, hidden: int = 128, relative: bool = False) -> WorldModel:
     """The baseline called ``name`` (a key of :data:`BASELINES`), so configs can pick one by name;
     ``relative``: the agent's position seen from each object joins its input (``model.relative_action``),
-    measured in ``relative_scale`` (``model.baseline_relative_scale``; 0: the agent's spread)."""
+    measured in the agent's position spread."""
     if name not in BASELINES:
         raise ValueError(f"unknown baseline world model {name!r}; choose one of {sorted(BASELINES)}")
-    return BASELINES[name](spec, hidden=hidden, relative=relative, relative_scale=relative_scale)
+    return BASELINES[name](spec, hidden=hidden, relative=relative)

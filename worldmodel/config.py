@@ -47,13 +47,8 @@ class DAFTConfig:
     """with ``relative_action``, the length (env units) the agent's position relative to each object is
     measured in (not in the paper); 0: the agent's position spread (17 cm on Push & Switch, which left
     the side of a lever arm the gripper is on a few hundredths of a unit), as before"""
-    null_binding: bool = False
-    """action binding may also pick "no object" (a learned null key), so a gripper in free space
-    binds its action to nothing; the paper's α always sums to 1 over the objects"""
     action_reach: bool = False
     """the action reaches an object only within a learned distance of the agent (one radius per class,
     learned with the class template graphs); off in checkpoints from before"""
-    hard_reach: bool = False
-    """the reach gate is 0 or 1 going forward (straight-through), so it never rescales the action input"""
     reach_price: float = 0.05
-    """weight of the mean share of objects within reach (with ``action_reach``)"""
+    """weight of the mean share of objects within reach (with ``action_reach``; worldmodel/losses.py: reach_price)"""

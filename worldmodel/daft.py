@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from envs.spec import EnvSpec, ObjectBatch
+from worldmodel import losses
 from worldmodel.base import Context, StepOutput, WorldModel, position_columns
 from worldmodel.config import DAFTConfig
 from worldmodel.graphs import ClassTemplateGraphs, InteractionPatterns
@@ -78,12 +79,9 @@ class ActionBinding(nn.Module):
 
     The value network is a zero-initialised residual on the raw action input, so Step 2.1 starts from
     exactly what the Step-1 predictors were trained on (the lone object always bound, fed ``u``).
-
-    ``null``: one more key that stands for no object, so a gripper that touches nothing need not bind
-    its action to anything (α over the objects then sums to less than 1).
     """
 
-    def __init__(self, d_obj: int, d_u: int, hidden: int, hard: bool = False, null: bool = False):
+    def __init__(self, d_obj: int, d_u: int, hidden: int, hard: bool = False):
         super().__init__()
         self.f_k = nn.Sequential(nn.Linear(d_obj, hidden), nn.ReLU(), nn.Linear(hidden, hidden))
         self.f_q = nn.Sequential(nn.Linear(d_u, hidden), nn.ReLU(), nn.Linear(hidden, hidden))
@@ -92,17 +90,12 @@ class ActionBinding(nn.Module):
         nn.init.zeros_(self.f_v[-1].bias)
         self.hard = hard
         self.scale = 1 / math.sqrt(hidden)
-        # the null key, and a bias: the prior odds of touching nothing
-        self.null = nn.Parameter(torch.zeros(hidden + 1)) if null else None
 
     def forward(self, obj: Tensor, present: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """obj [B, M, d_obj], present [B, M], u [B, d_u] → α [B, M], value [B, d_u]."""
         q = self.f_q(u)
         scores = torch.einsum("bmh,bh->bm", self.f_k(obj), q) * self.scale
         scores = scores.masked_fill(~present, float("-inf"))
-        if self.null is not None:
-            none = q @ self.null[:-1] * self.scale + self.null[-1]
-            scores = torch.cat([scores, none[:, None]], -1)
         alpha = scores.softmax(-1)
         if self.hard:
             hot = F.one_hot(alpha.argmax(-1), alpha.shape[-1]).to(alpha.dtype)
@@ -189,22 +182,17 @@ class DAFTWorldModel(WorldModel):
         d_obj = D + C
         # with relative_action the binding's keys see where the agent is from each object, so "the
         # object being touched" is one comparison rather than a bilinear form in absolute positions
-        self.binding = ActionBinding(
-            d_obj + self.d_act - self.d_u, self.d_u, cfg.binding_hidden, cfg.hard_binding, cfg.null_binding
-        )
+        self.binding = ActionBinding(d_obj + self.d_act - self.d_u, self.d_u, cfg.binding_hidden, cfg.hard_binding)
         # action reach: the action reaches object i only within a learned distance r_c of the agent
         # (log r_c per class, in units of the agent's position spread; trained with the class
-        # template graphs, at their rate, and priced by ``reach_price``), starting with all in reach
+        # template graphs, at their rate, and priced by ``reach_price``: losses.reach_price), starting
+        # with all in reach
         self.reach_logits = nn.Parameter(torch.full((self.Cp,), math.log(REACH_START))) if cfg.action_reach else None
         self.latent_encoder = LatentEncoder(d_obj, self.d_u, cfg.latent_hidden, max(self.K, 1))
         from worldmodel.interaction import DynamicInteractionGraph
 
         self.interaction = DynamicInteractionGraph(d_obj, hidden=cfg.interaction_hidden, tau=cfg.edge_tau)
         self.stage = "1"
-        self.gamma_sparse = 0.0
-        self.gamma_kl = 0.0
-        self.gamma_uniform = 0.0
-        self.gamma_edge = 0.0
 
     # ----------------------------------------------------------------- stages
     def set_stage(self, stage: str) -> None:
@@ -235,19 +223,12 @@ class DAFTWorldModel(WorldModel):
     def reach(self, x: Tensor, cls: Tensor, u: Tensor, rel: Tensor | None = None) -> Tensor:
         """``[B, M]``: whether the agent is within its class's reach r_c of each object, a sigmoid of
         r_c − distance of width r_c / 5. Distances are in units of the agent's RMS position spread, so
-        one starting radius suits any table.
-
-        With ``hard_reach``: 0 or 1 going forward, the sigmoid's gradient going back (straight-through,
-        as the graphs' edges), since the soft gate scales the action input, relative position
-        included, by how far the agent is. ``rel``: ``relative_agent``'s answer, when already at hand.
+        one starting radius suits any table. ``rel``: ``relative_agent``'s answer, when already at hand.
         """
         rel = self.relative_agent(x, cls, u) if rel is None else rel
         d = (rel * self.relative_unit(rel.shape[-1])).norm(dim=-1) / self._reach_unit()
         r = self.reach_logits.exp()[self.pclass(cls)]
-        soft = torch.sigmoid((r - d) / (REACH_WIDTH * r))
-        if not self.config.hard_reach:
-            return soft
-        return (soft > 0.5).to(soft.dtype) + soft - soft.detach()
+        return torch.sigmoid((r - d) / (REACH_WIDTH * r))
 
     def reach_radii(self) -> dict[str, float]:
         """The learned action reach r_c per class, in env units (empty without ``action_reach``)."""
@@ -325,29 +306,23 @@ class DAFTWorldModel(WorldModel):
         cls = batch.cls.long()[:, None].expand(-1, x.shape[1], -1)
         return x, u, self.features(x, cls)
 
-    def regularizer(self, ctx: Context) -> dict[str, Tensor]:
+    def regularizers(self, ctx: Context) -> dict[str, Tensor]:
+        """This stage's terms beyond prediction, unweighted (the training module weighs them):
+        ``sparse`` (A2 in Step 1 and 2.1, A7 from Step 2.2 on), ``kl`` (A6), and the project's
+        ``reach`` (priced), ``edge`` and ``kl_uniform``; only those that apply to this stage."""
         terms: dict[str, Tensor] = {}
-        if self.gamma_sparse:
-            if self.uses_step2:  # A7: interaction patterns and θ → s
-                s = self.patterns.G.sparsity() + (self.template.G_θs.sparsity() if self.K else 0.0)
-            else:  # A2
-                g = self.template.groups(latents=False)
-                s = sum(e.sparsity() for e in g.values())
-            terms["sparse"] = self.gamma_sparse * s
-        if self.gamma_kl and "kl" in ctx.extras:
-            terms["kl"] = self.gamma_kl * ctx.extras["kl"]  # A6
+        if self.uses_step2:
+            terms["sparse"] = losses.pattern_sparsity(self.patterns.G, self.template.G_θs if self.K else None)
+        else:
+            terms["sparse"] = losses.template_sparsity(self.template.groups(latents=False).values())
+        if "kl" in ctx.extras:
+            terms["kl"] = ctx.extras["kl"]
         if self.reach_logits is not None and self.reach_logits.requires_grad and "reach_sum" in ctx.extras:
-            # not in the paper: the share of objects within the action's reach (summed over the
-            # window's ``t`` steps), so r_c shrinks to where pushes act (nothing else pulls it in: a
-            # far object ignores the action anyway)
-            terms["reach"] = self.config.reach_price * ctx.extras["reach_sum"] / ctx.extras["t"]
-        if self.gamma_edge and "edge_rate" in ctx.extras:
-            # not in A7: without a price on edges the decoder takes every pair on (it can tell contact
-            # from the neighbour's state itself), and G_inter^t says nothing about contacts
-            terms["edge_sparse"] = self.gamma_edge * ctx.extras["edge_rate"]
-        if self.gamma_uniform and "kl_uniform" in ctx.extras:
-            # warm-up, not in the paper: without it the posterior collapses to "all edges" early on
-            terms["kl_uniform"] = self.gamma_uniform * ctx.extras["kl_uniform"]
+            terms["reach"] = losses.reach_price(ctx.extras["reach_sum"], ctx.extras["t"], self.config.reach_price)
+        if "edge_rate" in ctx.extras:
+            terms["edge"] = ctx.extras["edge_rate"]
+        if "kl_uniform" in ctx.extras:
+            terms["kl_uniform"] = ctx.extras["kl_uniform"]
         return terms
 
     # ------------------------------------------------------------------- step

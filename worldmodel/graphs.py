@@ -3,7 +3,8 @@
 Each group of edges is a tensor of logits. While training, edges are Gumbel-sigmoid samples with a
 straight-through estimator (a hard 0/1 forward pass with the soft sample's gradient), so the
 predictors learn to rely on an edge being fully on or off; when read, an edge is on where its
-probability exceeds 0.5. The sparsity terms (A2, A7) are the sums of edge probabilities.
+probability exceeds 0.5. The sparsity terms (A2, A7: worldmodel/losses.py) are the sums of edge
+probabilities.
 
 Two kinds of entries are not learned: an attribute always informs its own next value (the
 predictors output s^{t+1} - s^t, so s_l^t → s_l^{t+1} is structural), and slots a class does not
@@ -45,7 +46,6 @@ class EdgeGroup(nn.Module):
         self.register_buffer("exists", exists.to(torch.bool).expand(shape).clone())
         on = torch.zeros(shape, dtype=torch.bool) if fixed_on is None else fixed_on.to(torch.bool).expand(shape)
         self.register_buffer("fixed_on", on.clone() & self.exists)
-        self.hold = False  # while True, every existing edge is on (a warm-up before the edges are learned)
 
     @property
     def free(self) -> Tensor:
@@ -54,8 +54,6 @@ class EdgeGroup(nn.Module):
 
     def sample(self, tau: float = 1.0) -> Tensor:
         """Edges for one training step (straight-through samples) or, in eval mode / frozen, the read graph."""
-        if self.hold:
-            return self.exists.to(self.logits.dtype)
         if self.training and self.logits.requires_grad:
             g = gumbel_sigmoid(self.logits, tau)
         else:
@@ -64,10 +62,6 @@ class EdgeGroup(nn.Module):
 
     def probs(self) -> Tensor:
         return torch.where(self.fixed_on, torch.ones_like(self.logits), torch.sigmoid(self.logits)) * self.exists
-
-    def sparsity(self) -> Tensor:
-        """Σ of the probabilities of the learned edges (A2 / A7)."""
-        return (torch.sigmoid(self.logits) * self.free).sum()
 
     def read(self) -> np.ndarray:
         """The graph as a boolean array (probability > 0.5)."""

@@ -10,20 +10,22 @@ NRI's node → edge → node → edge message passing. Two LSTMs run over time p
 
 Edges M^t ~ Bern(z^t) are drawn with Gumbel-softmax over edge types (type 0 = "no edge"), temperature τ = 0.5,
 so the decoder's sum (A5) Σ_j G_inter(i,j)^t · (G_{C_j→C_i.s_l} ⊙ o_j^t) is differentiable in G_inter^t.
-The KL term is (A6) L_KL = Σ_{t=2..T} KL(q_φ(z^t | s^{1:T}) || p_φ(z^t | s^{1:t}, z^{1:t-1})).
+The KL term (A6) L_KL = Σ_{t=2..T} KL(q_φ(z^t | s^{1:T}) || p_φ(z^t | s^{1:t}, z^{1:t-1})) and the project's
+two edge terms are computed by worldmodel/losses.py from the logits made here.
 
 Convention: ``edges[b, t, i, j]`` is the influence of sender j on receiver i at step t.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+from worldmodel.losses import edge_kl, edge_kl_uniform, edge_rate
 
 LSTMState = tuple[Tensor, Tensor]  # (h, c), each [1, B * E, prior_hidden]
 
@@ -135,18 +137,10 @@ class DynamicInteractionGraph(nn.Module):
         prior = prior.reshape(B, E, T, self.edge_types).transpose(1, 2)  # [B, T, E, K]
         post = post.reshape(B, E, T, self.edge_types).transpose(1, 2)  # [B, T, E, K]
 
-        # A6: KL of categoricals, over valid edges and steps t ≥ 2 (index 1.. here)
-        log_q, log_p = F.log_softmax(post, -1), F.log_softmax(prior, -1)
-        kl = (log_q.exp() * (log_q - log_p)).sum(-1)  # [B, T, E]
-        kl_mask = valid[:, None, :].expand(B, T, E).clone()  # [B, T, E]
-        kl_mask[:, 0] = False
-        kl = (kl * kl_mask).sum() / kl_mask.sum().clamp(min=1)
-        # not in A6: a fixed-prior KL (as NRI's) that keeps the posterior from saturating early in training,
-        # when a decoder gains most from "all edges on"; the learned prior alone follows it there
-        unif = (log_q.exp() * (log_q + math.log(self.edge_types))).sum(-1)  # [B, T, E]
-        w = valid[:, None, :].expand(B, T, E)
-        kl_uniform = (unif * w).sum() / w.sum().clamp(min=1)
-        edge_rate = ((1.0 - log_q[..., 0].exp()) * w).sum() / w.sum().clamp(min=1)
+        log_q, log_p = F.log_softmax(post, -1), F.log_softmax(prior, -1)  # [B, T, E, K]
+        kl = edge_kl(log_q, log_p, valid)  # A6
+        kl_uniform = edge_kl_uniform(log_q, valid)
+        rate = edge_rate(log_q, valid)
 
         if self.training:
             sample = F.gumbel_softmax(post, tau=self.tau, hard=hard, dim=-1)  # [B, T, E, K]
@@ -164,7 +158,7 @@ class DynamicInteractionGraph(nn.Module):
             kl=kl,
             edge_prob=edge_prob,
             kl_uniform=kl_uniform,
-            edge_rate=edge_rate,
+            edge_rate=rate,
         )
 
     # ------------------------------------------------------------------ online

@@ -51,7 +51,7 @@ def graph_scores(model: DAFTWorldModel) -> dict[str, tuple[float, int, int]]:
 def one_step_error(model: WorldModel, batches: Iterable[ObjectBatch]) -> float:
     """Mean per-attribute one-step loss (normalised units) over held-out windows."""
     model.eval()
-    vals = [float(model.loss(b)["pred"]) for b in batches]
+    vals = [float(model.loss_terms(b)["pred"]) for b in batches]
     return float(np.mean(vals)) if vals else float("nan")
 
 

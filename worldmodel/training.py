@@ -6,10 +6,11 @@ parameters in use):
 * ``1``   -- class template graphs and predictors, on D_single (A1–A3)
 * ``2.1`` -- action binding (key, query, value) and predictors, on D_multi (A4)
 * ``2.2`` -- predictors, θ encoder and G_θs, interaction patterns, dNRI, on D_multi (A5–A8)
-* ``2.3`` -- predictors alone, on D_multi, with the open-loop term (not in the paper); the model
-  stays a Step 2.2 model, everything but the predictors as Step 2.2 left it
 * ``e2e`` -- everything at once on D_multi (Table A8)
 * ``baseline`` -- a baseline world model, all of it
+
+The model computes the terms of its loss (worldmodel/losses.py); the module weighs them, on the
+stage's schedule, and sums them (A3, A8).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import lightning as L
 import torch
 from torch import Tensor
 
-from envs.errors import DaftError
+from envs.errors import CheckpointError
 from envs.spec import EnvSpec, ObjectBatch
 from worldmodel.base import WorldModel
 from worldmodel.config import DAFTConfig
@@ -32,19 +33,21 @@ STAGE_GROUPS = {
     "1": ("template", "predictors"),
     "2.1": ("binding", "predictors"),
     "2.2": ("predictors", "latents", "interaction"),
-    "2.3": ("predictors",),
     "e2e": ("template", "predictors", "binding", "latents", "interaction"),
 }
-#: the model stage a training stage runs the model in (the refinement adds no part of its own)
-MODEL_STAGE = {"2.3": "2.2"}
-
-
-class CheckpointError(DaftError):
-    """A model checkpoint is missing, damaged, or of another spec or kind."""
+#: options retired (no measured gain; README of commit RETIRED_IN) → the value that meant off. A
+#: checkpoint saved with one off loads; with one on it is refused, naming the key
+RETIRED_DAFT = {"null_binding": False, "hard_reach": False}  # model.daft.*
+RETIRED_BASELINE = {"relative_scale": 0.0}  # model.baseline_relative_scale
+RETIRED_IN = "d87a75b"
 
 
 class WorldModelModule(L.LightningModule):
-    """Trains ``model`` for one stage: Adam with the paper's step decay (× 0.5 every ``decay_every`` epochs)."""
+    """Trains ``model`` for one stage: Adam with the paper's step decay (× 0.5 every ``decay_every`` epochs).
+
+    ``gamma_*`` weigh the model's loss terms (:meth:`total`); ``sparse_warmup`` and ``max_steps`` set
+    their schedule (:meth:`on_train_batch_start`).
+    """
 
     def __init__(
         self,
@@ -59,19 +62,17 @@ class WorldModelModule(L.LightningModule):
         sparse_warmup: float = 0.0,
         gamma_uniform: float = 0.0,
         gamma_edge: float = 0.0,
-        hold_patterns: bool = False,
-        open_loop: float = 0.0,
     ):
         super().__init__()
         self.model, self.stage, self.lr, self.decay_every = model, stage, lr, decay_every
         self.graph_lr = graph_lr or lr
         self.max_steps, self.sparse_warmup = max_steps, sparse_warmup
-        self.gamma_sparse, self.gamma_uniform, self.gamma_edge = gamma_sparse, gamma_uniform, gamma_edge
-        self.hold_patterns = hold_patterns
-        self.open_loop = open_loop
+        self.gamma_sparse, self.gamma_kl = gamma_sparse, gamma_kl
+        self.gamma_uniform, self.gamma_edge = gamma_uniform, gamma_edge
+        # the weights in force at this step; without a schedule (max_steps 0) the two warm-up terms are off
+        self.weights = {"sparse": gamma_sparse, "edge": 0.0, "kl_uniform": 0.0}
         if isinstance(model, DAFTWorldModel):
-            model.set_stage(MODEL_STAGE.get(stage, stage))
-            model.gamma_sparse, model.gamma_kl = gamma_sparse, gamma_kl
+            model.set_stage(stage)
             groups = model.parameter_groups()
             owned = {id(p) for g in STAGE_GROUPS[stage] for p in groups[g]}
             for p in model.parameters():
@@ -82,24 +83,46 @@ class WorldModelModule(L.LightningModule):
                     g.logits.requires_grad_(False)
 
     def on_train_batch_start(self, batch: ObjectBatch, batch_idx: int) -> None:
-        """Schedules: sparsity off during a warm-up (predictors first learn to use every input), and the
-        edge-posterior warm-up term annealed to 0 over the first 60 % of the stage."""
-        m = self.model
-        if isinstance(m, DAFTWorldModel) and self.max_steps:
-            frac = self.global_step / self.max_steps
-            m.gamma_sparse = self.gamma_sparse if frac >= self.sparse_warmup else 0.0
-            m.gamma_edge = self.gamma_edge if frac >= self.sparse_warmup else 0.0
-            m.gamma_uniform = self.gamma_uniform * max(0.0, 1.0 - frac / 0.6)
-            # interaction patterns held on through the warm-up, so the dNRI edges become informative
-            # before sparsity can prune the patterns that carry them
-            m.patterns.G.hold = self.hold_patterns and frac < self.sparse_warmup
+        self.schedule(self.global_step)
 
-    def on_train_end(self) -> None:
-        if isinstance(self.model, DAFTWorldModel):
-            self.model.patterns.G.hold = False
+    def schedule(self, step: int) -> None:
+        """The weights at ``step`` of ``max_steps`` (DAFT only): sparsity and the edge price off during
+        the warm-up (predictors first learn to use every input), and the edge posterior's uniform-prior
+        term annealed to 0 over the first 60 % of the stage."""
+        if isinstance(self.model, DAFTWorldModel) and self.max_steps:
+            frac = step / self.max_steps
+            self.weights["sparse"] = self.gamma_sparse if frac >= self.sparse_warmup else 0.0
+            self.weights["edge"] = self.gamma_edge if frac >= self.sparse_warmup else 0.0
+            self.weights["kl_uniform"] = self.gamma_uniform * max(0.0, 1.0 - frac / 0.6)
+
+    def total(self, terms: dict[str, Tensor]) -> Tensor:
+        """The terms weighed and summed: A3, L^1 = L_pred^1 + γ_sparse^1 L_sparse^1 (Step 1); A4 alone
+        (Step 2.1, the template graphs frozen); A8, L^3 = L_pred^3 + γ_KL^3 L_KL^3 + γ_sparse^3
+        L_sparse^3 (Step 2.2, e2e). L_pred is ``pred`` + ``reward`` + ``agent``; beyond the paper the
+        action reach's price (already priced by the model), γ_edge and γ_uniform. A term whose weight is
+        0 is left out; the order of the sum is fixed, so runs repeat bit for bit."""
+        w = self.weights
+        parts = [terms["pred"], terms["reward"], terms["agent"]]
+        if w["sparse"] and "sparse" in terms:
+            parts.append(w["sparse"] * terms["sparse"])  # A2 / A7
+        if self.gamma_kl and "kl" in terms:
+            parts.append(self.gamma_kl * terms["kl"])  # A6
+        if "reach" in terms:
+            parts.append(terms["reach"])
+        if w["edge"] and "edge" in terms:
+            parts.append(w["edge"] * terms["edge"])
+        if w["kl_uniform"] and "kl_uniform" in terms:
+            parts.append(w["kl_uniform"] * terms["kl_uniform"])
+        return sum(parts)
+
+    def loss(self, batch: ObjectBatch) -> dict[str, Tensor]:
+        """The model's loss terms on ``batch`` (unweighted) and their weighted sum, ``loss``."""
+        terms = self.model.loss_terms(batch)
+        terms["loss"] = self.total(terms)
+        return terms
 
     def training_step(self, batch: ObjectBatch, batch_idx: int) -> Tensor:
-        out = self.model.loss(batch, open_loop=self.open_loop)
+        out = self.loss(batch)
         self.log_dict(
             {f"train/{k}": v for k, v in out.items() if v.ndim == 0}, prog_bar=False, batch_size=batch.attrs.shape[0]
         )
@@ -109,7 +132,7 @@ class WorldModelModule(L.LightningModule):
         return out["loss"]
 
     def validation_step(self, batch: ObjectBatch, batch_idx: int) -> None:
-        out = self.model.loss(batch)
+        out = self.loss(batch)
         self.log_dict({f"val/{k}": v for k, v in out.items() if v.ndim == 0}, batch_size=batch.attrs.shape[0])
 
     def configure_optimizers(self):
@@ -133,11 +156,7 @@ def save_model(model: WorldModel, path: Path, kind: str, meta: dict[str, Any] | 
         blob["config"] = dataclasses.asdict(model.config)
         blob["stage"] = model.stage
     else:
-        blob["config"] = {
-            "hidden": model.hidden_size,
-            "relative": model.relative,
-            "relative_scale": model.relative_scale,
-        }
+        blob["config"] = {"hidden": model.hidden_size, "relative": model.relative}
     tmp = path.with_name(path.name + ".tmp")
     torch.save(blob, tmp)
     tmp.replace(path)
@@ -157,14 +176,15 @@ def load_model(path: Path, spec: EnvSpec | None = None) -> tuple[WorldModel, dic
         raise CheckpointError(f"{path} is not a readable model checkpoint: {e}") from e
     if spec is not None and not spec.compatible(file_spec):
         raise CheckpointError(f"{path} was trained for another spec ({file_spec.name}) than {spec.name}")
+    config = _without_retired(path, kind, blob.get("config", {}))
     try:
         if kind == "daft":
-            model: WorldModel = DAFTWorldModel(file_spec, DAFTConfig(**blob["config"]))
+            model: WorldModel = DAFTWorldModel(file_spec, DAFTConfig(**config))
             model.set_stage(blob["stage"])
         else:
             from worldmodel.baselines import make_baseline
 
-            model = make_baseline(kind, file_spec, **blob["config"])
+            model = make_baseline(kind, file_spec, **config)
     except TypeError as e:  # a setting this version does not know: saved by another version
         raise CheckpointError(f"{path} holds {kind} settings this version does not know: {e}") from e
     try:
@@ -172,3 +192,16 @@ def load_model(path: Path, spec: EnvSpec | None = None) -> tuple[WorldModel, dic
     except RuntimeError as e:
         raise CheckpointError(f"{path} does not fit this version of the {kind} model: {e}") from e
     return model, blob.get("meta", {})
+
+
+def _without_retired(path: Path, kind: str, config: dict[str, Any]) -> dict[str, Any]:
+    """A saved config less the retired options it carries, each of which must have been off."""
+    config = dict(config)
+    retired, prefix = (RETIRED_DAFT, "model.daft.") if kind == "daft" else (RETIRED_BASELINE, "model.baseline_")
+    for key, off in retired.items():
+        if key in config and (value := config.pop(key)) != off:
+            raise CheckpointError(
+                f"{path} was trained with {prefix}{key}={value!r}, an option this version retired (it showed "
+                f"no gain); only checkpoints with it off ({off!r}) load. Commit {RETIRED_IN} still has it"
+            )
+    return config

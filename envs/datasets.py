@@ -32,7 +32,7 @@ from envs.registry import make
 from envs.spec import EnvSpec, ObjectBatch
 
 FORMAT_VERSION = 1
-POLICIES = ("random", "scripted", "noisy", "decoy", "explore", "sweep")
+POLICIES = ("random", "scripted", "noisy", "decoy", "sweep")
 
 
 class LockstepActor(Protocol):
@@ -71,12 +71,6 @@ NOISY_RANDOM, NOISY_SIGMA = 0.05, 0.05
 #: noisy, where a box has another object to hit: in this share of episodes the expert pushes one box
 #: straight into another object instead of to its goal, so object–object contacts are in the data
 NOISY_COLLIDE = 0.5
-#: explore: decoy, interrupted by bursts of uniform random actions: each step a burst starts with this
-#: probability and lasts this many steps (uniform, inclusive), about a third of all steps. The expert
-#: alone never moves fast near the table away from an object, nor swipes past a lever, so a model
-#: learned from its data alone predicted lever turns for fast moves 15-20 cm from any switch, and a
-#: planner through that model chased them.
-EXPLORE_BURST, EXPLORE_LENGTH = 0.06, (4, 12)
 #: decoy: the share of switches whose own goal is a mid-swing angle (±0.2-0.6 rad) rather than a stop,
 #: so the data holds levers at rest anywhere in their swing, not only at the ends the task asks for
 DECOY_MID_SWING = 0.5
@@ -130,7 +124,7 @@ def behaviour_policy(
 
         if policy == "noisy":
             return noisy_expert
-        if policy in ("decoy", "explore", "sweep"):
+        if policy in ("decoy", "sweep"):
             raise LayoutError(f"the {policy} policy draws Push & Switch goals; this env's expert has no decoy mode")
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
     from envs.push_switch.scripted import LEVER_CONTACT, LEVER_GAIN, LEVER_Z, MAX_TURN, K, scripted_action
@@ -229,16 +223,10 @@ def behaviour_policy(
         z = (LEVER_Z - grip[2]) / ACTION_SCALE
         return np.clip(np.array([*(xy / ACTION_SCALE), z, -1.0]), -1.0, 1.0).astype(np.float32)
 
-    goals = decoyed if policy in ("decoy", "explore", "sweep") else (lambda state: state)
-    burst = [0]  # random steps left in the current burst (explore)
+    goals = decoyed if policy in ("decoy", "sweep") else (lambda state: state)
     swiping = [0]  # swipes left in the current burst (sweep)
 
     def noisy(state: dict) -> np.ndarray:
-        if policy == "explore" and burst[0] == 0 and rng.random() < EXPLORE_BURST:
-            burst[0] = int(rng.integers(EXPLORE_LENGTH[0], EXPLORE_LENGTH[1] + 1))
-        if burst[0] > 0:
-            burst[0] -= 1
-            return random(state)
         if rng.random() < NOISY_RANDOM:
             return random(state)
         if policy == "sweep" and swiping[0] == 0 and near_lever(state) and rng.random() < SWEEP_SWIPE:
@@ -254,7 +242,7 @@ def behaviour_policy(
         a = a + rng.normal(0.0, NOISY_SIGMA, action_size)
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
-    if policy in ("noisy", "decoy", "explore", "sweep"):
+    if policy in ("noisy", "decoy", "sweep"):
         return noisy
     raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
 

@@ -22,11 +22,10 @@ import torch
 
 from envs.registry import make
 from pipelines.config import Config
-from pipelines.parallel import run_jobs
+from pipelines.parallel import run_jobs, start_job
 from pipelines.policy import (
     adaptation_context,
     ensure_models,
-    imagined_env,
     load_method,
     load_policy,
     new_env_latents,
@@ -62,7 +61,7 @@ def run_adapt(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, An
 
 def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
     ev, pc = cfg.evaluate, cfg.policy
-    torch.set_num_threads(cfg.model.trainer.threads)
+    start_job(cfg.model.trainer.threads, cfg.seed, method)
     model = None
     out: dict[str, Any] = {}
     for env_id in ev.splits:
@@ -75,7 +74,7 @@ def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
                 latents = new_env_latents(env, seed)
                 batch = adaptation_context(env, latents, seed, ev)
                 env.close()
-                theta, edge_rate = adapt(model, batch, refine_steps=ev.refine_steps, lr=ev.refine_lr)
+                theta, edge_rate = adapt(model, batch)
                 record = {
                     "env": env_id,
                     "seed": seed,
@@ -109,7 +108,7 @@ def _evaluate_method(
     from rich.progress import Progress
 
     ev, pc = cfg.evaluate, cfg.policy
-    torch.set_num_threads(cfg.model.trainer.threads)
+    start_job(cfg.model.trainer.threads, cfg.seed, method)
     results: dict[str, Any] = {}
     model = None
     todo = [(e, s) for e in ev.splits for s in pc.seeds]
@@ -132,8 +131,6 @@ def _evaluate_method(
                         other.close()
                 else:
                     net = load_policy(policy_dir(run_dir, method, seed) / "policy.pt", model)
-                    if ev.finetune_iterations:
-                        net = finetune(cfg, model, net, env, latents, seed)
                     r = run_episodes(env, net.act, ev.episodes, seed, latents, theta if net.n_latents else None)
                 split = env.unwrapped.task.split
                 env.close()
@@ -142,21 +139,6 @@ def _evaluate_method(
             results[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
             bar.advance(task)
     return results
-
-
-def finetune(cfg: Config, model, net, env, latents: np.ndarray, seed: int):
-    """Refine a policy in imagination in the new env: PPO from the states of its context trajectories."""
-    from policy.imagination import StartPool
-    from policy.ppo import PPO
-
-    ev, pc = cfg.evaluate, cfg.policy
-    batch = adaptation_context(env, latents, seed, cfg.evaluate)
-    pool = StartPool(model, [batch], stride=1)
-    learner = PPO(net.train(), pc.ppo, pc.horizon, seed=seed)
-    source = imagined_env(model, pool, pc, seed)
-    for _ in range(ev.finetune_iterations):
-        learner.iteration(source)
-    return net.eval()
 
 
 def aggregate(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:

@@ -1,13 +1,17 @@
 """Jobs of a stage (datasets, world models, policies, evaluations) side by side, each either
 independent or waiting for one earlier job (a policy for its world model).
 
-Each job is deterministic on its own (it seeds itself), so a run gives the same numbers with one
-worker or several. Workers are spawned processes with one torch thread each: on a 2-core machine,
-two of them finish two small trainings in the time of one.
+A job's numbers depend on its arguments alone, not on which worker runs it or what that worker ran
+before: it starts with :func:`start_job`, which fixes the torch thread count and reseeds every global
+RNG from the job's own key (config seed, method, policy seed), and it draws its own random streams
+from generators seeded from that key. So a run gives the same numbers with one worker or several,
+whatever the order the jobs finish in. Workers are spawned processes with one torch thread each: on
+a 2-core machine, two of them finish two small trainings in the time of one.
 """
 
 from __future__ import annotations
 
+import hashlib
 import multiprocessing as mp
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -20,6 +24,26 @@ def _one_thread() -> None:
     import torch
 
     torch.set_num_threads(1)
+
+
+def start_job(threads: int, *key: int | str) -> None:
+    """Put this process in the state a job may depend on: ``threads`` torch threads, and Python's,
+    NumPy's and torch's global RNGs seeded from ``key`` alone.
+
+    A spawned worker starts with NumPy and Python seeded from the OS, and one that trained a world
+    model before carries what ``seed_everything`` and training left there; without this, a job that
+    ever drew from them would give numbers that depend on the schedule.
+    """
+    import random
+
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(threads)
+    seed = int.from_bytes(hashlib.sha256(repr(key).encode()).digest()[:8], "little")
+    random.seed(seed)
+    np.random.seed(seed % 2**32)  # noqa: NPY002 - the legacy global is the state to reset
+    torch.manual_seed(seed)
 
 
 def run_jobs(jobs: list[Job], workers: int) -> list[Any]:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +25,11 @@ from envs.registry import make
 from envs.spec import ObjectBatch
 from pipelines.collect import dataset_path
 from pipelines.config import VARIANTS, Config, ConfigError, EvaluateConfig, PolicyConfig
-from pipelines.parallel import Job, run_after, run_jobs
+from pipelines.parallel import Job, run_after, run_jobs, start_job
 from policy.deploy import adapt, context_trajectories, run_episodes
 from policy.imagination import ImaginedEnv, RealEnv, StartPool
 from policy.networks import SetActorCritic
-from policy.ppo import PPO, behaviour_cloning
+from policy.ppo import PPO
 from policy.shaping import ReachPotential
 from worldmodel.base import WorldModel
 from worldmodel.training import CheckpointError, load_model
@@ -40,8 +39,7 @@ from worldmodel.training import CheckpointError, load_model
 def method_model(run_dir: Path, method: str, cfg: Config | None = None) -> Path:
     """Where a method's world model lives (whether or not it exists yet).
 
-    For DAFT with ``cfg``: the last step the config asks for (Step 2.3 when ``model.step2_3.steps``
-    > 0, else 2.2), so a run that turns the refinement on trains it; without: the last step on disk.
+    For DAFT with ``cfg``: Step 2.2, the last step the config asks for; without: the last step on disk.
     """
     models = Path(run_dir) / "models"
     if method == "daft-e2e":
@@ -49,8 +47,8 @@ def method_model(run_dir: Path, method: str, cfg: Config | None = None) -> Path:
     if method == "daft" or method.startswith("daft-"):
         d = models / method
         if cfg is not None and cfg.model is not None:
-            return d / ("step2.3.pt" if cfg.model.step2_3.steps > 0 else "step2.2.pt")
-        for step in ("2.3", "2.2", "2.1", "1"):
+            return d / "step2.2.pt"
+        for step in ("2.2", "2.1", "1"):
             if (d / f"step{step}.pt").exists():
                 return d / f"step{step}.pt"
         return d / "step2.2.pt"
@@ -71,17 +69,6 @@ def check_methods(cfg: Config, methods: list[str]) -> None:
                 f"unknown method {m!r}; methods are daft, daft-e2e, daft-VARIANT ({', '.join(sorted(VARIANTS))}) "
                 f"or a baseline of model.baselines ({', '.join(baselines)})"
             )
-
-
-def check_members(pc: PolicyConfig) -> None:
-    """Every ensemble member's run directory holds a world model of every method, before any work."""
-    if pc.learner != "ppo" or not pc.imagination:
-        return
-    for d in pc.members:
-        for m in pc.methods:
-            path = method_model(Path(d), m)
-            if not path.exists():
-                raise ConfigError(f"policy.members: {d} has no world model for method {m!r} ({path})")
 
 
 def _model_jobs(cfg: Config, run_dir: Path, missing: list[str], progress: bool) -> list[Job]:
@@ -143,17 +130,10 @@ def load_method(run_dir: Path, method: str, cfg: Config | None = None) -> WorldM
     return model.eval()
 
 
-def load_members(pc: PolicyConfig, method: str) -> list[WorldModel]:
-    """The further ensemble members of ``policy.members``: each directory's world model of ``method``."""
-    return [load_method(Path(d), method) for d in pc.members]
-
-
 # ------------------------------------------------------------------------------ pieces
-def start_pool(
-    run_dir: Path, model: WorldModel, pc: PolicyConfig, members: list[WorldModel] | None = None
-) -> StartPool:
-    """Real start states from the ``starts`` datasets' episodes, every ``start_stride`` steps (with θ as
-    ``model`` and each further ensemble member read it)."""
+def start_pool(run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
+    """Real start states from the ``starts`` datasets' episodes, every ``start_stride`` steps, with θ as
+    ``model`` reads it."""
     episodes = []
     for name in pc.starts:
         path = dataset_path(run_dir, name)
@@ -162,28 +142,12 @@ def start_pool(
         ds = TrajectoryWindows(path, window=shortest)
         for k in range(0, len(ds), 256):
             episodes.append(collate([ds[i] for i in range(k, min(k + 256, len(ds)))]))
-    return StartPool(model, episodes, pc.start_stride, members)
+    return StartPool(model, episodes, pc.start_stride)
 
 
-def imagined_env(
-    model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int, members: list[WorldModel] | None = None
-) -> ImaginedEnv:
-    """PPO's imagined experience as the policy config asks for it (reach shaping, and with further
-    ensemble members their disagreement penalty, included)."""
-    return ImaginedEnv(
-        model,
-        pool,
-        pc.envs,
-        pc.horizon,
-        seed=seed,
-        reach=pc.reach,
-        reach_threshold=pc.reach_threshold,
-        gamma=pc.ppo.gamma,
-        form=pc.ppo_reach,
-        reach_bonus=pc.reach_bonus,
-        members=members,
-        disagreement=pc.disagreement,
-    )
+def imagined_env(model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int) -> ImaginedEnv:
+    """PPO's imagined experience as the policy config asks for it (reach shaping included)."""
+    return ImaginedEnv(model, pool, pc.envs, pc.horizon, seed=seed, reach=pc.reach, reach_threshold=pc.reach_threshold)
 
 
 def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCritic:
@@ -200,8 +164,6 @@ def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCri
         agent_std=n.agent_std,
         relative=pc.ppo.relative,
         separate_critic=pc.ppo.separate_critic,
-        goal_offset=pc.ppo.goal_offset,
-        actor_init=pc.ppo.actor_init,
     )
 
 
@@ -253,7 +215,6 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     if cfg.model is None:
         raise ConfigError("the policy stage needs the config's 'model' section")
     run_dir = Path(run_dir)
-    check_members(pc)
     ensure_models(cfg, run_dir, pc.methods, progress)
     torch.set_num_threads(cfg.model.trainer.threads)
     summary: dict[str, Any] = {}
@@ -290,7 +251,6 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     if pc is None or cfg.model is None:
         raise ConfigError("training models and policies together needs the config's 'model' and 'policy' sections")
     check_methods(cfg, pc.methods)
-    check_members(pc)
     run_dir = Path(run_dir)
     run_collect(cfg, run_dir, progress=progress)
     shown = progress and cfg.workers <= 1
@@ -315,36 +275,31 @@ def _train_one(
     from torch.utils.tensorboard import SummaryWriter
 
     pc = cfg.policy
-    torch.set_num_threads(cfg.model.trainer.threads)
+    start_job(cfg.model.trainer.threads, cfg.seed, method, seed)
     model = load_method(run_dir, method, cfg)
-    torch.manual_seed(seed)
+    torch.manual_seed(seed)  # the stream the policy net is initialised from (as before start_job existed)
     if pc.imagination:
-        members = load_members(pc, method)
-        pool = start_pool(run_dir, model, pc, members)
-        source: Any = imagined_env(model, pool, pc, seed, members)
+        pool = start_pool(run_dir, model, pc)
+        source: Any = imagined_env(model, pool, pc, seed)
         n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
     else:
         ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(pc.envs)]
-        potential = ReachPotential(model.spec, pc.reach_threshold, pc.reach_bonus) if pc.reach else None
-        source = RealEnv([lambda i=i: make(i) for i in ids], seed, potential, pc.reach, pc.ppo.gamma, pc.ppo_reach)
+        potential = ReachPotential(model.spec, pc.reach_threshold) if pc.reach else None
+        source = RealEnv([lambda i=i: make(i) for i in ids], seed, potential, pc.reach)
         n_latents = 0  # no model in the loop, no θ
     net = make_net(model, pc, n_latents)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "learner.pt"
-    bc_loss = None
-    if pc.bc_steps and not ckpt.exists():  # a checkpoint already holds the cloned start
-        bc_pool = pool if pc.imagination else start_pool(run_dir, model, pc)
-        obs = bc_pool.obs if n_latents else replace(bc_pool.obs, latents=None)
-        bc_loss = behaviour_cloning(net, obs, bc_pool.actions, pc.bc_steps, pc.bc_lr, pc.ppo.minibatch, seed)
     learner = PPO(net, pc.ppo, pc.horizon, seed=seed)
     curve: list[dict[str, Any]] = []
     if ckpt.exists():
         try:
             state = torch.load(ckpt, weights_only=False)
+            if state.get("bc_loss") is not None:
+                raise CheckpointError("it was started by behaviour cloning (policy.bc_steps), an option since retired")
             learner.load_state_dict(state["learner"])
             source.load_state_dict(state["source"])
             curve = state["curve"]
-            bc_loss = state.get("bc_loss")
         except Exception as e:
             raise CheckpointError(f"{ckpt} cannot be resumed ({e}); delete it to start this policy again") from e
     probe = CurveProbe(cfg, model, seed, n_latents) if pc.curve_episodes else None
@@ -371,12 +326,7 @@ def _train_one(
                     curve.append(point)
                     tmp = ckpt.with_suffix(".tmp")
                     torch.save(
-                        {
-                            "learner": learner.state_dict(),
-                            "source": source.state_dict(),
-                            "curve": curve,
-                            "bc_loss": bc_loss,
-                        },
+                        {"learner": learner.state_dict(), "source": source.state_dict(), "curve": curve},
                         tmp,
                     )
                     tmp.replace(ckpt)
@@ -389,8 +339,6 @@ def _train_one(
         if probe is not None:
             probe.close()
     meta = {"method": method, "seed": seed, "n_latents": n_latents, "seconds": time.perf_counter() - t0}
-    if bc_loss is not None:
-        meta["bc_loss"] = bc_loss
     (out / "curve.json").write_text(json.dumps({"meta": meta, "curve": curve}, indent=2))
     torch.save({"net": learner.net.state_dict(), "config": _net_config(pc, n_latents), "meta": meta}, out / "policy.pt")
 
@@ -402,8 +350,12 @@ def _net_config(pc: PolicyConfig, n_latents: int) -> dict[str, Any]:
         "embed": pc.ppo.embed,
         "relative": pc.ppo.relative,
         "separate_critic": pc.ppo.separate_critic,
-        "goal_offset": pc.ppo.goal_offset,
     }
+
+
+#: net options of earlier policy checkpoints, since retired, and their off values: a checkpoint with
+#: one of these off loads as the net it is; one with an option on is an error naming it
+RETIRED_NET_OPTIONS: dict[str, Any] = {"goal_offset": 0.0, "value_norm": False, "actor_init": 1.0}
 
 
 def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
@@ -413,6 +365,11 @@ def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
     try:
         d = torch.load(path, weights_only=False)
         c = d["config"]
+        for key, off in RETIRED_NET_OPTIONS.items():
+            if c.get(key, off) != off:
+                raise CheckpointError(
+                    f"{path} was trained with policy.ppo.{key}={c[key]!r}, an option since retired; retrain it"
+                )
         net = SetActorCritic(
             model.spec,
             c["n_latents"],
@@ -420,7 +377,6 @@ def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
             embed=c["embed"],
             relative=c.get("relative", 0.0),
             separate_critic=c.get("separate_critic", False),  # checkpoints from before the option shared it
-            goal_offset=c.get("goal_offset", 0.0),
         )
         net.load_state_dict(d["net"])
     except (KeyError, RuntimeError, EOFError) as e:

@@ -10,34 +10,35 @@ class PPOSettings:
     """PPO hyperparameters (D.2.4: lr 0.005, entropy 0.05, MLP 256-128 for Push & Switch)."""
 
     lr: float = 0.005
+    """Adam learning rate of actor and critic"""
     entropy: float = 0.05
+    """weight of the entropy bonus"""
     hidden: list[int] = field(default_factory=lambda: [256, 128])
     """actor and critic MLP widths"""
     embed: int = 64
     """width of the per-object encoder"""
     gamma: float = 0.97
+    """discount of the returns (and of the advantages' bootstrap)"""
     gae_lambda: float = 0.95
+    """λ of GAE: 0 one-step TD, 1 Monte Carlo returns"""
     clip: float = 0.2
+    """ε of the clipped surrogate: how far one update may move the probability ratio"""
     epochs: int = 4
+    """passes over one iteration's experience"""
     minibatch: int = 512
+    """transitions per gradient step"""
     value_coef: float = 0.5
+    """weight of the value loss beside the policy loss"""
     max_grad_norm: float = 0.5
+    """gradients are clipped to this global norm"""
     init_log_std: float = -0.5
+    """log std of the Gaussian policy at the start (learned, clamped to [-3, 0])"""
     separate_critic: bool = True
     """the critic reads the objects through a set readout of its own (false: one readout shared with the
     actor, which the value loss's gradients then dominate)"""
     relative: float = 0.0
     """each object's position relative to the agent's as an extra input, divided by this length (env
     units; not in the paper; 0: off)"""
-    goal_offset: float = 0.0
-    """each object's goal offset (goal − position for a box, goal angle − angle for a switch) as an
-    extra input, divided by this scale (env units; not in the paper; 0: off)"""
-    value_norm: bool = False
-    """the critic predicts returns standardised by their running mean and std, so its loss and the
-    policy's are of one scale whatever the reward's (not in the paper)"""
-    actor_init: float = 1.0
-    """scale of the actor's last layer at initialisation: 0.01 starts every action mean near 0, so
-    early exploration does not depend on the input (not in the paper; 1: torch's default)"""
 
 
 @dataclass
@@ -45,14 +46,17 @@ class CEMSettings:
     """CEM-MPC settings (OP3-style: 5 iterations, 200 samples, top 10 %)."""
 
     horizon: int = 10
+    """planned steps per search"""
     iterations: int = 5
+    """refits of the sampling distribution per search"""
     samples: int = 200
+    """candidate action sequences per iteration"""
     elite_fraction: float = 0.1
+    """share of the best candidates the distribution is refitted to"""
     init_std: float = 0.6
+    """std of the first iteration's samples (actions lie in [-1, 1])"""
     min_std: float = 0.05
+    """floor of the refitted std, so a search never collapses onto one sequence"""
     memory: int = 9
     """real steps the model's recurrent state is warmed up on before each search (teacher-forced, as
     in training windows); 0 starts every imagined rollout from a blank state"""
-    disagreement: float = 0.0
-    """with an ensemble of world models: a candidate scores the members' mean return minus this
-    times their spread (std), so plans that only some members believe in lose"""

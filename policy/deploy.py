@@ -2,9 +2,9 @@
 
 A new environment is a test split with its objects' latent parameters fixed (mass, friction per
 object slot). Adaptation collects a few real trajectories there with the behaviour policy, reads each
-object's θ off them with the model's latent encoder (optionally refined by gradient on the prediction
-loss, everything else frozen), and keeps the mean posterior interaction-edge rate as a record; the
-class template and interaction pattern graphs are reused as learned. The policy is then deployed as
+object's θ off them with the model's latent encoder (the amortised estimate, as in the paper), and
+keeps the mean posterior interaction-edge rate as a record; the class template and interaction
+pattern graphs are reused as learned. The policy is then deployed as
 is, with the adapted θ as its latent input.
 """
 
@@ -75,23 +75,13 @@ def context_trajectories(
     )
 
 
-def adapt(
-    model: WorldModel, batch: ObjectBatch, refine_steps: int = 0, lr: float = 0.05, start: Tensor | None = None
-) -> tuple[Tensor | None, float | None]:
-    """θ̂ [1, M, K] from context trajectories (the mean over them) and the posterior edge rate.
-
-    ``refine_steps`` > 0 refines θ by gradient on the prediction loss from the amortised estimate
-    (or ``start``), every other weight frozen.
-    """
+def adapt(model: WorldModel, batch: ObjectBatch) -> tuple[Tensor | None, float | None]:
+    """θ̂ [1, M, K] from context trajectories (the mean over them; None for a model without θ) and
+    the posterior edge rate (None for a model without a dynamic interaction graph)."""
     model.eval()
     with torch.no_grad():
         theta = model.context_latents(batch)
         ctx = model.infer(batch)
-    if refine_steps:
-        first = theta if start is None else start.expand(batch.attrs.shape[0], -1, -1)
-        theta = model.refine_latents(batch, steps=refine_steps, lr=lr, start=first)
-    elif start is not None and theta is None:
-        theta = start.expand(batch.attrs.shape[0], -1, -1)
     edge_rate = None
     if "edge_prob" in ctx.extras:
         p = ctx.extras["edge_prob"]
@@ -109,8 +99,9 @@ def run_episodes(
     latents: np.ndarray,
     theta: Tensor | None,
     on_reset: Callable[[], None] | None = None,
-) -> dict[str, float]:
-    """Success rate and mean return of ``act`` over ``episodes`` episodes, the objects' θ fixed."""
+) -> dict[str, Any]:
+    """Success rate, mean return and length of ``act`` over ``episodes`` episodes, the objects' θ fixed,
+    and each episode's success (``successes``), so a rate can be checked against what it counts."""
     successes, returns, lengths = [], [], []
     for e in range(episodes):
         obs, info = env.reset(seed=seed * 1_000 + 500 + e, options={"latents": latents})
@@ -126,7 +117,12 @@ def run_episodes(
         successes.append(float(info["is_success"]))
         returns.append(total)
         lengths.append(n)
-    return {"success": float(np.mean(successes)), "return": float(np.mean(returns)), "length": float(np.mean(lengths))}
+    return {
+        "success": float(np.mean(successes)),
+        "return": float(np.mean(returns)),
+        "length": float(np.mean(lengths)),
+        "successes": successes,
+    }
 
 
 def run_episodes_together(
@@ -135,7 +131,7 @@ def run_episodes_together(
     seed: int,
     latents: np.ndarray,
     theta: Tensor | None,
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """``run_episodes`` for a batch actor (CEM-MPC): episode ``e`` runs in ``envs[e]``, all of them in
     lockstep, one batched decision per step; an episode that ends leaves the batch.
 
@@ -161,7 +157,12 @@ def run_episodes_together(
         if len(still) < len(active):
             planner.keep(still)
             active = [active[row] for row in still]
-    return {"success": float(success.mean()), "return": float(total.mean()), "length": float(length.mean())}
+    return {
+        "success": float(success.mean()),
+        "return": float(total.mean()),
+        "length": float(length.mean()),
+        "successes": success.tolist(),
+    }
 
 
 class LockstepPlanner:

@@ -7,22 +7,18 @@ one step to warm-start the next search. A recurrent model's state is first warme
 real steps (``CEMSettings.memory``), so imagination starts from what the real episode has shown.
 ``act_batch`` runs one search per episode for a batch of episodes, every candidate of every episode
 in the same rollout; ``act`` is its batch of one and draws what it drew before batching existed.
-
-Given several world models (an ensemble), every candidate is imagined by each, and scores their
-mean return minus ``CEMSettings.disagreement`` times the spread: a planner exploits a model's errors,
-and members trained apart rarely make the same ones.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import torch
 from torch import Tensor
 
 from policy.config import CEMSettings
-from policy.shaping import ReachPotential, shape
+from policy.shaping import ReachPotential, potential
 from worldmodel.base import Context, State, WorldModel
 
 
@@ -62,21 +58,18 @@ def cem(
 
 
 class MPCAgent:
-    """Plan with a world model (or an ensemble of them) at every real step; ``reset`` at each new episode."""
+    """Plan with a world model at every real step; ``reset`` at each new episode."""
 
     def __init__(
         self,
-        model: WorldModel | Sequence[WorldModel],
+        model: WorldModel,
         settings: CEMSettings,
         seed: int = 0,
         gamma: float = 1.0,
         reach: float = 0.0,
         reach_threshold: float = 0.05,
     ):
-        self.models = [m.eval() for m in ([model] if isinstance(model, WorldModel) else model)]
-        if not self.models:
-            raise ValueError("MPCAgent needs at least one world model")
-        self.model, self.s, self.gamma = self.models[0], settings, gamma
+        self.model, self.s, self.gamma = model.eval(), settings, gamma
         self.reach = reach
         self.potential = ReachPotential(self.model.spec, reach_threshold) if reach else None
         self.generator = torch.Generator().manual_seed(seed)
@@ -87,13 +80,12 @@ class MPCAgent:
         self.plan = None
         self.memory.clear()
 
-    def warm_context(self, latents: Tensor | None, model: WorldModel | None = None) -> Context:
+    def warm_context(self, latents: Tensor | None) -> Context:
         """The model's context after the last real steps, teacher-forced: a recurrent model (DAFT's
         GRUs) was trained on windows with history, and its first step from a blank state is its worst."""
-        model = self.model if model is None else model
-        ctx = model.start_context(latents)
+        ctx = self.model.start_context(latents)
         for s, a in self.memory:
-            _, _, ctx = model.predict(s, a, ctx)
+            _, _, ctx = self.model.predict(s, a, ctx)
         return ctx
 
     def keep(self, rows: Tensor) -> None:
@@ -103,51 +95,41 @@ class MPCAgent:
         self.memory = deque(((_rows(s, rows), a[rows]) for s, a in self.memory), maxlen=self.memory.maxlen)
 
     @torch.no_grad()
-    def act(self, state: State, latents: Tensor | Sequence[Tensor | None] | None = None) -> Tensor:
-        """One action [A] for a batch-of-one ``state``, with θ [1, M, K] where the model uses it
-        (with an ensemble: one θ per member, or one for all)."""
+    def act(self, state: State, latents: Tensor | None = None) -> Tensor:
+        """One action [A] for a batch-of-one ``state``, with θ [1, M, K] where the model uses it."""
         return self.act_batch(state, latents)[0]
 
     @torch.no_grad()
-    def act_batch(self, state: State, latents: Tensor | Sequence[Tensor | None] | None = None) -> Tensor:
+    def act_batch(self, state: State, latents: Tensor | None = None) -> Tensor:
         """One action per episode [E, A] for a batch of ``E`` states, θ [E, M, K]: ``E`` searches,
         every candidate of every episode imagined in one rollout per CEM iteration."""
         E = state.attrs.shape[0]
         H, A, N = self.s.horizon, self.model.spec.action_size, self.s.samples
-        per_member = latents if isinstance(latents, (list, tuple)) else [latents] * len(self.models)
-        if len(per_member) != len(self.models):
-            raise ValueError(f"{len(per_member)} latents for an ensemble of {len(self.models)} world models")
         if self.plan is not None and self.plan.shape[0] != E:
             raise ValueError(f"{E} states for a plan of {self.plan.shape[0]} episodes; call keep() when episodes end")
+        model = self.model
         tiled = State(*(x.repeat_interleave(N, 0) for x in (state.attrs, state.cls, state.present, state.agent)))
         discount = self.gamma ** torch.arange(H, dtype=torch.float32)
-        members = []
-        for model, lat in zip(self.models, per_member, strict=True):
-            phi0 = None
-            if self.potential is not None:
-                phi0 = self.potential(state.attrs, state.cls, state.present, state.agent, model.state_reward(state))
-                phi0 = phi0.repeat_interleave(N)[:, None]
-            hidden = h = self.warm_context(lat, model).hidden if self.memory else None
-            if h is not None:  # [E · rows, ...] per real state, one copy per candidate
-                rows = h.shape[0] // E
-                hidden = h.reshape(E, 1, rows, *h.shape[1:]).expand(E, N, rows, *h.shape[1:]).reshape(-1, *h.shape[1:])
-            members.append((model, None if lat is None else lat.repeat_interleave(N, 0), phi0, hidden))
+        phi0 = None
+        if self.potential is not None:
+            phi0 = self.potential(state.attrs, state.cls, state.present, state.agent, model.state_reward(state))
+            phi0 = phi0.repeat_interleave(N)[:, None]
+        hidden = h = self.warm_context(latents).hidden if self.memory else None
+        if h is not None:  # [E · rows, ...] per real state, one copy per candidate
+            rows = h.shape[0] // E
+            hidden = h.reshape(E, 1, rows, *h.shape[1:]).expand(E, N, rows, *h.shape[1:]).reshape(-1, *h.shape[1:])
+        lat = None if latents is None else latents.repeat_interleave(N, 0)
 
-        def imagined_return(actions: Tensor, model: WorldModel, lat, phi0, hidden) -> Tensor:
+        def score(actions: Tensor) -> Tensor:  # [E, N, H, A] -> [E, N]: each candidate's imagined return
             ctx: Context = model.start_context(lat)
             ctx.hidden = hidden
-            attrs, rewards, agents = model.rollout(tiled, actions, ctx)
+            attrs, rewards, agents = model.rollout(tiled, actions.reshape(E * N, H, A), ctx)
             r = (rewards * tiled.present[:, None]).sum(-1)  # [E·N, H]
             if self.potential is not None:  # r_h + w (γ Φ(s_{h+1}) − Φ(s_h)), policy/shaping.py
                 phi = self.potential(attrs, tiled.cls[:, None], tiled.present[:, None], agents, rewards)
                 before = torch.cat([phi0, phi[:, :-1]], 1)
-                r = shape(r, phi, before, self.reach, self.gamma, "potential")
-            return (r * discount).sum(-1)
-
-        def score(actions: Tensor) -> Tensor:  # [E, N, H, A] -> [E, N]
-            flat = actions.reshape(E * N, H, A)
-            J = torch.stack([imagined_return(flat, *m) for m in members])  # [K, E·N]; one member: spread 0
-            return (J.mean(0) - self.s.disagreement * J.std(0, unbiased=False)).reshape(E, N)
+                r = potential(r, phi, before, self.reach, self.gamma)
+            return (r * discount).sum(-1).reshape(E, N)
 
         warm = None if self.plan is None else torch.cat([self.plan[:, 1:], torch.zeros(E, 1, A)], 1)
         self.plan = cem(score, H, A, self.s, self.generator, warm, batch=E)

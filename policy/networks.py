@@ -1,9 +1,8 @@
 """A set-structured actor-critic: one policy for any number of objects.
 
 Each object row (its attributes, class one-hot and learned θ, next to the agent's state, so relative
-positions are one layer away; optionally its position relative to the agent's, and its goal offset --
-goal minus the attribute the goal is for -- at scales of their own, since per-attribute normalisation
-leaves a few millimetres of difference too small to act on) goes
+positions are one layer away; optionally its position relative to the agent's at a scale of its own,
+since per-attribute normalisation leaves a few millimetres of difference too small to act on) goes
 through a shared encoder; an attention readout queried by the agent state, plus a masked mean,
 pools the set (:class:`SetReadout`; the critic has one of its own unless ``separate_critic`` is
 off); MLP heads (256-128 in the paper, D.2.4) give a Gaussian over the continuous action and the
@@ -20,50 +19,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.distributions import Normal
 
+from envs.errors import CheckpointError
 from envs.spec import EnvSpec
 from worldmodel.base import State, position_columns
-
-
-def _goal_of(name: str) -> str | None:
-    """The attribute a goal attribute is for: ``goal`` → ``position``, ``goal_<x>`` → ``<x>``."""
-    if name == "goal":
-        return "position"
-    return name.removeprefix("goal_") if name.startswith("goal_") else None
-
-
-def goal_columns(spec: EnvSpec) -> tuple[Tensor, Tensor, Tensor]:
-    """Where each class keeps its goals and what they are goals for (box: goal − position; switch:
-    goal angle − angle).
-
-    Returns ``[C, W]`` column indices of the goals and of their attributes, and a ``[C, W]`` mask (a
-    class with fewer goal dims than the widest is padded; one with none is all padding)."""
-    pairs: list[tuple[list[int], list[int]]] = []
-    for c in spec.classes:
-        sl = c.slices()
-        goal: list[int] = []
-        of: list[int] = []
-        for a in c.attributes:
-            target = _goal_of(a.name)
-            if target is None:
-                continue
-            if target not in sl or sl[target].stop - sl[target].start != a.size:
-                raise ValueError(
-                    f"spec {spec.name!r}: class {c.name!r} has goal {a.name!r} but no {target!r} of its size"
-                )
-            goal += range(sl[a.name].start, sl[a.name].stop)
-            of += range(sl[target].start, sl[target].stop)
-        pairs.append((goal, of))
-    W = max(len(g) for g, _ in pairs)
-    if W == 0:
-        raise ValueError(f"spec {spec.name!r}: no class has a goal attribute ('goal' or 'goal_<attribute>')")
-    goals = torch.zeros(len(pairs), W, dtype=torch.long)
-    ofs = torch.zeros_like(goals)
-    mask = torch.zeros(len(pairs), W, dtype=torch.bool)
-    for k, (g, o) in enumerate(pairs):
-        goals[k, : len(g)] = torch.tensor(g, dtype=torch.long)
-        ofs[k, : len(o)] = torch.tensor(o, dtype=torch.long)
-        mask[k, : len(g)] = True
-    return goals, ofs, mask
 
 
 @dataclass
@@ -141,8 +99,6 @@ class SetActorCritic(nn.Module):
         agent_std: Tensor | None = None,
         relative: float = 0.0,
         separate_critic: bool = True,
-        goal_offset: float = 0.0,
-        actor_init: float = 1.0,
     ):
         super().__init__()
         C, D, G, A = spec.n_classes, spec.D, spec.agent_size, spec.action_size
@@ -154,15 +110,6 @@ class SetActorCritic(nn.Module):
         if self.relative:
             self.register_buffer("position_columns", position_columns(spec), persistent=False)  # from the spec
             n_rel = self.position_columns.shape[1]
-        if goal_offset < 0:
-            raise ValueError(f"goal_offset: a scale must be ≥ 0 (0: off), got {goal_offset}")
-        self.goal_offset = float(goal_offset)
-        if self.goal_offset:
-            goals, ofs, mask = goal_columns(spec)
-            self.register_buffer("goal_columns", goals, persistent=False)
-            self.register_buffer("goal_of_columns", ofs, persistent=False)
-            self.register_buffer("goal_mask", mask, persistent=False)
-            n_rel += goals.shape[1]
         # normalisation statistics, taken from the world model the policy is trained with
         self.register_buffer("mean", torch.zeros(C, D) if mean is None else mean.clone())
         self.register_buffer("std", torch.ones(C, D) if std is None else std.clone())
@@ -176,17 +123,8 @@ class SetActorCritic(nn.Module):
         self.critic_readout = SetReadout(d_obj, G, embed) if separate_critic else None
         d_head = 2 * embed + G
         self.actor = mlp([d_head, *hidden], A)
-        if actor_init <= 0:
-            raise ValueError(f"actor_init: a scale must be > 0 (1: torch's default), got {actor_init}")
-        if actor_init != 1.0:  # every action mean starts near 0 whatever the input
-            with torch.no_grad():
-                self.actor[-1].weight.mul_(actor_init)
-                self.actor[-1].bias.zero_()
         self.critic = mlp([d_head, *hidden], 1)
         self.log_std = nn.Parameter(torch.full((A,), float(init_log_std)))
-        # the returns' moving moments (Σw·mean, Σw·mean², Σw) that PPO's value_norm keeps: the units of
-        # the critic's output, saved with the policy so a refinement in a new env reads it in them
-        self.register_buffer("return_moments", torch.zeros(3, dtype=torch.float64))
 
     def rows(self, obs: Observation) -> tuple[Tensor, Tensor]:
         """Each object's input row ``[B, M, d_obj]`` and the normalised agent state ``[B, G]``."""
@@ -204,9 +142,6 @@ class SetActorCritic(nn.Module):
             cols = self.position_columns[cls]  # [B, M, P]
             position = obs.attrs.gather(-1, cols)
             parts.append((position - obs.agent[:, None, : cols.shape[-1]]) / self.relative)
-        if self.goal_offset:
-            offset = obs.attrs.gather(-1, self.goal_columns[cls]) - obs.attrs.gather(-1, self.goal_of_columns[cls])
-            parts.append(offset * self.goal_mask[cls] / self.goal_offset)
         return torch.cat(parts, -1), g
 
     def _policy(self, f: Tensor) -> Normal:
@@ -223,10 +158,15 @@ class SetActorCritic(nn.Module):
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):  # type: ignore[override]
         """Also reads checkpoints from before :class:`SetReadout`, whose readout weights sat on the net,
-        and from before ``return_moments``."""
+        and those of the retired ``policy.ppo.value_norm`` while it was off (its return moments all 0)."""
         old = ("encoder.", "query.", "key.")
         state_dict = {(f"readout.{k}" if k.startswith(old) else k): v for k, v in state_dict.items()}
-        state_dict.setdefault("return_moments", torch.zeros(3, dtype=torch.float64))  # before value_norm
+        moments = state_dict.pop("return_moments", None)
+        if moments is not None and bool(moments.any()):
+            raise CheckpointError(
+                "this policy was trained with policy.ppo.value_norm (its critic predicts standardised returns), "
+                "an option since retired; retrain it"
+            )
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     @torch.no_grad()

@@ -31,27 +31,6 @@ class PPO:
         self.iterations = 0
         self._obs: Observation | None = None
 
-    # ------------------------------------------------------- value scale
-    RETURN_DECAY = 0.9
-    """per iteration: the returns' scale follows the policy as it improves"""
-
-    def _value_scale(self) -> tuple[float, float]:
-        """The returns' running (mean, std): what the critic's output is in units of."""
-        m1, m2, w = self.net.return_moments.tolist()
-        if not self.s.value_norm or w == 0.0:
-            return 0.0, 1.0
-        mean = m1 / w
-        return mean, max(m2 / w - mean * mean, 1e-8) ** 0.5
-
-    def _value(self, v: Tensor) -> Tensor:
-        mean, std = self._value_scale()
-        return v * std + mean
-
-    def _track_returns(self, ret: Tensor) -> None:
-        d = self.RETURN_DECAY
-        batch = torch.tensor([ret.mean().item(), (ret.double() ** 2).mean().item(), 1.0], dtype=torch.float64)
-        self.net.return_moments.copy_(d * self.net.return_moments + batch)
-
     # -------------------------------------------------------------- collect
     @torch.no_grad()
     def collect(self, source: Source) -> dict[str, Any]:
@@ -61,7 +40,6 @@ class PPO:
         for _ in range(self.horizon):
             obs = self._obs
             dist, v = self.net(obs)
-            v = self._value(v)
             noise = torch.randn(dist.mean.shape, generator=self.generator)
             a = dist.mean + dist.stddev * noise
             obs_list.append(obs)
@@ -73,8 +51,8 @@ class PPO:
             term.append(te)
             trunc.append(tr)
             # the value of the state an episode was cut off in (the source keeps it as `final`)
-            final_values.append(self._value(self.net(source.final)[1]) if bool(tr.any()) else torch.zeros_like(r))
-        last_value = self._value(self.net(self._obs)[1])
+            final_values.append(self.net(source.final)[1] if bool(tr.any()) else torch.zeros_like(r))
+        last_value = self.net(self._obs)[1]
         return {
             "obs": obs_list,
             "actions": torch.stack(actions),
@@ -110,10 +88,6 @@ class PPO:
         actions, logp_old = b["actions"].flatten(0, 1), b["logp"].flatten(0, 1)
         adv, ret = adv.flatten(), ret.flatten()
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        if self.s.value_norm:  # the critic's targets in the returns' updated units
-            self._track_returns(ret)
-            mean, std = self._value_scale()
-            ret = (ret - mean) / std
         N = adv.shape[0]
         stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0}
         count = 0
@@ -162,25 +136,3 @@ class PPO:
         self.generator.set_state(d["generator"])
         self.iterations = d["iterations"]
         self._obs = None  # episodes restart after a resume
-
-
-def behaviour_cloning(
-    net: SetActorCritic, obs: Observation, actions: Tensor, steps: int, lr: float, batch: int, seed: int = 0
-) -> float:
-    """Fit the actor's mean to logged actions (squared error); returns the last minibatch's loss.
-
-    Not part of DAFT-RL: an option that starts PPO from the data's behaviour policy, so the policy
-    touches objects from its first imagined rollouts instead of having to discover them.
-    """
-    g = torch.Generator().manual_seed(seed)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    target = actions.clamp(-1.0, 1.0)
-    loss = torch.zeros(())
-    for _ in range(steps):
-        idx = torch.randint(target.shape[0], (batch,), generator=g)
-        dist, _ = net(obs.index(idx))
-        loss = ((dist.mean - target[idx]) ** 2).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    return loss.item()

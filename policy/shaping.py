@@ -5,32 +5,27 @@ neither PPO in imagination nor CEM finds the objects in a short budget. Both rea
 
     Φ(s) = −min_i ‖agent position − position_i‖   over the objects i still off their goal,
 
-(0 once every object is on its goal), in one of two forms (:func:`shape`):
+(0 once every object is on its goal), in the form each learner needs:
 
-* ``potential`` (Ng, Harada & Russell 1999) adds ``w · (γ Φ(s') − Φ(s))``. Over an undiscounted plan it
-  telescopes to ``w · (Φ(s_H) − Φ(s_0))``: a reward for where the plan ends, which leads CEM to the
-  objects. For a discounted learner it leaves the optimal policies unchanged, so it does not
-  outweigh what the task reward teaches an unskilled policy: a push in a random direction moves an
-  object away from its goal on average (the distance is convex), so keeping off the objects pays.
-  PPO on Push & Switch, with it, moved the gripper away from them (README, *Policies*).
-* ``dense`` adds ``w · Φ(s')``: minus the distance the step leaves the gripper from the nearest
-  object still off its goal, every step. It changes what is optimal (staying near an open object
-  pays), which is the point for PPO. When an object reaches its goal the target moves to the next
-  open one, so the term drops by ``w`` × their distance: the task reward has to outweigh that.
-
-``bonus`` c (``policy.reach_bonus``) adds −c per object still off its goal, Φ(s) = −min_i d_i − c·n_open:
-with c at least the largest distance between two objects, an object reaching its goal raises Φ even
-as the target moves on, so the shaping stops paying the learner to keep a box just outside its
-tolerance beside the gripper (with c = 0 it drops by w × the distance to the next object).
+* PPO (:func:`dense`) adds ``w · Φ(s')``: minus the distance the step leaves the gripper from the
+  nearest object still off its goal, every step. It changes what is optimal (staying near an open
+  object pays), which is the point: the potential-based form (Ng, Harada & Russell 1999), which
+  leaves a discounted learner's optimum unchanged, did not outweigh what the task reward teaches an
+  unskilled policy (a push in a random direction moves an object away from its goal on average), and
+  PPO with it moved the gripper away from the objects (README, *Policies*). When an object reaches
+  its goal the target moves to the next open one, so the term drops by ``w`` × their distance: the
+  task reward has to outweigh that.
+* CEM (:func:`potential`) adds ``w · (γ Φ(s') − Φ(s))``, which over an undiscounted plan telescopes
+  to ``w · (Φ(s_H) − Φ(s_0))``: a reward for where the plan ends, which leads it to the objects.
 
 Whether an object is off its goal is read off the model's own per-object reward (r_i <
 −``threshold``), so the same shaping serves any world model, imagined or real states alike. Not part
-of DAFT-RL: an option (``policy.reach``, ``policy.ppo_reach``), the same for every method.
+of DAFT-RL: an option (``policy.reach``), the same for every method.
 """
 
 from __future__ import annotations
 
-from typing import Literal, TypeVar
+from typing import TypeVar
 
 import torch
 from torch import Tensor
@@ -43,13 +38,10 @@ class ReachPotential:
     """Φ over a batch of states: ``attrs [..., M, D]``, ``cls``, ``present [..., M]``, ``agent [..., G]``,
     per-object rewards ``[..., M]``; returns ``[...]``."""
 
-    def __init__(self, spec: EnvSpec, threshold: float, bonus: float = 0.0):
+    def __init__(self, spec: EnvSpec, threshold: float):
         self.columns = position_columns(spec)  # [C, P] each class's position in the padded row
         self.size = self.columns.shape[1]
         self.threshold = float(threshold)
-        if bonus < 0:
-            raise ValueError(f"bonus: a reach bonus must be ≥ 0 (0: off), got {bonus}")
-        self.bonus = float(bonus)
 
     def __call__(self, attrs: Tensor, cls: Tensor, present: Tensor, agent: Tensor, rewards: Tensor) -> Tensor:
         cols = self.columns.to(cls.device)[cls.long()]  # [..., M, P], broadcast to the states' batch shape
@@ -57,15 +49,17 @@ class ReachPotential:
         dist = (pos - agent[..., None, : self.size]).norm(dim=-1)  # [..., M]
         open_ = present.bool() & (rewards < -self.threshold)
         nearest = dist.masked_fill(~open_, float("inf")).min(-1).values
-        return -torch.where(open_.any(-1), nearest, torch.zeros_like(nearest)) - self.bonus * open_.sum(-1)
+        return -torch.where(open_.any(-1), nearest, torch.zeros_like(nearest))
 
 
-ReachForm = Literal["potential", "dense"]
 T = TypeVar("T", Tensor, float)
 
 
-def shape(reward: T, phi: T, phi_before: T, weight: float, gamma: float, form: ReachForm) -> T:
-    """``reward`` plus the reach shaping of a step from Φ = ``phi_before`` to Φ = ``phi``."""
-    if form == "dense":
-        return reward + weight * phi
+def dense(reward: T, phi: T, weight: float) -> T:
+    """PPO's shaped reward of a step that leaves Φ = ``phi``."""
+    return reward + weight * phi
+
+
+def potential(reward: T, phi: T, phi_before: T, weight: float, gamma: float) -> T:
+    """CEM's shaped reward of a step from Φ = ``phi_before`` to Φ = ``phi``."""
     return reward + weight * (gamma * phi - phi_before)

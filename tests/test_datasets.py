@@ -206,28 +206,9 @@ def test_decoy_policy_pushes_as_often_but_toward_goals_of_its_own(tmp_path):
 
 
 def test_decoy_is_refused_where_the_env_has_its_own_expert(tmp_path):
-    for policy in ("decoy", "explore", "sweep"):
+    for policy in ("decoy", "sweep"):
         with pytest.raises(LayoutError, match=policy):
             collect("daft/Spriteworld-Single-v0", episodes=1, out=tmp_path / "s.h5", policy=policy, progress=False)
-
-
-def test_explore_policy_is_decoy_with_bursts_of_random_actions():
-    """explore: decoy, plus bursts of 4-12 uniform random steps, about a third of all steps."""
-    from envs.datasets import EXPLORE_LENGTH, behaviour_policy
-    from envs.registry import make
-
-    env = make("daft/PushSwitch-2P-v2")
-    state, _ = env.reset(seed=0)  # a state in which the expert always has work
-
-    def random_steps(policy: str) -> np.ndarray:  # the expert's finger command is -1 (± noise)
-        act = behaviour_policy(policy, 4, np.random.default_rng(0))
-        return np.array([act(state)[3] > -0.8 for _ in range(600)])
-
-    calm, bursty = random_steps("decoy"), random_steps("explore")
-    assert calm.mean() < 0.1
-    assert 0.2 < bursty.mean() < 0.5, bursty.mean()
-    runs = [len(r) for r in "".join("x" if b else "." for b in bursty).split(".") if r]
-    assert max(runs) >= EXPLORE_LENGTH[0]
 
 
 def _lever_steps(path) -> dict[str, int]:

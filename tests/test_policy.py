@@ -77,53 +77,6 @@ def test_ppo_in_imagination_solves_reach_with_a_perfect_model():
     assert after < 0.04, (before, after)  # within a step of the goal: 12 steps reach 0.6 m
 
 
-class LoudReachModel(ReachModel):
-    """The reach task with every reward 50 times larger: returns in the hundreds."""
-
-    def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
-        s, r, ctx = super().predict(state, action, ctx)
-        return s, 50.0 * r, ctx
-
-
-def test_value_norm_keeps_the_critic_at_unit_scale_and_ppo_still_solves_reach():
-    torch.manual_seed(0)
-    model = LoudReachModel(SPEC)
-    pool = StartPool(model, [reach_starts(512, 0)], stride=1)
-    env = ImaginedEnv(model, pool, n=128, horizon=12, seed=0)
-    net = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32, actor_init=0.01)
-    settings = PPOSettings(lr=3e-3, entropy=0.0, minibatch=256, epochs=4, value_norm=True, actor_init=0.01)
-    learner = PPO(net, settings, horizon=12, seed=0)
-    for _ in range(60):
-        learner.iteration(env)
-    after = mean_final_distance(net, ImaginedEnv(model, pool, 256, 12, seed=1), 12)
-    assert after < 0.04, after
-    batch = learner.collect(env)
-    _, ret = learner.advantages(batch)
-    raw = net(Observation.cat(batch["obs"]))[1]
-    assert ret.abs().mean() > 20  # the returns are of tens to hundreds …
-    assert raw.abs().mean() < 3  # … the critic's own outputs of one
-    assert (batch["values"].mean() - ret.mean()).abs() < 0.2 * ret.abs().mean()  # and stand for the returns
-    saved = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32)  # the scale travels with the policy
-    saved.load_state_dict(net.state_dict())
-    assert PPO(saved, settings, horizon=12)._value_scale() == learner._value_scale() != (0.0, 1.0)
-    older = {k: v for k, v in net.state_dict().items() if k != "return_moments"}  # before value_norm
-    saved.load_state_dict(older)
-    assert PPO(saved, settings, horizon=12)._value_scale() == (0.0, 1.0)
-
-
-def test_a_small_actor_init_starts_every_action_mean_near_zero():
-    obs = Observation.cat(
-        [ImaginedEnv(ReachModel(SPEC), StartPool(ReachModel(SPEC), [reach_starts(64, 0)], 1), 64, 4).reset()]
-    )
-    torch.manual_seed(0)
-    default = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32)(obs)[0].mean
-    torch.manual_seed(0)
-    small = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32, actor_init=0.01)(obs)[0].mean
-    assert default.abs().max() > 0.05 and small.abs().max() < 0.01
-    with pytest.raises(ValueError, match="actor_init"):
-        SetActorCritic(SPEC, 0, actor_init=0.0)
-
-
 def test_cem_finds_the_optimum_of_a_known_cost():
     target = torch.tensor([[0.3, -0.5], [0.8, 0.1], [-0.2, 0.0]])
 
@@ -213,43 +166,35 @@ def test_episodes_in_lockstep_score_as_episodes_one_by_one():
     assert one == together
 
 
-class DragModel(WorldModel):
-    """x-velocity changes by θ·action: θ (a mass-like latent) is identifiable from pushes."""
+class ContextModel(ReachModel):
+    """θ of each object is its mean x position over the episode; edge probabilities are fixed."""
 
-    V = SPEC.classes[0].slices()["velocity"].start
+    EDGE = torch.tensor([[0.0, 0.2, 0.4], [0.6, 0.0, 0.8], [1.0, 0.3, 0.0]])  # [M, M], diagonal ignored
 
-    def step(self, x, cls, present, u, ctx) -> StepOutput:
-        out = torch.zeros_like(x)
-        out[:, :, self.V] = ctx.latents[:, :, 0] * u[:, None, 0]
-        return StepOutput(out, torch.zeros(x.shape[0], SPEC.agent_size), ctx)
+    def context_latents(self, batch: ObjectBatch) -> Tensor:
+        return batch.attrs[..., :1].mean(1)  # [E, M, 1]
 
-    def reward(self, x_next, cls, present) -> Tensor:
-        return torch.zeros(x_next.shape[:2])
+    def infer(self, batch: ObjectBatch) -> Context:
+        E, T = batch.attrs.shape[:2]
+        return Context(extras={"edge_prob": self.EDGE.expand(E, T, 3, 3)})
 
 
-def test_adaptation_moves_theta_toward_the_truth_from_a_wrong_start():
-    rng = np.random.default_rng(0)
-    true_theta = torch.tensor([[[1.5, 0.0], [0.4, 0.0]]])  # two objects: [1, M, K]
-    E, T, M = 3, 12, 2
-    actions = torch.from_numpy(rng.uniform(-1, 1, (E, T, 4))).float()
-    attrs = torch.zeros(E, T, M, SPEC.D)
-    for t in range(1, T):
-        attrs[:, t] = attrs[:, t - 1]
-        attrs[:, t, :, DragModel.V] += true_theta[..., 0] * actions[:, t - 1, None, 0]
+def test_adaptation_reads_theta_as_the_mean_over_the_context_and_the_off_diagonal_edge_rate():
+    E, T, M = 3, 5, 3
+    attrs = torch.arange(E * T * M * SPEC.D, dtype=torch.float32).reshape(E, T, M, SPEC.D)
     batch = ObjectBatch(
         attrs,
         torch.zeros(E, M, dtype=torch.long),
         torch.ones(E, M, dtype=torch.bool),
-        actions,
+        torch.zeros(E, T, 4),
         torch.zeros(E, T, M),
         torch.zeros(E, T, SPEC.agent_size),
     )
-    model = DragModel(SPEC)
-    wrong = torch.tensor([[[0.5, 0.0], [1.2, 0.0]]])
-    theta, _ = adapt(model, batch, refine_steps=150, lr=0.05, start=wrong)
-    err_before = (wrong - true_theta)[..., 0].abs()
-    err_after = (theta - true_theta)[..., 0].abs()
-    assert (err_after < 0.25 * err_before).all(), (theta, true_theta)
+    theta, edge_rate = adapt(ContextModel(SPEC), batch)
+    assert theta.shape == (1, M, 1)
+    torch.testing.assert_close(theta[0, :, 0], attrs[..., 0].mean((0, 1)))  # θ̂: the mean over episodes
+    assert edge_rate == pytest.approx((0.2 + 0.4 + 0.6 + 0.8 + 1.0 + 0.3) / 6)
+    assert adapt(ReachModel(SPEC), batch) == (None, None)  # a model without θ or interaction graph
 
 
 def test_the_set_policy_runs_with_any_object_count_and_ignores_padding():
@@ -281,26 +226,6 @@ def test_the_set_policy_runs_with_any_object_count_and_ignores_padding():
     perm = torch.tensor([2, 0, 1])
     shuffled = Observation(obs.attrs[:, perm], obs.cls[:, perm], obs.present[:, perm], obs.agent, obs.latents[:, perm])
     assert torch.allclose(net.act(shuffled), a_alone, atol=1e-6)
-
-
-def test_behaviour_cloning_fits_logged_actions():
-    from policy.ppo import behaviour_cloning
-
-    torch.manual_seed(0)
-    n = 512
-    obs = Observation(
-        torch.zeros(n, 1, SPEC.D),
-        torch.zeros(n, 1, dtype=torch.long),
-        torch.ones(n, 1, dtype=torch.bool),
-        torch.randn(n, SPEC.agent_size),
-        None,
-    )
-    actions = torch.tanh(obs.agent[:, :4])
-    net = SetActorCritic(SPEC, 0, hidden=(64,), embed=16)
-    before = float(((net(obs)[0].mean - actions) ** 2).mean())
-    behaviour_cloning(net, obs, actions, steps=300, lr=3e-3, batch=128)
-    after = float(((net(obs)[0].mean - actions) ** 2).mean())
-    assert after < 0.2 * before
 
 
 POS = SPEC.classes[0].slices()["position"].start  # a box's position dims
@@ -351,22 +276,6 @@ def test_reach_potential_is_the_distance_to_the_nearest_object_off_its_goal():
     assert torch.allclose(phi(absent.attrs, absent.cls, absent.present, absent.agent, off), torch.tensor([-0.2]))
 
 
-def test_a_reach_bonus_makes_an_object_reaching_its_goal_raise_the_potential():
-    from policy.shaping import ReachPotential
-
-    s = two_boxes()
-    off, on = torch.tensor([[-0.3, -0.3]]), torch.tensor([[-0.3, -0.01]])
-    for bonus, rises in ((0.0, False), (0.3, True)):
-        phi = ReachPotential(SPEC, threshold=0.05, bonus=bonus)
-        before, after = (phi(s.attrs, s.cls, s.present, s.agent, r).item() for r in (off, on))
-        assert (after > before) == rises, (bonus, before, after)
-    phi = ReachPotential(SPEC, threshold=0.05, bonus=0.3)
-    assert phi(s.attrs, s.cls, s.present, s.agent, off).item() == pytest.approx(-0.1 - 0.6)
-    assert phi(s.attrs, s.cls, s.present, s.agent, torch.full((1, 2), -0.01)).item() == 0.0
-    with pytest.raises(ValueError, match="bonus"):
-        ReachPotential(SPEC, threshold=0.05, bonus=-1.0)
-
-
 def test_reach_shaping_leads_the_planner_to_an_object_the_reward_is_silent_about():
     model = FarObjectModel(SPEC)
 
@@ -381,25 +290,23 @@ def test_reach_shaping_leads_the_planner_to_an_object_the_reward_is_silent_about
     assert final_distance(0.0) > 0.1  # without shaping the plan is noise and drifts
 
 
-def test_shaped_imagined_returns_telescope_to_the_potential_difference():
-    model = FarObjectModel(SPEC)
-    starts = ObjectBatch(
-        two_boxes().attrs[:, None].expand(-1, 2, -1, -1).clone(),
-        torch.zeros(1, 2, dtype=torch.long),
-        torch.ones(1, 2, dtype=torch.bool),
-        torch.zeros(1, 2, 4),
-        torch.zeros(1, 2, 2),
-        torch.tensor([[[0.0] * 7, [0.3] + [0.0] * 6]]),  # the real gripper went to x = 0.3: imagined ones may too
-    )
-    pool = StartPool(model, [starts], stride=1)
-    env = ImaginedEnv(model, pool, n=4, horizon=3, seed=0, reach=2.0, gamma=1.0)
-    env.reset()
-    total = torch.zeros(4)
-    for _ in range(3):  # three steps of +x: from 0.1 m behind box 1 to 0.25 m behind it, box 0 nearer
-        _, r, _, _ = env.step(torch.tensor([[1.0, 0.0, 0.0, 0.0]]).expand(4, -1))
-        total += r
+def test_cems_shaped_returns_telescope_to_the_potential_difference(monkeypatch):
+    """CEM scores a plan by its reward plus w(Φ(s_H) − Φ(s_0)): a reward for where the plan ends."""
+    import policy.mpc
+
+    scores = []
+
+    def keep_score(score, horizon, action_size, settings, generator, mean=None, batch=None):
+        scores.append(score)
+        return torch.zeros(batch, horizon, action_size)
+
+    monkeypatch.setattr(policy.mpc, "cem", keep_score)
+    agent = MPCAgent(FarObjectModel(SPEC), CEMSettings(horizon=3, samples=4, memory=0), reach=2.0)
+    agent.act(two_boxes())
+    plan = torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(1, 4, 3, 4)  # three steps of +x, every candidate
+    # from 0.1 m behind box 1 (x = −0.1) to 0.15 m from box 0 (x = 0.2), now the nearer one
     # the reward pays 3 × (−0.6); the shaping 2 × (Φ_end − Φ_start) = 2 × (−0.05 − (−0.1))
-    assert torch.allclose(total, torch.full((4,), -1.8 + 0.1), atol=1e-5)
+    torch.testing.assert_close(scores[0](plan), torch.full((1, 4), -1.8 + 0.1))
 
 
 def far_starts(n: int, seed: int) -> ObjectBatch:
@@ -419,7 +326,7 @@ def test_dense_reach_shaping_pays_minus_the_distance_the_step_leaves():
     starts = far_starts(1, 0)
     starts.agent[:] = 0.0  # 0.1 m from box 1 (x = −0.1), 0.2 m from box 0
     starts.agent[:, 1, 0] = 0.3  # the real gripper went to x = 0.3: imagined ones may too
-    env = ImaginedEnv(model, StartPool(model, [starts], stride=1), n=2, horizon=3, reach=2.0, gamma=0.9, form="dense")
+    env = ImaginedEnv(model, StartPool(model, [starts], stride=1), n=2, horizon=3, reach=2.0)
     env.reset()
     for x in (0.05, 0.10, 0.15):  # +x: box 0 (x = 0.2) becomes the nearer one after the second step
         _, r, _, _ = env.step(torch.tensor([[1.0, 0.0, 0.0, 0.0]]).expand(2, -1))
@@ -441,7 +348,7 @@ def test_ppo_with_dense_reach_shaping_goes_to_an_object_the_reward_is_silent_abo
         boxes = obs.attrs[:, :, POS : POS + 3]
         return float((obs.agent[:, None, :3] - boxes).norm(dim=-1).min(-1).values.mean())
 
-    env = ImaginedEnv(model, pool, n=128, horizon=10, seed=0, reach=2.0, gamma=0.97, form="dense")
+    env = ImaginedEnv(model, pool, n=128, horizon=10, seed=0, reach=2.0)
     net = SetActorCritic(SPEC, 0, hidden=(64, 64), embed=32)
     before = final_distance(net)
     learner = PPO(net, PPOSettings(lr=3e-3, entropy=0.0, minibatch=256, epochs=4), horizon=10, seed=0)
@@ -498,83 +405,8 @@ def test_a_planner_that_knows_the_pending_action_reaches_closer():
     assert final_distance(1) < 0.2 * final_distance(0)  # 1.5 mm against 4 cm here
 
 
-class MirageModel(ReachModel):
-    """Reaching, plus a reward the real task does not pay: a bump of 2 around ``MIRAGE`` (x, y)."""
-
-    MIRAGE = torch.tensor([-0.2, 0.0])
-
-    def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
-        nxt, r, ctx = super().predict(state, action, ctx)
-        bump = 2.0 * torch.exp(-((nxt.agent[:, :2] - self.MIRAGE) ** 2).sum(-1) / 0.04)
-        return nxt, r + bump[:, None] * state.present, ctx
-
-
-def test_an_ensembles_disagreement_keeps_the_planner_off_one_members_mirage():
-    start = reach_starts(1, 0)
-    start.attrs[..., K : K + 2] = torch.tensor([0.2, 0.0])  # the goal, and the mirage 0.4 m the other way
-    start.agent[..., :2] = 0.0
-    members = [ReachModel(SPEC), ReachModel(SPEC), MirageModel(SPEC)]
-
-    def final_distance(disagreement: float) -> float:
-        state = State.at(start, 0)
-        agent = MPCAgent(members, CEMSettings(horizon=6, disagreement=disagreement), seed=0)
-        for _ in range(8):
-            state, _, _ = members[0].predict(state, agent.act(state)[None], Context())  # the real env
-        return float((state.agent[0, :2] - state.attrs[0, 0, K : K + 2]).norm())
-
-    assert final_distance(0.0) > 0.3  # the mean return still pays two thirds of the mirage
-    assert final_distance(2.0) < 0.05
-    with pytest.raises(ValueError, match="2 latents for an ensemble of 3"):
-        MPCAgent(members, CEMSettings()).act(State.at(start, 0), [None, None])
-
-
-class DriftModel(ReachModel):
-    """Reaching, but the box also drifts by ``drift`` in x every step: a member that disagrees on objects."""
-
-    def __init__(self, spec, drift: float):
-        super().__init__(spec)
-        self.drift = drift
-
-    def predict(self, state: State, action: Tensor, ctx: Context) -> tuple[State, Tensor, Context]:
-        nxt, r, ctx = super().predict(state, action, ctx)
-        attrs = nxt.attrs.clone()
-        attrs[..., 0] = attrs[..., 0] + self.drift
-        return replace(nxt, attrs=attrs), r, ctx
-
-
-def test_an_imagined_ensemble_pays_its_spread_and_steps_with_its_members():
-    """ImaginedEnv with further members (policy.disagreement): a penalty of λ × spread, zero for identical
-    members, and next states drawn from the members' predictions."""
-    model, starts = ReachModel(SPEC), reach_starts(64, 0)
-    action = torch.full((16, 4), 0.5)
-
-    def episode(members, disagreement: float) -> tuple[list[Tensor], list[Tensor]]:
-        pool = StartPool(model, [starts], stride=1, members=members)
-        env = ImaginedEnv(model, pool, n=16, horizon=3, seed=0, members=members, disagreement=disagreement)
-        env.reset()
-        rewards, xs = [], []
-        for _ in range(3):
-            obs, r, *_ = env.step(action)
-            rewards.append(r)
-            xs.append(obs.attrs[:, 0, 0])
-        return rewards, xs
-
-    alone, _ = episode(None, 0.0)
-    twins, _ = episode([ReachModel(SPEC)], 1.0)
-    assert all(torch.allclose(a, b) for a, b in zip(alone, twins))  # identical members: no spread
-
-    drift = 0.3  # std of {0, 0.3} is 0.15 in this one dim (the normaliser is the identity here)
-    free, xs = episode([DriftModel(SPEC, drift)], 0.0)
-    paid, _ = episode([DriftModel(SPEC, drift)], 2.0)
-    assert all(torch.allclose(p, f - 2.0 * 0.15) for p, f in zip(paid, free))
-    moved = xs[0]  # dim 0 is 0 in every start: after one step, either member's prediction, both drawn
-    assert sorted({round(x, 4) for x in moved.tolist()}) == [0.0, drift]
-    with pytest.raises(ValueError, match="θ for 0 further members, the ensemble 1"):
-        ImaginedEnv(model, StartPool(model, [starts]), n=4, horizon=2, members=[ReachModel(SPEC)])
-
-
 def test_real_env_adds_the_same_reach_shaping_as_imagination():
-    """No imagination (Table A9) shapes the env's own reward as ImaginedEnv shapes the model's."""
+    """No imagination (Table A9) shapes the env's own reward as ImaginedEnv shapes the model's: w·Φ(s′)."""
     from envs.registry import make
     from policy.imagination import RealEnv, observation
     from policy.shaping import ReachPotential
@@ -589,27 +421,24 @@ def test_real_env_adds_the_same_reach_shaping_as_imagination():
         return float(phi(o.attrs, o.cls, o.present, o.agent, torch.as_tensor(info["rewards"])[None]))
 
     shaped = RealEnv([env], seed=3, potential=phi, reach=2.0)
-    dense = RealEnv([env], seed=3, potential=phi, reach=2.0, form="dense")
     plain = RealEnv([env], seed=3)
+    unshaped = RealEnv([env], seed=3, potential=phi, reach=0.0)  # a potential without a weight: off
     twin = env()  # replays the same episode, to read Φ independently
-    start = before = potential(*twin.reset(seed=3 * 100_003))
-    shaped.reset(), dense.reset(), plain.reset()
+    twin.reset(seed=3 * 100_003)
+    shaped.reset(), plain.reset(), unshaped.reset()
     gen = torch.Generator().manual_seed(0)
-    shaping = 0.0
     for _ in range(6):
         a = torch.rand(1, 4, generator=gen) * 2 - 1
         _, r_shaped, _, trunc = shaped.step(a)
         _, r_plain, _, _ = plain.step(a)
-        _, r_dense, _, _ = dense.step(a)
+        _, r_unshaped, _, _ = unshaped.step(a)
         sym, r, *_, info = twin.step(a[0].numpy())
-        after = potential(sym, info)
         assert r_plain.item() == pytest.approx(r, abs=1e-6)  # without reach: the env's reward
-        assert (r_shaped - r_plain).item() == pytest.approx(2.0 * (after - before), abs=1e-5)
-        assert (r_dense - r_plain).item() == pytest.approx(2.0 * after, abs=1e-5)  # minus 2 × the distance
-        shaping += (r_shaped - r_plain).item()
-        before = after
-    assert bool(trunc[0]) and start != after
-    assert shaping == pytest.approx(2.0 * (after - start), abs=1e-4)  # over the episode it telescopes
+        assert r_unshaped.item() == r_plain.item()
+        after = potential(sym, info)
+        assert after < 0  # an object is off its goal: the shaping is paid
+        assert (r_shaped - r_plain).item() == pytest.approx(2.0 * after, abs=1e-5)  # minus 2 × the distance
+    assert bool(trunc[0])
 
 
 def _offset_task(n: int) -> tuple[Observation, Tensor]:
@@ -626,15 +455,25 @@ def _offset_task(n: int) -> tuple[Observation, Tensor]:
     return obs, actions
 
 
-def test_relative_inputs_let_the_policy_act_on_millimetre_offsets():
-    from policy.ppo import behaviour_cloning
+def _fit_actor(net: SetActorCritic, obs: Observation, actions: Tensor, steps: int, lr: float, batch: int) -> None:
+    """Regress the actor's mean on ``actions`` (squared error): how well the net can represent them."""
+    g = torch.Generator().manual_seed(0)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    for _ in range(steps):
+        idx = torch.randint(actions.shape[0], (batch,), generator=g)
+        loss = ((net(obs.index(idx))[0].mean - actions[idx]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
 
+
+def test_relative_inputs_let_the_policy_act_on_millimetre_offsets():
     obs, actions = _offset_task(1024)
     errors = {}
     for relative in (0.0, 0.01):
         torch.manual_seed(0)
         net = SetActorCritic(SPEC, 0, hidden=(64,), embed=16, relative=relative)
-        behaviour_cloning(net, obs, actions, steps=300, lr=3e-3, batch=128)
+        _fit_actor(net, obs, actions, steps=300, lr=3e-3, batch=128)
         with torch.no_grad():
             errors[relative] = float(((net(obs)[0].mean - actions)[:, :3] ** 2).mean())
     assert errors[0.01] < 0.3 * errors[0.0], errors
@@ -656,34 +495,6 @@ def test_a_policy_checkpoint_keeps_its_relative_inputs(tmp_path):
     loaded = load_policy(tmp_path / "policy.pt", model)
     assert torch.equal(loaded.act(obs), net.act(obs))
     assert loaded.critic_readout is not None and torch.equal(loaded(obs)[1], net(obs)[1])
-
-
-def test_goal_offsets_pair_each_goal_with_the_attribute_it_is_for(tmp_path):
-    from pipelines.config import PolicyConfig
-    from pipelines.policy import _net_config, load_policy, make_net
-    from policy.networks import goal_columns
-    from worldmodel.baselines import make_baseline
-
-    goals, of, mask = goal_columns(SPEC)
-    box, switch = (SPEC.classes[k].slices() for k in range(2))
-    assert goals[0].tolist() == list(range(box["goal"].start, box["goal"].stop))
-    assert of[0].tolist() == list(range(box["position"].start, box["position"].stop))
-    assert goals[1, 0] == switch["goal_angle"].start and of[1, 0] == switch["angle"].start
-    assert mask.tolist() == [[True] * 3, [True, False, False]]
-    # the net's extra columns are the scaled offsets, zero where a class has no goal dim
-    net = SetActorCritic(SPEC, 0, hidden=(16,), embed=8, goal_offset=0.1)
-    obs, _ = _offset_task(4)
-    obs.attrs[:, 0, box["goal"]] = obs.attrs[:, 0, box["position"]] + torch.tensor([0.1, -0.2, 0.0])
-    rows, _ = net.rows(obs)
-    assert torch.allclose(rows[:, 0, -3:], torch.tensor([1.0, -2.0, 0.0]).expand(4, 3), atol=1e-5)
-    with pytest.raises(ValueError, match="goal_offset"):
-        SetActorCritic(SPEC, 0, goal_offset=-1.0)
-    # and a checkpoint keeps them
-    model = make_baseline("deep_sets", SPEC, hidden=16)
-    pc = PolicyConfig(ppo=PPOSettings(hidden=[16], embed=8, goal_offset=0.1))
-    net = make_net(model, pc, 0)
-    torch.save({"net": net.state_dict(), "config": _net_config(pc, 0)}, tmp_path / "policy.pt")
-    assert torch.equal(load_policy(tmp_path / "policy.pt", model).act(obs), net.act(obs))
 
 
 def test_the_value_loss_reaches_the_actor_only_when_the_readout_is_shared():
@@ -717,3 +528,171 @@ def test_a_policy_checkpoint_from_before_the_separate_critic_still_loads(tmp_pat
     assert loaded.critic_readout is None
     assert torch.equal(loaded.act(obs), net.act(obs))
     assert torch.equal(loaded(obs)[1], net(obs)[1])
+
+
+def test_checkpoints_of_retired_options_load_when_off_and_name_the_option_when_on(tmp_path):
+    """policy.ppo.goal_offset, value_norm and actor_init are retired: a policy.pt or learner.pt saved
+    with them off is the net it always was; one trained with an option on is refused, naming it."""
+    from envs.errors import CheckpointError
+    from pipelines.config import PolicyConfig
+    from pipelines.policy import _net_config, load_policy, make_net
+    from worldmodel.baselines import make_baseline
+
+    model = make_baseline("deep_sets", SPEC, hidden=16)
+    pc = PolicyConfig(ppo=PPOSettings(hidden=[16], embed=8, relative=0.1))
+    torch.manual_seed(0)
+    net = make_net(model, pc, 0)
+    obs, _ = _offset_task(8)
+    old_net = {**net.state_dict(), "return_moments": torch.zeros(3, dtype=torch.float64)}
+    old_config = {**_net_config(pc, 0), "goal_offset": 0.0, "value_norm": False, "actor_init": 1.0}
+    torch.save({"net": old_net, "config": old_config}, tmp_path / "policy.pt")
+    loaded = load_policy(tmp_path / "policy.pt", model)
+    assert torch.equal(loaded.act(obs), net.act(obs)) and torch.equal(loaded(obs)[1], net(obs)[1])
+    learner = PPO(make_net(model, pc, 0), pc.ppo, horizon=4)
+    learner.load_state_dict({**PPO(net, pc.ppo, horizon=4).state_dict(), "net": old_net})  # a learner.pt
+    assert torch.equal(learner.net.act(obs), net.act(obs))
+
+    for key, on in (("goal_offset", 0.1), ("value_norm", True), ("actor_init", 0.01)):
+        torch.save({"net": net.state_dict(), "config": {**old_config, key: on}}, tmp_path / "on.pt")
+        with pytest.raises(CheckpointError, match=rf"policy\.ppo\.{key}={on!r}, an option since retired"):
+            load_policy(tmp_path / "on.pt", model)
+    moments = {**old_net, "return_moments": torch.tensor([1.5, 9.0, 1.0], dtype=torch.float64)}
+    torch.save({"net": moments, "config": _net_config(pc, 0)}, tmp_path / "normed.pt")
+    with pytest.raises(CheckpointError, match=r"policy\.ppo\.value_norm"):
+        load_policy(tmp_path / "normed.pt", model)
+    with pytest.raises(CheckpointError, match=r"policy\.ppo\.value_norm"):
+        learner.load_state_dict({**learner.state_dict(), "net": moments})
+
+
+# ------------------------------------------------------------------ every option is read
+PPO_CHANGES = [
+    ("lr", 0.02),
+    ("entropy", 0.5),
+    ("hidden", [8, 8]),
+    ("embed", 4),
+    ("gamma", 0.5),
+    ("gae_lambda", 0.5),
+    ("clip", 0.01),
+    ("epochs", 3),
+    ("minibatch", 16),
+    ("value_coef", 5.0),
+    ("max_grad_norm", 1e-3),
+    ("init_log_std", -1.0),
+    ("separate_critic", False),
+    ("relative", 0.1),
+]
+CEM_CHANGES = [
+    ("horizon", 3),
+    ("iterations", 2),
+    ("samples", 50),
+    ("elite_fraction", 0.3),
+    ("init_std", 0.2),
+    ("min_std", 0.5),
+    ("memory", 0),
+]
+
+
+def test_every_learner_setting_has_a_test_below():
+    from dataclasses import fields
+
+    assert [f.name for f in fields(PPOSettings)] == [k for k, _ in PPO_CHANGES]
+    assert [f.name for f in fields(CEMSettings)] == [k for k, _ in CEM_CHANGES]
+
+
+def _after_one_ppo_iteration(settings: PPOSettings) -> list[Tensor]:
+    from pipelines.config import PolicyConfig
+    from pipelines.policy import make_net
+
+    model = ReachModel(SPEC)
+    env = ImaginedEnv(model, StartPool(model, [reach_starts(64, 0)], stride=1), n=32, horizon=4, seed=0)
+    torch.manual_seed(0)
+    net = make_net(model, PolicyConfig(ppo=settings), 0)
+    PPO(net, settings, horizon=4, seed=0).iteration(env)
+    return list(net.state_dict().values())
+
+
+@pytest.mark.parametrize("field, value", PPO_CHANGES)
+def test_every_ppo_setting_changes_what_ppo_learns(field, value):
+    base = PPOSettings(hidden=[16], embed=8, minibatch=32, epochs=2)
+    a, b = _after_one_ppo_iteration(base), _after_one_ppo_iteration(replace(base, **{field: value}))
+    assert len(a) != len(b) or any(x.shape != y.shape or not torch.equal(x, y) for x, y in zip(a, b))
+
+
+def _planned_actions(settings: CEMSettings) -> Tensor:
+    model = DelayModel(SPEC)  # recurrent, so the warm-up memory matters too
+    state, ctx = State.at(reach_starts(1, 3), 0), Context()
+    agent = MPCAgent(model, settings, seed=0)
+    actions = []
+    for _ in range(3):
+        actions.append(agent.act(state))
+        state, _, ctx = model.predict(state, actions[-1][None], ctx)
+    return torch.stack(actions)
+
+
+@pytest.mark.parametrize("field, value", CEM_CHANGES)
+def test_every_cem_setting_changes_the_plan(field, value):
+    base = CEMSettings(horizon=4, iterations=3, samples=40, memory=2)
+    assert not torch.equal(_planned_actions(base), _planned_actions(replace(base, **{field: value})))
+
+
+def test_the_policy_config_sizes_the_imagined_batch():
+    """policy.envs episodes of policy.horizon steps an iteration, truncated (bootstrapped) at the horizon."""
+    from pipelines.config import PolicyConfig
+    from pipelines.policy import imagined_env
+
+    model = ReachModel(SPEC)
+    pc = PolicyConfig(envs=12, horizon=3, ppo=PPOSettings(hidden=[16], embed=8))
+    env = imagined_env(model, StartPool(model, [reach_starts(64, 0)], stride=1), pc, seed=0)
+    b = PPO(SetActorCritic(SPEC, 0, hidden=(16,), embed=8), pc.ppo, pc.horizon).collect(env)
+    assert b["rewards"].shape == (3, 12)
+    assert b["truncated"][:, 0].tolist() == [0.0, 0.0, 1.0] and not b["terminated"].any()
+
+
+def test_start_stride_takes_a_start_every_stride_steps_of_each_episode():
+    E, T = 2, 10
+    attrs = torch.arange(T, dtype=torch.float32)[None, :, None, None].expand(E, T, 1, SPEC.D).clone()  # dim = t
+    episodes = ObjectBatch(
+        attrs,
+        torch.zeros(E, 1, dtype=torch.long),
+        torch.ones(E, 1, dtype=torch.bool),
+        torch.zeros(E, T, 4),
+        torch.zeros(E, T, 1),
+        torch.zeros(E, T, SPEC.agent_size),
+    )
+    pool = StartPool(ReachModel(SPEC), [episodes], stride=3)
+    assert sorted(pool.obs.attrs[:, 0, 0].tolist()) == [0.0, 0.0, 3.0, 3.0, 6.0, 6.0]  # t = 0, 3, 6 (< T − 1)
+
+
+def test_the_evaluation_table_is_the_mean_and_spread_over_policy_seeds():
+    from pathlib import Path
+
+    from pipelines.config import load_config
+    from pipelines.evaluate import aggregate
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "push_switch.yaml"
+    sets = ["policy.methods=[daft]", "policy.seeds=[0, 1]", "evaluate.splits=[daft/PushSwitch-2P-v2]"]
+    cfg = load_config(config, "tiny", sets)
+    runs = {
+        "daft/PushSwitch-2P-v2/seed0": {"success": 0.2, "return": -10.0, "split": "2-P"},
+        "daft/PushSwitch-2P-v2/seed1": {"success": 0.6, "return": -20.0, "split": "2-P"},
+    }
+    cell = aggregate(cfg, runs)["daft"]["2-P"]
+    assert cell["seeds"] == 2
+    assert cell["mean"] == pytest.approx(0.4) and cell["std"] == pytest.approx(0.2)
+    assert cell["return_mean"] == pytest.approx(-15.0) and cell["return_std"] == pytest.approx(5.0)
+
+
+def test_adaptation_context_is_the_configured_episodes_of_the_configured_policy():
+    from envs.registry import make
+    from pipelines.config import EvaluateConfig
+    from pipelines.policy import adaptation_context, new_env_latents
+
+    env = make("daft/PushSwitch-2S-v2")
+    latents = new_env_latents(env, 0)
+    ev = EvaluateConfig(adapt_episodes=2, adapt_steps=5)
+    noisy = adaptation_context(env, latents, 0, ev)
+    assert noisy.attrs.shape[:2] == (2, 5) and noisy.actions.shape[:2] == (2, 5)
+    assert torch.equal(adaptation_context(env, latents, 0, ev).actions, noisy.actions)  # seeded
+    random = adaptation_context(env, latents, 0, replace(ev, adapt_policy="random"))
+    assert not torch.equal(random.actions, noisy.actions)
+    env.close()

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import csv
 import json
-import re
 import shutil
 from pathlib import Path
 
 import pytest
+import torch
 
 from pipelines.cli import main
 from pipelines.config import ConfigError, load_config
+from pipelines.evaluate import slug
 from pipelines.policy import run_policy
 from pipelines.run import run_all
 
@@ -31,28 +33,69 @@ def _copy(src: Path, dst: Path) -> Path:
     return dst
 
 
+def _same_weights(a: Path, b: Path) -> bool:
+    """Two policy.pt files hold the same net, tensor for tensor."""
+    na, nb = (torch.load(p, weights_only=False)["net"] for p in (a, b))
+    return na.keys() == nb.keys() and all(torch.equal(na[k], nb[k]) for k in na)
+
+
+def _outputs(run: Path) -> dict[str, bytes]:
+    """Every file a run leaves that says what it computed (TensorBoard events and figures aside)."""
+    kept = (".json", ".pt", ".h5", ".md", ".csv", ".yaml")
+    return {str(f.relative_to(run)): f.read_bytes() for f in sorted(run.rglob("*")) if f.suffix in kept}
+
+
 def test_tiny_run_writes_every_stage_and_the_table(modelled, tmp_path):
     run = _copy(modelled, tmp_path / "run")
     cfg = load_config(CONFIG, "tiny")
     out = run_all(cfg, run, progress=False)
-    table = json.loads((run / "metrics" / "evaluate.json").read_text())["table"]
-    assert set(table) == set(cfg.policy.methods)
-    splits = set(next(iter(table.values())))
-    assert {"2-P", "2-S", "3-P (O)", "2-P+2-S (L+S)", "3-P+3-S (L+O+S)"} <= splits
-    for method in cfg.policy.methods:
-        assert (run / "policies" / method / "seed0" / "policy.pt").exists()
+    ev, pc = cfg.evaluate, cfg.policy
+    evaluated = json.loads((run / "metrics" / "evaluate.json").read_text())
+    table = evaluated["table"]
+    assert list(table) == pc.methods
+    splits = list(next(iter(table.values())))
+    assert len(splits) == len(ev.splits)
+    assert {"2-P", "2-S", "3-P (O)", "2-P+2-S (L+S)", "3-P+3-S (L+O+S)"} <= set(splits)
+    for method in pc.methods:
+        assert list(table[method]) == splits
+        curve = json.loads((run / "policies" / method / "seed0" / "curve.json").read_text())
+        assert [p["iteration"] for p in curve["curve"]] == list(range(1, pc.iterations + 1))  # checkpoint_every 1
+        for point in curve["curve"]:
+            assert list(point["success"]) == pc.real_envs and all(0 <= v <= 1 for v in point["success"].values())
+        assert curve["meta"]["n_latents"] == (2 if method == "daft" else 0)  # θ: DAFT's mass and friction
         assert list((run / "policies" / method / "tensorboard").rglob("events.*"))
+        for env_id in ev.splits:
+            name = f"{slug(env_id)}-seed0.json"
+            r = json.loads((run / "evaluate" / method / name).read_text())
+            assert r == evaluated["runs"][f"{method}/{slug(env_id)}/seed0"]
+            assert len(r["successes"]) == ev.episodes and set(r["successes"]) <= {0.0, 1.0}
+            assert r["success"] == sum(r["successes"]) / ev.episodes  # the rate is what it counts
+            cell = table[method][r["split"]]
+            assert (cell["mean"], cell["std"], cell["seeds"]) == (r["success"], 0.0, 1)  # one seed
+            assert cell["return_mean"] == r["return"] and r["length"] >= 1
+            a = json.loads((run / "adapt" / method / name).read_text())
+            assert a["env"] == env_id and all(len(m) == 2 for m in a["true_latents"])  # mass, friction per object
+            if method == "daft":  # θ̂ per object of the new env, two latents each
+                assert len(a["theta"]) == len(a["true_latents"]) and all(len(t) == 2 for t in a["theta"])
+            else:
+                assert a["theta"] is None
     md = (run / "report.md").read_text()
     assert "| 3-S (L+O) |" in md and "deep_sets" in md
-    assert (run / "report.csv").read_text().count("\n") == 1 + len(splits) * len(cfg.policy.methods)
+    with open(run / "report.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(splits) * len(pc.methods)
+    for row in rows:  # the table's cells, to the digits the report keeps
+        cell = table[row["method"]][row["split"]]
+        assert row["success_mean"] == f"{cell['mean']:.4f}" and row["return_mean"] == f"{cell['return_mean']:.2f}"
     for fig in out["report"]["figures"]:
         assert Path(fig).stat().st_size > 1000
-    a = json.loads(next((run / "adapt" / "daft").glob("PushSwitch-2P-L-v2-seed0.json")).read_text())
-    assert len(a["theta"]) == 2 and len(a["true_latents"]) == 2  # θ̂ per object of the new env
-    # a complete run is skipped stage by stage
-    before = {p: p.stat().st_mtime_ns for p in run.rglob("*.pt")}
-    run_all(cfg, run, progress=False)
-    assert {p: p.stat().st_mtime_ns for p in run.rglob("*.pt")} == before
+    # a complete run is skipped stage by stage: nothing is trained or measured again, every output the same
+    before = _outputs(run)
+    stamps = {p: p.stat().st_mtime_ns for p in run.rglob("*") if p.suffix in (".pt", ".h5")}
+    again = run_all(cfg, run, progress=False)
+    assert _outputs(run) == before
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    assert again["evaluate"]["table"] == table
 
 
 def test_a_model_stage_interrupted_while_measuring_measures_again_without_training(modelled, tmp_path):
@@ -66,36 +109,23 @@ def test_a_model_stage_interrupted_while_measuring_measures_again_without_traini
     assert json.loads(metrics.read_text())["one_step_error"] == kept["one_step_error"]
 
 
-def test_a_step_the_config_adds_is_trained_and_measured_in_a_modelled_run(modelled, tmp_path):
-    """Step 2.3 turned on in a run directory modelled without it: ``run`` trains it, and the metrics
-    measured before are replaced by the refined model's."""
-    run = _copy(modelled, tmp_path / "run")
-    (run / "models" / "daft" / "step2.3.pt").unlink()
-    shutil.rmtree(run / "models" / "daft" / "lightning" / "2.3")
-    metrics = run / "metrics" / "model.json"
-    stale = json.loads(metrics.read_text())
-    stale["one_step_error"]["daft"] = -1.0
-    metrics.write_text(json.dumps(stale))
-    cfg = load_config(CONFIG, "tiny", ["policy.methods=[daft]", "workers=2"])
-    run_all(cfg, run, until="policy", progress=False)
-    assert (run / "models" / "daft" / "step2.3.pt").exists()
-    assert json.loads(metrics.read_text())["one_step_error"]["daft"] >= 0
-
-
 def test_an_interrupted_policy_stage_resumes_to_the_same_metrics(modelled, tmp_path):
-    cfg = load_config(CONFIG, "tiny", ["policy.methods=[daft, gnn]", "policy.iterations=3"])
+    sets = ["policy.methods=[daft, gnn]", "policy.iterations=3", "policy.checkpoint_every=2"]
+    cfg = load_config(CONFIG, "tiny", sets)
     clean = _copy(modelled, tmp_path / "clean")
     cut = _copy(modelled, tmp_path / "cut")
     run_all(cfg, clean, progress=False)
     with pytest.raises(KeyboardInterrupt):
         run_policy(cfg, cut, progress=False, stop_after=2)
-    assert (cut / "policies" / "daft" / "seed0" / "learner.pt").exists()
+    learner = torch.load(cut / "policies" / "daft" / "seed0" / "learner.pt", weights_only=False)
+    assert learner["learner"]["iterations"] == 2 and [p["iteration"] for p in learner["curve"]] == [2]
     assert not (cut / "policies" / "daft" / "seed0" / "policy.pt").exists()
     run_all(cfg, cut, progress=False)
     for method in ("daft", "gnn"):
         a = json.loads((clean / "policies" / method / "seed0" / "curve.json").read_text())["curve"]
         b = json.loads((cut / "policies" / method / "seed0" / "curve.json").read_text())["curve"]
-        assert a == b
+        assert a == b and [p["iteration"] for p in a] == [2, 3]  # every 2nd iteration, and the last
+        assert _same_weights(clean / f"policies/{method}/seed0/policy.pt", cut / f"policies/{method}/seed0/policy.pt")
     ta = json.loads((clean / "metrics" / "evaluate.json").read_text())["runs"]
     tb = json.loads((cut / "metrics" / "evaluate.json").read_text())["runs"]
     strip = lambda runs: {k: {f: v for f, v in r.items() if f != "seconds"} for k, r in runs.items()}  # noqa: E731
@@ -127,8 +157,10 @@ def test_every_shipped_config_with_a_policy_runs_its_tiny_profile(modelled, tmp_
         if cfg.policy is None:
             continue
         run = _copy(modelled, tmp_path / path.stem) if path == CONFIG else tmp_path / path.stem
-        run_all(cfg, run, progress=False)
-        assert (run / "report.md").exists(), path
+        table = run_all(cfg, run, progress=False)["evaluate"]["table"]
+        assert list(table) == cfg.policy.methods, path
+        assert all(len(row) == len(cfg.evaluate.splits) for row in table.values()), path
+        assert (run / "report.md").read_text().count("\n| ") >= len(cfg.evaluate.splits), path
 
 
 def test_report_without_an_evaluation_is_a_clear_error(tmp_path, capsys):
@@ -154,6 +186,7 @@ def test_two_workers_give_the_same_numbers_as_one(modelled, tmp_path):
         a = (one / "policies" / method / "seed0" / "curve.json").read_text()
         b = (two / "policies" / method / "seed0" / "curve.json").read_text()
         assert json.loads(a)["curve"] == json.loads(b)["curve"]
+        assert _same_weights(one / f"policies/{method}/seed0/policy.pt", two / f"policies/{method}/seed0/policy.pt")
     ta = json.loads((one / "metrics" / "evaluate.json").read_text())["table"]
     tb = json.loads((two / "metrics" / "evaluate.json").read_text())["table"]
     assert ta == tb
@@ -163,15 +196,13 @@ def test_models_and_policies_trained_side_by_side_match_the_stages_in_turn(model
     """With two workers ``run`` trains the models and policies as jobs side by side, each policy after
     its own model: the models, their metrics, the curves and the table are those of one worker
     running the stages in turn (``modelled``: the model stage alone, one worker)."""
-    import torch
-
     base = ["policy.methods=[daft, gnn]", "evaluate.splits=[daft/PushSwitch-2S-v2]"]
     one, two = _copy(modelled, tmp_path / "one"), tmp_path / "two"
     out_one = run_all(load_config(CONFIG, "tiny", [*base, "workers=1"]), one, progress=False)
     out_two = run_all(load_config(CONFIG, "tiny", [*base, "workers=2"]), two, progress=False)
     assert "model" in out_one["seconds"] and "policy" in out_one["seconds"]
     assert "model+policy" in out_two["seconds"] and "policy" not in out_two["seconds"]
-    for path in ("models/daft/step2.2.pt", "models/daft/step2.3.pt", "models/baseline-gnn.pt"):
+    for path in ("models/daft/step2.2.pt", "models/baseline-gnn.pt"):
         a, b = torch.load(one / path, weights_only=False)["state"], torch.load(two / path, weights_only=False)["state"]
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), path
     ma, mb = (json.loads((d / "metrics" / "model.json").read_text())["one_step_error"] for d in (one, two))
@@ -180,6 +211,7 @@ def test_models_and_policies_trained_side_by_side_match_the_stages_in_turn(model
         a = (one / "policies" / method / "seed0" / "curve.json").read_text()
         b = (two / "policies" / method / "seed0" / "curve.json").read_text()
         assert json.loads(a)["curve"] == json.loads(b)["curve"]
+        assert _same_weights(one / f"policies/{method}/seed0/policy.pt", two / f"policies/{method}/seed0/policy.pt")
     ta = json.loads((one / "metrics" / "evaluate.json").read_text())["table"]
     tb = json.loads((two / "metrics" / "evaluate.json").read_text())["table"]
     assert ta == tb
@@ -198,68 +230,35 @@ def test_mpc_learner_plans_through_each_world_model(modelled, tmp_path):
         ],
     )
     out = run_all(cfg, run, progress=False)
-    assert set(out["evaluate"]["table"]) == {"daft", "deep_sets"}
+    assert list(out["evaluate"]["table"]) == ["daft", "deep_sets"]
     assert not (run / "policies").exists()
+    for method in ("daft", "deep_sets"):
+        r = json.loads((run / "evaluate" / method / "PushSwitch-2S-v2-seed0.json").read_text())
+        assert len(r["successes"]) == cfg.evaluate.episodes
+        assert r["success"] == sum(r["successes"]) / cfg.evaluate.episodes
+        assert out["evaluate"]["table"][method]["2-S"]["mean"] == r["success"]
 
 
-def test_no_imagination_and_finetuning_options_run(modelled, tmp_path):
+def test_ppo_without_imagination_and_without_curve_probes(modelled, tmp_path):
+    """policy.imagination=false: PPO on real env steps, so the policy reads no θ; policy.curve_episodes=0:
+    the learning curve has the imagined reward alone."""
     run = _copy(modelled, tmp_path / "real")
-    cfg = load_config(
-        CONFIG,
-        "tiny",
-        [
-            "policy.imagination=false",
-            "policy.methods=[daft]",
-            "evaluate.finetune_iterations=1",
-            "policy.bc_steps=2",
-            "evaluate.splits=[daft/PushSwitch-3P-L-v2]",
-        ],
-    )
-    out = run_all(cfg, run, progress=False)
-    assert json.loads((run / "policies" / "daft" / "seed0" / "curve.json").read_text())["meta"]["n_latents"] == 0
+    sets = [
+        "policy.imagination=false",
+        "policy.methods=[daft]",
+        "policy.curve_episodes=0",
+        "evaluate.splits=[daft/PushSwitch-3P-L-v2]",
+    ]
+    out = run_all(load_config(CONFIG, "tiny", sets), run, progress=False)
+    curve = json.loads((run / "policies" / "daft" / "seed0" / "curve.json").read_text())
+    assert curve["meta"]["n_latents"] == 0
+    assert [sorted(p) for p in curve["curve"]] == [["iteration", "reward"]] * 2
+    assert torch.load(run / "policies" / "daft" / "seed0" / "policy.pt", weights_only=False)["config"]["n_latents"] == 0
     assert out["evaluate"]["table"]["daft"]["3-P (L+O)"]["seeds"] == 1
 
 
-def test_ppo_through_an_ensemble_of_run_directories(modelled, tmp_path):
-    """policy.members: another run's world model of the method joins the run's own in imagination."""
-    run = _copy(modelled, tmp_path / "run")
-    member = _copy(modelled, tmp_path / "member")
-    sets = ["policy.methods=[daft]", f"policy.members=[{member}]", "policy.disagreement=1"]
-    run_policy(load_config(CONFIG, "tiny", sets), run, progress=False)
-    assert (run / "policies" / "daft" / "seed0" / "policy.pt").exists()
-
-    with pytest.raises(ConfigError, match="disagreement prices an ensemble's spread"):
-        load_config(CONFIG, "tiny", ["policy.disagreement=1"])
-    empty = tmp_path / "empty"
-    empty.mkdir()
-    with pytest.raises(ConfigError, match=re.escape(f"policy.members: {empty} has no world model for method 'daft'")):
-        run_all(load_config(CONFIG, "tiny", [f"policy.members=[{empty}]"]), tmp_path / "fresh", progress=False)
-    assert not (tmp_path / "fresh").exists()
-
-
-def test_retraining_with_added_episodes_starts_from_step1_and_leaves_the_run_alone(modelled, tmp_path):
-    """pipelines.model.retrain_with, the bench scripts' model-data aggregation."""
-    import torch
-
-    from pipelines.collect import dataset_path
-    from pipelines.model import retrain_with
-    from worldmodel.training import CheckpointError, load_model
-
-    run = _copy(modelled, tmp_path / "run")
-    cfg = load_config(CONFIG, "tiny")
-    before = (run / "models" / "daft" / "step2.2.pt").read_bytes()
-    extra = dataset_path(run, cfg.model.multi[0])
-    model = retrain_with(cfg, run, [extra], 2, tmp_path / "r1")
-    saved, _ = load_model(tmp_path / "r1" / "step2.2.pt")
-    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), saved.state_dict().values()))
-    assert (run / "models" / "daft" / "step2.2.pt").read_bytes() == before
-    (run / "models" / "daft" / "step1.pt").unlink()
-    with pytest.raises(CheckpointError, match="retraining from Step 1 needs"):
-        retrain_with(cfg, run, [extra], 2, tmp_path / "r2")
-
-
 def test_a_damaged_policy_checkpoint_is_a_clear_error(modelled, tmp_path):
-    from worldmodel.training import CheckpointError
+    from envs.errors import CheckpointError
 
     run = _copy(modelled, tmp_path / "damaged")
     cfg = load_config(CONFIG, "tiny", ["policy.methods=[gnn]"])
@@ -269,3 +268,9 @@ def test_a_damaged_policy_checkpoint_is_a_clear_error(modelled, tmp_path):
     with pytest.raises(CheckpointError, match="cannot be resumed"):
         run_policy(cfg, run, progress=False)
     assert (seed_dir / "learner.pt").read_bytes() == b"not a checkpoint"  # nothing overwritten
+    # a learner started by the retired behaviour cloning: its start cannot be described any more
+    torch.save({"learner": {}, "source": {}, "curve": [], "bc_loss": 0.4}, seed_dir / "learner.pt")
+    with pytest.raises(
+        CheckpointError, match=r"cannot be resumed \(it was started by behaviour cloning \(policy\.bc_steps\)"
+    ):
+        run_policy(cfg, run, progress=False)

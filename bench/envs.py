@@ -1,6 +1,6 @@
 """Env speed: steps/s of every Push & Switch and Spriteworld variant, symbolic and pixels, random actions.
 
-    python bench/envs.py [--steps 2000] [--image-size 64] [--only push_switch|spriteworld]
+    python -m bench.envs [--steps 2000] [--image-size 64] [--only push_switch|spriteworld]
 
 Everything runs in one process on one core (pybullet and pymunk are single-threaded). Spriteworld's
 pixel figure is rendered frames/s with instance masks and physics, 5 sprites, episodes run to
@@ -10,20 +10,15 @@ their full length (no early termination) with resets included.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
+from collections.abc import Sequence
 
-# run as `python bench/envs.py`, this file's own folder would shadow the `envs` package
-_here = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+import numpy as np
+from rich.console import Console
+from rich.table import Table
 
-import numpy as np  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-import envs  # noqa: E402, F401  (registers the grid)
-from envs.registry import PUSH_SWITCH_TASKS, SPRITEWORLD_TASKS, make  # noqa: E402
+import envs  # noqa: F401  (registers the grid)
+from envs.registry import PUSH_SWITCH_TASKS, SPRITEWORLD_TASKS, make
 
 
 def steps_per_second(env_id: str, steps: int, **kwargs) -> float:
@@ -72,12 +67,12 @@ def spriteworld(args: argparse.Namespace, sprites: int = 5) -> Table:
     return table
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--image-size", type=int, default=64)
     ap.add_argument("--only", choices=("push_switch", "spriteworld"), default=None)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     console = Console(width=max(Console().width, 120))
     if args.only in (None, "push_switch"):
         console.print(push_switch(args))

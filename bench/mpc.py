@@ -1,7 +1,7 @@
 """Planning speed: one CEM-MPC decision through each world model, one episode at a time or many at once.
 
-    python bench/mpc.py [--env daft/PushSwitch-2S-v2] [--batches 1,5,20] [--threads 1] [--repeats 3]
-        [--config configs/push_switch.yaml] [--profile cpu]
+    python -m bench.mpc [--env daft/PushSwitch-2S-v2] [--batches 1,5,20] [--threads 1] [--repeats 3]
+        [--config configs/push_switch.yaml] [--profile cpu] [--set KEY=VALUE ...]
 
 The models are built as the config's ``model`` section builds them (DAFT at Step 2.2, with binding,
 θ and the dynamic interaction graph; the baselines), untrained: a decision costs the same whatever
@@ -13,26 +13,22 @@ candidates per CEM iteration; the table gives milliseconds per decision per epis
 from __future__ import annotations
 
 import argparse
-import sys
 import time
+from collections.abc import Sequence
 from dataclasses import replace
-from pathlib import Path
 
-_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+import torch
+from rich.console import Console
+from rich.table import Table
 
-import torch  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from envs.registry import make  # noqa: E402
-from pipelines.config import load_config  # noqa: E402
-from pipelines.model import daft_config  # noqa: E402
-from policy.imagination import observation  # noqa: E402
-from policy.mpc import MPCAgent  # noqa: E402
-from policy.networks import Observation  # noqa: E402
-from worldmodel.baselines import make_baseline  # noqa: E402
-from worldmodel.daft import DAFTWorldModel  # noqa: E402
+from envs.registry import make
+from pipelines.config import load_config
+from pipelines.model import daft_config
+from policy.imagination import observation
+from policy.mpc import MPCAgent
+from policy.networks import Observation
+from worldmodel.baselines import make_baseline
+from worldmodel.daft import DAFTWorldModel
 
 
 def time_decision(agent: MPCAgent, obs: Observation, repeats: int) -> float:
@@ -47,7 +43,7 @@ def time_decision(agent: MPCAgent, obs: Observation, repeats: int) -> float:
     return sorted(times)[len(times) // 2]
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="daft/PushSwitch-2S-v2")
     ap.add_argument("--batches", default="1,5,20", help="episodes planned together, comma-separated")
@@ -55,10 +51,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--config", default="configs/push_switch.yaml")
     ap.add_argument("--profile", default="cpu")
-    args = ap.parse_args()
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides (policy.cem.*)")
+    args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    cfg = load_config(args.config, args.profile, [])
+    cfg = load_config(args.config, args.profile, args.set)
     mc, pc = cfg.model, cfg.policy
     batches = [int(b) for b in args.batches.split(",")]
     env = make(args.env)

@@ -1,24 +1,20 @@
 """Success rate of the scripted expert on every Push & Switch variant (the quality of `scripted` data).
 
-python bench/scripted.py [--episodes 50]
+python -m bench.scripted [--episodes 50]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
+from collections.abc import Sequence
 
-_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+import numpy as np
+from rich.console import Console
+from rich.table import Table
 
-import numpy as np  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from envs.push_switch.scripted import scripted_action  # noqa: E402
-from envs.registry import ENV_IDS, make  # noqa: E402
+from envs.push_switch.scripted import scripted_action
+from envs.registry import ENV_IDS, make
 
 
 def success_rate(env_id: str, episodes: int) -> tuple[float, float]:
@@ -37,10 +33,10 @@ def success_rate(env_id: str, episodes: int) -> tuple[float, float]:
     return float(np.mean(wins)), float(np.mean(steps))
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=50)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     table = Table(title=f"scripted expert, {args.episodes} seeded episodes per variant")
     for col in ("env id", "split", "success", "mean steps", "episode length", "time"):
         table.add_column(col, justify="right")
@@ -51,7 +47,7 @@ def main() -> None:
         table.add_row(
             env_id, task.split, f"{rate:.2f}", f"{steps:.0f}", str(task.max_steps), f"{time.perf_counter() - t0:.0f} s"
         )
-    Console().print(table)
+    Console(width=max(Console().width, 120)).print(table)  # the env ids whole, also in a file
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """World-model training speed: one optimisation step of DAFT (each stage) beside the baselines.
 
-    python bench/worldmodel.py [--batch 100] [--window 10] [--threads 1] [--repeats 10]
+    python -m bench.worldmodel [--batch 100] [--window 10] [--threads 1] [--repeats 10]
 
 Same data for every model: windows of a 2-Push + 2-Switch dataset collected on the fly. The last
 row is the data side of a step: the batch's windows read and stacked.
@@ -9,22 +9,19 @@ row is the data side of a step: the batch's windows read and stacked.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
-_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+import torch
+from rich.console import Console
+from rich.table import Table
 
-import torch  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from envs.datasets import TrajectoryWindows, collate, collect  # noqa: E402
-from worldmodel.baselines import make_baseline  # noqa: E402
-from worldmodel.daft import DAFTWorldModel  # noqa: E402
-from worldmodel.training import WorldModelModule  # noqa: E402
+from envs.datasets import TrajectoryWindows, collate, collect
+from worldmodel.baselines import make_baseline
+from worldmodel.daft import DAFTWorldModel
+from worldmodel.training import WorldModelModule
 
 
 def time_step(model, stage: str, batch, repeats: int) -> float:
@@ -34,7 +31,7 @@ def time_step(model, stage: str, batch, repeats: int) -> float:
     times = []
     for i in range(repeats + 2):
         t0 = time.perf_counter()
-        out = model.loss(batch)
+        out = module.loss(batch)  # the model's loss terms, weighted as in training
         opt.zero_grad()
         out["loss"].backward()
         opt.step()
@@ -43,13 +40,13 @@ def time_step(model, stage: str, batch, repeats: int) -> float:
     return 1000 * sorted(times)[len(times) // 2]
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=100)
     ap.add_argument("--window", type=int, default=10)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=10)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as d:

@@ -6,7 +6,7 @@ pushes at full speed with the fingers closing, toward the line or away from it. 
 one-step Δangle (rad) that the model predicts from a blank recurrent state, and that pybullet
 gives. The arm spans 1.2-4.5 cm; a push away from it never turns it.
 
-    python bench/lever_map.py --run-dir runs/demo [--method daft] [--across 0.03] [--z 0.03] [--speed 1]
+    python -m experiments.lever_map --run-dir runs/demo [--method daft] [--across 0.03] [--z 0.03] [--speed 1]
 
 Summary: RMSE over the cells, *false turns* (the model says > 0.1 rad where the lever does not
 move: what a planner chases) and *missed turns* (the lever turns > 0.1 rad, the model says < 0.02).
@@ -22,25 +22,22 @@ goes through posts).
 from __future__ import annotations
 
 import argparse
-import sys
+from collections.abc import Sequence
 from pathlib import Path
 
-_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+import numpy as np
+import torch
+from rich.console import Console
+from rich.table import Table
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from envs.push_switch.scripted import LEVER_Z, TRAVEL_Z, K  # noqa: E402
-from envs.registry import make  # noqa: E402
-from pipelines.cli import bench_parser  # noqa: E402
-from pipelines.config import load_config  # noqa: E402
-from pipelines.policy import adaptation_context, load_method, new_env_latents  # noqa: E402
-from policy.deploy import adapt  # noqa: E402
-from policy.imagination import observation  # noqa: E402
-from worldmodel.base import State  # noqa: E402
+from envs.push_switch.scripted import LEVER_Z, TRAVEL_Z, K
+from envs.registry import make
+from experiments._cli import run_parser
+from pipelines.config import load_config
+from pipelines.policy import adaptation_context, load_method, new_env_latents
+from policy.deploy import adapt
+from policy.imagination import observation
+from worldmodel.base import State
 
 ALONG = np.round(np.arange(-0.04, 0.081, 0.01), 3)
 SIDES = {"+y": (0.0, 1.0), "−y": (0.0, -1.0), "−x": (-1.0, 0.0)}  # of the post, for the second table
@@ -111,13 +108,13 @@ def post_map(scene: Scene) -> list[tuple[str, float, str, float, float]]:
     return rows
 
 
-def main() -> None:
-    ap = bench_parser(__doc__.split("\n\n")[0])
+def main(argv: Sequence[str] | None = None) -> None:
+    ap = run_parser(__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=3, help="the scene (and the new env's latents)")
     ap.add_argument("--across", type=float, default=0.03, help="gripper's distance beside the arm's line (m)")
     ap.add_argument("--z", type=float, default=0.03, help="grip-site height (m); the arm spans 2-4 cm")
     ap.add_argument("--speed", type=float, default=1.0, help="|action| of the push (1: 5 cm a step)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     torch.set_num_threads(1)
     scene = Scene(args)
     pred, true = lever_map(scene, args)

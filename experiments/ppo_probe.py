@@ -15,34 +15,31 @@ episodes of each training env (θ̂ from Step 4's context, as the learning curve
   (scored by the task's own success test on the imagined states): high here and low in the real env is
   a model the policy exploits, low in both a policy that has not learned the task.
 
-    python bench/ppo_probe.py --run-dir runs/demo [--method daft] [--iterations 100] [--every 10]
-        [--set policy.ppo_reach=potential ...]
+    python -m experiments.ppo_probe --run-dir runs/demo [--method daft] [--iterations 100] [--every 10]
+        [--episodes 10] [--seed 0] [--config FILE] [--profile cpu] [--set policy.reach=2 ...]
 
 Nothing is written to the run directory.
 """
 
 from __future__ import annotations
 
-import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
-_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+import numpy as np
+import torch
+from rich.console import Console
+from rich.table import Table
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from envs.push_switch.scripted import K  # noqa: E402
-from envs.push_switch.task import SUCCESS_DISTANCE  # noqa: E402
-from pipelines.cli import bench_parser  # noqa: E402
-from pipelines.config import load_config  # noqa: E402
-from pipelines.policy import CurveProbe, imagined_env, load_members, load_method, make_net, start_pool  # noqa: E402
-from policy.imagination import observation  # noqa: E402
-from policy.networks import Observation, SetActorCritic  # noqa: E402
-from policy.ppo import PPO  # noqa: E402
+from envs.push_switch.scripted import K
+from envs.push_switch.task import SUCCESS_DISTANCE
+from experiments._cli import run_parser
+from pipelines.config import load_config
+from pipelines.policy import CurveProbe, imagined_env, load_method, make_net, start_pool
+from policy.imagination import observation
+from policy.networks import Observation, SetActorCritic
+from policy.ppo import PPO
 
 TURN, SHIFT = 0.005, 0.005  # rad, m: a lever turn, a box displacement, that counts as moving it
 
@@ -98,32 +95,30 @@ def play(env, net: SetActorCritic, latents: np.ndarray, theta, episodes: int, mo
     }
 
 
-def main() -> None:
-    ap = bench_parser(__doc__.split("\n\n")[0])
+def main(argv: Sequence[str] | None = None) -> None:
+    ap = run_parser(__doc__.split("\n\n")[0])
     ap.add_argument("--iterations", type=int, default=100)
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0, help="PPO's seed and the probe envs' latents")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     cfg = load_config(args.config, args.profile, args.set)
     pc = cfg.policy
     run_dir = Path(args.run_dir)
     model = load_method(run_dir, args.method)
-    members = load_members(pc, args.method)  # policy.members: an ensemble with the run's own model
-    pool = start_pool(run_dir, model, pc, members)
-    source = imagined_env(model, pool, pc, args.seed, members)
+    pool = start_pool(run_dir, model, pc)
+    source = imagined_env(model, pool, pc, args.seed)
     n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
     net = make_net(model, pc, n_latents)
     learner = PPO(net, pc.ppo, pc.horizon, seed=args.seed)
     probes = CurveProbe(cfg, model, args.seed, n_latents)  # the learning curve's envs, each adapted once
 
-    table = Table(title=f"PPO in imagination through {args.method} (policy.ppo_reach={pc.ppo_reach}, reach {pc.reach})")
+    table = Table(title=f"PPO in imagination through {args.method} (policy.reach {pc.reach:g})")
     for col in (
         "it",
         "imagined r",
-        "spread",
         "env",
         "distance",
         "touching",
@@ -134,13 +129,12 @@ def main() -> None:
         "imagined",
     ):
         table.add_column(col, justify="right")
-    console = Console(width=140)  # the table's eleven columns, also when printed to a file
+    console = Console(width=140)  # the table's ten columns, also when printed to a file
     t0 = time.perf_counter()
-    reward, spread = float("nan"), float("nan")
+    reward = float("nan")
     for it in range(args.iterations + 1):
         if it:
             reward = learner.iteration(source)["reward"]
-            spread = source.spread
         if it % args.every and it != args.iterations:
             continue
         done = []
@@ -155,7 +149,7 @@ def main() -> None:
                 f"{p['worst']:.2f}",
                 f"{p['on goal']:.2f}",
             ]
-            head = [str(it), f"{reward:.3f}", f"{spread:.3f}"] if k == 0 else ["", "", ""]
+            head = [str(it), f"{reward:.3f}"] if k == 0 else ["", ""]
             table.add_row(*head, name, *cells, f"{p['success']:.2f}", f"{p['imagined']:.2f}")
         # the probe as it goes, so a long run that is stopped still tells what it reached
         line = f"iteration {it}: {time.perf_counter() - t0:.0f} s, imagined r {reward:.3f}, success {', '.join(done)}"

@@ -6,30 +6,27 @@ model, reading every decision off the model's own predicted state. What the expe
 imagination, a policy learned there cannot learn either; the imagined boxes and levers are scored
 by their true geometry (position or angle against goal), not by the model's reward head.
 
-    python bench/imagined_expert.py --run-dir runs/demo [--method daft] [--episodes 10]
+    python -m experiments.imagined_expert --run-dir runs/demo [--method daft] [--episodes 10]
 
 Nothing is written to the run directory.
 """
 
 from __future__ import annotations
 
-import sys
+from collections.abc import Sequence
 from pathlib import Path
 
-_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+import numpy as np
+import torch
+from rich.console import Console
+from rich.table import Table
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from envs.push_switch.scripted import K, scripted_action  # noqa: E402
-from envs.push_switch.task import SUCCESS_DISTANCE  # noqa: E402
-from pipelines.cli import bench_parser  # noqa: E402
-from pipelines.config import load_config  # noqa: E402
-from pipelines.policy import CurveProbe, load_method  # noqa: E402
-from policy.imagination import observation  # noqa: E402
+from envs.push_switch.scripted import K, scripted_action
+from envs.push_switch.task import SUCCESS_DISTANCE
+from experiments._cli import run_parser
+from pipelines.config import load_config
+from pipelines.policy import CurveProbe, load_method
+from policy.imagination import observation
 
 
 def goal_errors(objects: np.ndarray, cls: np.ndarray, present: np.ndarray) -> np.ndarray:
@@ -58,10 +55,10 @@ def episode(env, model, latents: np.ndarray, theta, seed: int) -> tuple[bool, bo
     return real_solved, imagined_solved, float(err.max())
 
 
-def main() -> None:
-    ap = bench_parser(__doc__.split("\n\n")[0])
+def main(argv: Sequence[str] | None = None) -> None:
+    ap = run_parser(__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=10)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = load_config(args.config, args.profile, args.set)
     model = load_method(Path(args.run_dir), args.method)

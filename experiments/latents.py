@@ -7,32 +7,32 @@ object's state per step, in units of the data's per-step change (what the world 
 and in how many steps the difference exceeds a tenth of that unit: a latent that moves nothing
 cannot be read off a trajectory, whatever the encoder.
 
-The second table (``--run RUN_DIR``, a run directory with D_multi) is an upper bound on the θ R²
+The second table (``--run-dir DIR``, a run directory with D_multi) is an upper bound on the θ R²
 the model stage reports: the DAFT θ encoder's architecture (as ``--config``, ``--profile`` and
 ``--set`` build it) trained *supervised* on the true mass and friction of whole training episodes,
-scored by R² on the held-out ones, over all objects and per class.
+scored by R² on the held-out ones, over all objects and per class. Its windows are whole episodes (the
+shortest of the config's ``model.multi`` datasets) unless ``--window`` says otherwise.
 
-python bench/latents.py [--episodes 20] [--run RUN_DIR --steps 600 --profile cpu --set model.daft.latent_hidden=128]
+    python -m experiments.latents [--episodes 20] [--max-steps N]
+        [--run-dir DIR [--steps 600] [--window W] [--profile cpu] [--set model.daft.latent_hidden=128 ...]]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
+from collections.abc import Sequence
 from pathlib import Path
 
-_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+import numpy as np
+from rich.console import Console
+from rich.table import Table
 
-import numpy as np  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from envs.datasets import behaviour_policy  # noqa: E402
-from envs.push_switch.scripted import K  # noqa: E402
-from envs.push_switch.task import LATENT_SETS  # noqa: E402
-from envs.registry import make  # noqa: E402
-from worldmodel.config import DAFTConfig  # noqa: E402
+from envs.datasets import behaviour_policy
+from envs.push_switch.scripted import K
+from envs.push_switch.task import LATENT_SETS
+from envs.registry import make
+from experiments._cli import add_config_options
+from worldmodel.config import DAFTConfig
 
 #: the columns of an object row that the latents act on: box position and velocity, switch angle
 AFFECTED = {0: slice(K, K + 6), 1: slice(K + 3, K + 4)}
@@ -51,16 +51,17 @@ def replay(env, seed: int, latents: np.ndarray, actions: list[np.ndarray] | None
     return np.array(rows), taken
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--run", help="run directory with D_multi: also print the supervised bound on θ R²")
-    ap.add_argument("--steps", type=int, default=600)
-    ap.add_argument("--config", default="configs/push_switch.yaml", help="the DAFT settings of the encoder")
-    ap.add_argument("--profile", default="cpu")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a config override")
-    args = ap.parse_args()
-    env = make("daft/PushSwitch-Single-v2", terminate_on_success=False)
+    ap.add_argument("--max-steps", type=int, help="episode length of the replays (default: the env's)")
+    ap.add_argument("--run-dir", help="run directory with D_multi: also print the supervised bound on θ R²")
+    ap.add_argument("--steps", type=int, default=600, help="supervised training steps")
+    ap.add_argument("--window", type=int, help="steps θ is read from (default: the shortest D_multi episode)")
+    add_config_options(ap)  # the DAFT settings of the encoder, and the names of the D_multi datasets
+    args = ap.parse_args(argv)
+    kwargs = {} if args.max_steps is None else {"max_steps": args.max_steps}
+    env = make("daft/PushSwitch-Single-v2", terminate_on_success=False, **kwargs)
     train = LATENT_SETS["train"]
     mid = np.array([train["mass"][1], train["friction"][1]], float)
     ends = {0: (min(train["mass"]), max(train["mass"])), 1: (min(train["friction"]), max(train["friction"]))}
@@ -93,28 +94,36 @@ def main() -> None:
             f"{per_step.max():.2f} (mean {per_step.mean():.3f})",
             f"{(per_step > 0.1).mean():.1%}",
         )
-    Console().print(table)
-    if args.run:
+    Console(width=max(Console().width, 140)).print(table)
+    env.close()
+    if args.run_dir:
+        from pipelines.collect import dataset_path
         from pipelines.config import load_config
         from pipelines.model import daft_config
 
         cfg = load_config(args.config, args.profile, args.set)
-        supervised_bound(Path(args.run), args.steps, daft_config(cfg.model, None))
+        files = [dataset_path(Path(args.run_dir), name) for name in cfg.model.multi]
+        supervised_bound(files, args.steps, daft_config(cfg.model, None), args.window)
 
 
-def supervised_bound(run: Path, steps: int, config: DAFTConfig) -> None:
+def supervised_bound(files: list[Path], steps: int, config: DAFTConfig, window: int | None = None) -> None:
     """R² of the θ encoder trained on the true latents: what reading θ off one episode can reach."""
     import torch
 
     from envs.datamodule import TrajectoryDataModule
+    from envs.datasets import open_dataset
     from envs.push_switch.task import SPEC
     from worldmodel.daft import DAFTWorldModel
 
     torch.manual_seed(0)
     torch.set_num_threads(1)
-    files = [run / "data" / "multi_push.h5", run / "data" / "multi_switch.h5"]
+    if window is None:  # whole episodes
+        window = 10**9
+        for path in files:
+            with open_dataset(path) as f:
+                window = min(window, int(f["length"][:].min()))
     model = DAFTWorldModel(SPEC.with_max_objects(2), config)
-    train = TrajectoryDataModule(files, window=50, batch_size=50, spec=model.spec)
+    train = TrajectoryDataModule(files, window=window, batch_size=50, spec=model.spec)
     train.setup()
     model.norm.fit([b for _, b in zip(range(10), train.train_dataloader())], model.tensors)
     sets = LATENT_SETS["train"]
@@ -153,14 +162,15 @@ def supervised_bound(run: Path, steps: int, config: DAFTConfig) -> None:
         if step % max(1, steps // 4) == 0:
             rows.append((step, loss.item(), *r2()))
         step += 1
-    table = Table(title=f"θ encoder trained on the true latents ({run}: whole 50-step D_multi episodes)")
+    where = ", ".join(str(p) for p in files)
+    table = Table(title=f"θ encoder trained on the true latents ({window}-step windows of {where})")
     cols = ["step", "training loss (σ²)"]
     cols += [f"held-out R² {k}{w}" for w in ("", ", boxes", ", switches") for k in ("mass", "friction")]
     for col in cols:
         table.add_column(col, justify="right")
     for r in rows:
         table.add_row(str(r[0]), f"{r[1]:.3f}", *(f"{v:.3f}" for v in r[2:]))
-    Console().print(table)
+    Console(width=max(Console().width, 140)).print(table)
 
 
 if __name__ == "__main__":

@@ -5,28 +5,25 @@ Every candidate action sequence is played out in the env itself from a snapshot 
 learned world model (5 iterations × 200 samples, top 10 %, the plan shifted to warm-start the next
 step). What this solves, MPC through a perfect world model would; what it does not, no model helps.
 
-python bench/oracle_mpc.py [--envs daft/PushSwitch-2S-v2 ...] [--episodes 4] [--horizon 10] [--samples 200] [--reach 2]
+    python -m experiments.oracle_mpc [--envs daft/PushSwitch-2S-v2 ...] [--episodes 4] [--horizon 10]
+        [--samples 200] [--iterations 5] [--reach 2] [--max-steps N]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
+from collections.abc import Sequence
 
-_here = Path(__file__).resolve().parent  # keep bench/ itself off the path (bench/envs.py shadows `envs`)
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+import numpy as np
+import torch
+from rich.console import Console
+from rich.table import Table
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from envs.registry import make  # noqa: E402
-from policy.config import CEMSettings  # noqa: E402
-from policy.mpc import cem  # noqa: E402
-from policy.shaping import ReachPotential  # noqa: E402
+from envs.registry import make
+from policy.config import CEMSettings
+from policy.mpc import cem
+from policy.shaping import ReachPotential
 
 
 def reach_potential(base, potential: ReachPotential) -> float:
@@ -37,13 +34,15 @@ def reach_potential(base, potential: ReachPotential) -> float:
     return float(potential(t["objects"], t["cls"], t["present"], t["agent"], rewards))
 
 
-def episode(env_id: str, seed: int, settings: CEMSettings, reach: float = 0.0) -> tuple[bool, float, int]:
+def episode(
+    env_id: str, seed: int, settings: CEMSettings, reach: float = 0.0, max_steps: int | None = None
+) -> tuple[bool, float, int]:
     """One episode planned through the simulator: success, return, steps.
 
     ``reach`` > 0 adds the reach shaping ``policy.reach`` adds to MPC through a model; undiscounted
     over a plan it comes to ``reach`` × Φ(s_H) up to a constant, which is what is added here.
     """
-    env = make(env_id)
+    env = make(env_id) if max_steps is None else make(env_id, max_steps=max_steps)
     base = env.unwrapped
     potential = ReachPotential(base.object_spec, 0.05)
     env.reset(seed=seed)
@@ -72,16 +71,18 @@ def episode(env_id: str, seed: int, settings: CEMSettings, reach: float = 0.0) -
             return bool(info["is_success"]), total, steps
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--envs", nargs="+", default=["daft/PushSwitch-2S-v2"])
+    ap.add_argument("--max-steps", type=int, help="episode length (default: the env's)")
     ap.add_argument("--episodes", type=int, default=4)
     ap.add_argument("--seed", type=int, default=500, help="episode e is reset with seed + e")
     ap.add_argument("--horizon", type=int, default=10)
     ap.add_argument("--samples", type=int, default=200)
+    ap.add_argument("--iterations", type=int, default=5, help="CEM iterations")
     ap.add_argument("--reach", type=float, default=0.0, help="weight of the reach shaping (policy.reach); 0: off")
-    args = ap.parse_args()
-    settings = CEMSettings(horizon=args.horizon, samples=args.samples)
+    args = ap.parse_args(argv)
+    settings = CEMSettings(horizon=args.horizon, samples=args.samples, iterations=args.iterations)
     title = f"CEM-MPC through the true simulator (horizon {args.horizon}, {args.samples} samples, reach {args.reach:g})"
     table = Table(title=title)
     table.add_column("setting", no_wrap=True)
@@ -89,7 +90,7 @@ def main() -> None:
         table.add_column(col, justify="right")
     for env_id in args.envs:
         t0 = time.perf_counter()
-        runs = [episode(env_id, args.seed + e, settings, args.reach) for e in range(args.episodes)]
+        runs = [episode(env_id, args.seed + e, settings, args.reach, args.max_steps) for e in range(args.episodes)]
         wins, returns, steps = zip(*runs, strict=True)
         table.add_row(
             make(env_id).unwrapped.task.split,

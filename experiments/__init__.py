@@ -1,0 +1,36 @@
+"""Exploratory diagnostics of DAFT-RL: each asks one question of the envs, a run's world models or its
+policies, and prints tables. None is part of the pipeline, and none writes to a run directory. Run
+them from the repository root as modules::
+
+    python -m experiments.NAME [--help]
+
+``oracle_mpc``
+    What is the planner's ceiling? CEM-MPC with the policy stage's settings, every candidate played
+    out in the true simulator (from a snapshot): what it cannot solve, no world model would let it.
+    ``python -m experiments.oracle_mpc [--envs ID ...] [--episodes 4] [--horizon 10] [--samples 200] [--reach W]``
+
+``ppo_probe``
+    What does PPO in imagination do in the real env as it trains? Every ``--every`` iterations: the
+    gripper's distance to the objects, how often it touches and moves them, goal errors, real success,
+    and success closed loop in the model's imagination (high there and low in the env: a model the
+    policy exploits). ``python -m experiments.ppo_probe --run-dir DIR [--method daft] [--iterations 100]
+    [--every 10] [--episodes 10] [--set KEY=VALUE ...]``
+
+``imagined_expert``
+    Can the task be solved inside a learned world model at all? The scripted expert plays each start
+    in the real env and closed loop on the model's own predicted states.
+    ``python -m experiments.imagined_expert --run-dir DIR [--method daft] [--episodes 10]``
+
+``lever_map``
+    Where does a world model believe a push turns a lever, and does it know a post stops the gripper?
+    One-step predictions against pybullet over a grid of gripper placements: false and missed turns,
+    pushes the model carries through a post. ``python -m experiments.lever_map --run-dir DIR [--method daft]``
+
+``latents``
+    How much can θ be learned from a trajectory? How far each latent (mass, friction) moves replayed
+    episodes, and with ``--run-dir`` the θ R² of DAFT's θ-encoder architecture trained *supervised* on
+    the true latents: an upper bound on the model stage's θ R².
+    ``python -m experiments.latents [--episodes 20] [--run-dir DIR --steps 600 --set KEY=VALUE ...]``
+
+Speed and memory benchmarks, and the reference tables quoted beside them, are in ``bench/``.
+"""

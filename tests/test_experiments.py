@@ -1,0 +1,121 @@
+"""Smoke tests of ``experiments/`` and ``bench/``: each script's ``main`` on tiny settings prints its tables.
+
+The experiments that read a run directory share one tiny run (the ``tiny`` profile's data and DAFT's
+Steps 1 to 2.2). These check that the scripts run against the package as it is, not their numbers.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+import pytest
+
+from pipelines.collect import run_collect
+from pipelines.config import load_config
+from pipelines.model import run_model
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = str(ROOT / "configs" / "push_switch.yaml")
+TINY = ["--config", CONFIG, "--profile", "tiny"]
+
+EXPERIMENTS = ("oracle_mpc", "ppo_probe", "imagined_expert", "lever_map", "latents")
+BENCHMARKS = ("envs", "worldmodel", "mpc", "scripted")
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    """A tiny run directory with its datasets and DAFT's world model (no baselines, no policies)."""
+    run = tmp_path_factory.mktemp("experiments-run")
+    cfg = load_config(CONFIG, "tiny")
+    run_collect(cfg, run, progress=False)
+    for stage in ("1", "2.1", "2.2"):
+        run_model(cfg, run, stage=stage, progress=False)
+    return run
+
+
+@pytest.mark.parametrize("name", [f"experiments.{n}" for n in EXPERIMENTS] + [f"bench.{n}" for n in BENCHMARKS])
+def test_every_script_has_a_main_with_help(name, capsys):
+    module = importlib.import_module(name)
+    with pytest.raises(SystemExit) as exit:
+        module.main(["--help"])
+    assert exit.value.code == 0
+    assert "usage:" in capsys.readouterr().out
+
+
+def test_the_experiments_package_lists_every_experiment():
+    import experiments
+
+    for name in EXPERIMENTS:
+        assert f"``{name}``" in experiments.__doc__
+
+
+def test_oracle_mpc_plans_through_the_simulator(capsys):
+    from experiments import oracle_mpc
+
+    oracle_mpc.main(
+        ["--episodes", "1", "--horizon", "2", "--samples", "4", "--iterations", "1", "--max-steps", "3", "--reach", "1"]
+    )
+    out = capsys.readouterr().out
+    assert "CEM-MPC through the true simulator" in out and "2-S" in out
+
+
+def test_ppo_probe_trains_and_probes(run_dir, capsys):
+    from experiments import ppo_probe
+
+    ppo_probe.main(["--run-dir", str(run_dir), *TINY, "--iterations", "1", "--every", "1", "--episodes", "1"])
+    out = capsys.readouterr().out
+    assert "iteration 1:" in out and "PPO in imagination through daft" in out
+
+
+def test_imagined_expert_plays_in_the_model(run_dir, capsys):
+    from experiments import imagined_expert
+
+    imagined_expert.main(["--run-dir", str(run_dir), *TINY, "--episodes", "1"])
+    assert "the scripted expert in the real env" in capsys.readouterr().out
+
+
+def test_lever_map_compares_the_model_with_pybullet(run_dir, capsys):
+    from experiments import lever_map
+
+    lever_map.main(["--run-dir", str(run_dir), *TINY])
+    out = capsys.readouterr().out
+    assert "false turns" in out and "passes:" in out
+
+
+def test_latents_measures_theta_and_its_supervised_bound(run_dir, capsys):
+    from experiments import latents
+
+    latents.main(["--episodes", "1", "--max-steps", "6", "--run-dir", str(run_dir), *TINY, "--steps", "2"])
+    out = capsys.readouterr().out
+    assert "effect of θ on replayed trajectories" in out and "θ encoder trained on the true latents" in out
+
+
+def test_bench_envs(capsys):
+    from bench import envs
+
+    envs.main(["--steps", "4", "--image-size", "16"])
+    out = capsys.readouterr().out
+    assert "daft/PushSwitch-2P-v2" in out and "Spriteworld" in out
+
+
+def test_bench_worldmodel(capsys):
+    from bench import worldmodel
+
+    worldmodel.main(["--batch", "2", "--window", "3", "--repeats", "1"])
+    assert "DAFT step 2.2" in capsys.readouterr().out
+
+
+def test_bench_mpc(capsys):
+    from bench import mpc
+
+    sets = ["--set", "policy.cem.samples=4", "--set", "policy.cem.iterations=1", "--set", "policy.cem.horizon=2"]
+    mpc.main(["--batches", "1,2", "--repeats", "1", *TINY, *sets])
+    assert "one CEM decision" in capsys.readouterr().out
+
+
+def test_bench_scripted(capsys):
+    from bench import scripted
+
+    scripted.main(["--episodes", "1"])
+    assert "daft/PushSwitch-2P-v2" in capsys.readouterr().out

@@ -15,3 +15,7 @@ class LayoutError(DaftError, ValueError):
 
 class DatasetError(DaftError):
     """A dataset file is missing, truncated, of another spec, or would be overwritten."""
+
+
+class CheckpointError(DaftError):
+    """A checkpoint (world model, encoder or policy) is missing, damaged, or of another spec or kind."""

@@ -1,7 +1,7 @@
 """Saving and loading a trained encoder (SA or AIR): one file with its kind, hyperparameters and weights.
 
 A checkpoint of another encoder, another resolution or (when the caller says what it wants) another
-architecture is a :class:`~worldmodel.training.CheckpointError` naming the difference, never a
+architecture is a :class:`~envs.errors.CheckpointError` naming the difference, never a
 silent mismatch.
 """
 
@@ -31,7 +31,7 @@ def load_encoder(
 ) -> tuple[Any, dict[str, Any]]:
     """Rebuild a saved encoder of class ``cls``; a missing, damaged, other-encoder or other-resolution file is
     a CheckpointError (``name`` says which encoder in the message)."""
-    from worldmodel.training import CheckpointError
+    from envs.errors import CheckpointError
 
     path = Path(path)
     if not path.exists():
@@ -66,7 +66,7 @@ def check_compatible(
 
     Keys in ``read_out`` (settings that do not change the trained weights) may differ.
     """
-    from worldmodel.training import CheckpointError
+    from envs.errors import CheckpointError
 
     if found != kind:
         article = "an" if name[:1] in "AEIOU" else "a"

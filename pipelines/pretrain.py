@@ -24,7 +24,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from envs.datasets import file_spec
-from envs.errors import DaftError
+from envs.errors import CheckpointError, DaftError
 from perception import air
 from perception.air import AIR
 from perception.data import FrameDataset, class_names, collate_frames, load_episodes
@@ -40,7 +40,6 @@ from perception.metrics import (
 from perception.slot_attention import KIND, SlotAttentionAE, check_compatible, load_encoder, save_encoder
 from pipelines.collect import dataset_path, run_collect
 from pipelines.config import Config, ConfigError, PretrainConfig, TrainerConfig
-from worldmodel.training import CheckpointError
 
 ENCODERS = ("sa", "air")
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 from conftest import fit_on_two_ranks, fit_steps
 
-from envs.errors import DaftError
+from envs.errors import CheckpointError, DaftError
 from perception.extract import encode_episode, extract
 from perception.metrics import (
     adjusted_rand_index,
@@ -26,7 +26,6 @@ from perception.slot_attention import SlotAttentionAE, load_encoder, save_encode
 from pipelines.cli import main
 from pipelines.config import load_config
 from pipelines.pretrain import run_pretrain
-from worldmodel.training import CheckpointError
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "spriteworld.yaml"
 TINY = dict(

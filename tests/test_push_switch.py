@@ -79,7 +79,7 @@ def push_distance(latents):
 
 
 def test_a_restored_snapshot_replays_the_same_steps():
-    """Planning with the simulator (bench/oracle_mpc.py) plays candidates out from a snapshot."""
+    """Planning with the simulator (experiments/oracle_mpc.py) plays candidates out from a snapshot."""
     env = make("daft/PushSwitch-2S-v2")
     base = env.unwrapped
     obs, _ = env.reset(seed=3)
@@ -162,7 +162,7 @@ def test_switch_with_more_joint_friction_turns_less():
 )
 def test_a_lever_turns_only_when_a_push_crosses_its_arm(along, way, turns):
     """Placed 3 cm beside the arm's line, at ``along`` from the pivot, the gripper pushes across it
-    (way 1) or away (-1): only a push that meets the arm (1.2-4.5 cm) turns it (bench/lever_map.py)."""
+    (way 1) or away (-1): only a push that meets the arm (1.2-4.5 cm) turns it (experiments/lever_map.py)."""
     env = make("daft/PushSwitch-2S-v2").unwrapped
     obs, _ = env.reset(seed=3)
     env.sim.set_lever_angle(env.task.bodies[0], 0.0)
@@ -178,7 +178,7 @@ def test_a_lever_turns_only_when_a_push_crosses_its_arm(along, way, turns):
 @pytest.mark.parametrize(("z", "blocked"), [(LEVER_Z, True), (TRAVEL_Z, False)])
 def test_a_post_stops_the_gripper_at_lever_height_and_not_above_it(z, blocked):
     """Pushed at full speed into a post from 2.5 cm beside its axis (the side away from the arm), the
-    gripper stays put at lever height and passes over the post's top (bench/lever_map.py)."""
+    gripper stays put at lever height and passes over the post's top (experiments/lever_map.py)."""
     env = make("daft/PushSwitch-2S-v2").unwrapped
     obs, _ = env.reset(seed=3)
     env.sim.set_lever_angle(env.task.bodies[0], 0.0)

@@ -40,6 +40,15 @@ def test_grid_has_every_task_and_split():
     assert set(TASK_IDS) <= set(SPRITEWORLD_IDS)
     assert "daft/Spriteworld-Single-v0" in SPRITEWORLD_IDS
     assert "daft/PushSwitch-2P-v2" in ENV_IDS  # the Push & Switch ids are untouched
+    # each id makes the env of its name: the task and split it says, sprites from that split only
+    for name, task in SPRITEWORLD_TASKS.items():
+        for split_name, split in SPRITEWORLD_SPLITS.items():
+            env = make(f"daft/Spriteworld-{name}-{split_name}-v0").unwrapped
+            assert (env.task.task, env.task.split_def.name) == (task, split)
+            obs, _ = env.reset(seed=3)
+            n = int(obs["present"].sum())
+            assert n in env.task.split_def.counts, f"{name}-{split_name}: {n} sprites"
+            env.close()
 
 
 @pytest.mark.parametrize("env_id", SPRITEWORLD_IDS)

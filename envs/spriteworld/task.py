@@ -24,7 +24,8 @@ import numpy as np
 
 from envs.errors import LayoutError
 from envs.spec import Attribute, EnvSpec, ObjectClass, pattern, template
-from envs.spriteworld.sim import AGENT_BOUNDING, BOUNDING, STEP
+from envs.spriteworld.lattice import LATTICE, clearance, plan_reach
+from envs.spriteworld.sim import AGENT_BOUNDING
 
 #: RGB 0-255; white and grey are the agent's and the goal marker's, never a sprite's
 COLOURS: dict[str, tuple[int, int, int]] = {
@@ -67,7 +68,6 @@ GOAL_FAR = 0.2  # the goal is at least this far from the target's start
 SUCCESS_RADIUS = 0.05  # object interaction: the target's centre this close to the goal
 NC, NS = len(COLOURS), len(SHAPES)
 POS = NC + NS  # first column of position; velocity follows
-LATTICE = np.round(np.arange(1, 20) * STEP, 10)  # the agent's grid of positions, 0.05 … 0.95
 
 
 def _build_spec(task: str, max_objects: int) -> EnvSpec:
@@ -283,7 +283,7 @@ class SpriteworldTask:
     def _agent_start(self, rng: np.random.Generator, position: np.ndarray, shapes: list[str]) -> np.ndarray | None:
         """A lattice point clear of every sprite, so the first step starts untouched."""
         grid = np.stack(np.meshgrid(LATTICE, LATTICE, indexing="ij"), -1).reshape(-1, 2)
-        clear = _clearance(grid, position, shapes) > AGENT_BOUNDING + 0.02
+        clear = clearance(grid, position, shapes) > AGENT_BOUNDING + 0.02
         ok = np.flatnonzero(clear.all(1))
         if not len(ok):
             return None
@@ -344,13 +344,5 @@ def _unique(values: np.ndarray) -> np.ndarray:
     return counts[inv] == 1
 
 
-def _clearance(points: np.ndarray, position: np.ndarray, shapes: list[str]) -> np.ndarray:
-    """[P, n]: distance from each point to each sprite's bounding circle."""
-    bound = np.array([BOUNDING[s] for s in shapes])
-    return np.linalg.norm(points[:, None, :] - position[None], axis=-1) - bound[None]
-
-
 def _reachable(agent: np.ndarray, position: np.ndarray, shapes: list[str], answer: int) -> bool:
-    from envs.spriteworld.scripted import plan_reach
-
     return plan_reach(agent, position, shapes, answer) is not None

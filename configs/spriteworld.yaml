@@ -1,17 +1,13 @@
-# Spriteworld (OCRL benchmark, Appendix D.2.2–D.2.3): for now the perception stage only —
+# Spriteworld (the OCRL benchmark, Appendix D.2.2–D.2.3): the perception stage for now —
 # `daft-rl pretrain --config configs/spriteworld.yaml [--profile tiny|cpu|paper] [--encoder sa|air]`.
-# (No model / policy / evaluate sections yet: `daft-rl run` has nothing to chain on this benchmark.)
-#   tiny  -- seconds, for the tests
-#   cpu   -- this project's 2-core CPU machine: 64×64 frames, SA with attention-map masks (see the profile)
-#   paper -- D.2.3's data (200 trajectories of 50 steps) and Slot Attention's published sizes and schedule
-# Any field can be overridden on the command line: --set pretrain.steps=2000
+# `defaults` holds D.2.3's data and the encoders' published sizes (AIR's σ aside); profiles overlay it and stack;
+# departures are listed in docs/deviations.md. Any field can be overridden: --set pretrain.steps=2000
 defaults:
   benchmark: spriteworld
   seed: 0
   collect:
     datasets:
-      # D.2.3: 200 trajectories × 50 steps of the training split (green/red/yellow circles and boxes,
-      # 3/5/7 sprites); episodes run their full length so every frame counts
+      # D.2.3: 200 trajectories × 50 steps of the training split (green/red/yellow circles and boxes, 3/5/7 sprites)
       frames: {env: daft/Spriteworld-ObjectGoal-Train-v0, episodes: 200, max_steps: 50, policy: random,
                obs_mode: pixels, image_size: 64, seed: 0,
                env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
@@ -29,13 +25,11 @@ defaults:
     warmup_steps: 10000
     decay_rate: 0.5
     decay_steps: 100000
-    # K = 10: up to 7 sprites + the agent + background
+    # Slot Attention (Locatello et al. 2020); K = 10: up to 7 sprites + the agent + background
     sa: {resolution: 64, slots: 10, slot_dim: 64, iterations: 3, mlp_hidden: 128,
          encoder_channels: 64, encoder_layers: 4, encoder_kernel: 5,
          decoder: cnn, decoder_channels: 64, decoder_kernel: 5, decoder_layers: 1, broadcast: 8}
-    # AIR (Eslami et al. 2016): N = 9 steps (7 sprites + the agent + one to stop), LSTM 256, Adam 1e-4;
-    # glimpse side 0.2 (0.1–0.4) of the image (a sprite is 0.1 across), geometric count prior ending at
-    # 0.01; σ = 0.15, not AIR's 0.3: a sprite covers ~1 % of the frame and must be worth a step
+    # AIR (Eslami et al. 2016): N = 9 steps (7 sprites + the agent + one to stop), LSTM 256, Adam 1e-4
     air: {resolution: 64, max_objects: 9, z_what: 32, glimpse: 16, lstm_hidden: 256, encoder_channels: 32,
           mlp_hidden: 256, pres_prior: 0.01, pres_prior_start: 0.5, prior_anneal_steps: 10000,
           scale_prior: 0.2, scale_prior_std: 0.5, scale_min: 0.1, scale_max: 0.4, likelihood_std: 0.15,
@@ -45,6 +39,7 @@ defaults:
     eval_episodes: 8
 
 profiles:
+  # tiny: seconds, for the tests
   tiny:
     collect:
       datasets:
@@ -62,19 +57,13 @@ profiles:
       air: {resolution: 16, max_objects: 3, z_what: 4, glimpse: 4, lstm_hidden: 16, encoder_channels: 8,
             mlp_hidden: 16, prior_anneal_steps: 2, steps: 3, batch_size: 4, warmup_steps: 2}
       eval_episodes: 1
+  # cpu: a 2-core CPU; SA with attention-map masks, a locality prior and colour augmentation, ~20 minutes
   cpu:
-    # SA at 64×64 (a sprite ~6 px across) with a stride-2 encoder, attention-map masks with flat slot
-    # colours read out at full resolution as the mixture's posterior, a locality prior (σ 0.04 of the
-    # frame) and channel-order augmentation: ~0.15 s a step at batch 16 on one core, 8000 steps
-    # ≈ 20 minutes (a spatial-broadcast decoder at this size costs ~0.4 s a step and stays on the
-    # all-background plateau for thousands of steps). Longer did not help: at 20000 steps FG-ARI
-    # was 0.83 against 0.86 at step 8000 (likely the attention logits outgrowing the locality prior)
     collect:
       datasets:
         frames: {episodes: 100, max_steps: 50, image_size: 64}
         test_frames: {episodes: 6, max_steps: 50, image_size: 64}
-        # AIR's: the same episodes rendered at 32×32 (64×64 frames resized to 32 are blurrier, and AIR
-        # tuned on rendered 32×32 frames then took all 9 steps on every frame)
+        # AIR's frames: the same episodes rendered at 32×32
         air_frames: {env: daft/Spriteworld-ObjectGoal-Train-v0, episodes: 60, max_steps: 50, policy: random,
                      obs_mode: pixels, image_size: 32, seed: 0,
                      env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
@@ -92,10 +81,11 @@ profiles:
            mask_posterior_std: 0.05}
       eval_episodes: 6
       trainer: {threads: 1}
-      # AIR on its own 32×32 frames (a sprite ~3 px, an 8-px glimpse reads 0.2 of the frame), on one
-      # thread: ~0.2 s a step at batch 32, 8000 steps ≈ 30 minutes
+      # AIR on its own 32×32 frames, one thread, ~30 minutes
       air: {resolution: 32, max_objects: 9, z_what: 16, glimpse: 8, lstm_hidden: 256, encoder_channels: 16,
             mlp_hidden: 256, prior_anneal_steps: 2000, steps: 8000, batch_size: 32, lr: 4.0e-4,
             warmup_steps: 500, decay_steps: 8000, trainer: {threads: 1},
             frames: [air_frames], test: air_test_frames}
+  # paper: the defaults are D.2.3's data and the encoders' published settings but AIR's σ; the appendix gives
+  # no further perception hyperparameters ("the same pre-trained procedures" as OCRL)
   paper: {}

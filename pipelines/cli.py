@@ -36,37 +36,14 @@ def _non_negative_int(text: str) -> int:
 SUBPARSERS: dict[str, argparse.ArgumentParser] = {}
 
 
-def bench_parser(description: str, method: bool = True) -> argparse.ArgumentParser:
-    """The options of the ``bench/`` scripts that study a run directory's models: ``--run-dir``,
-    ``--method`` (daft; not for scripts that retrain DAFT), ``--config`` and ``--profile`` (the main
-    job's) and ``--set`` overrides."""
-    ap = argparse.ArgumentParser(description=description)
-    ap.add_argument("--run-dir", required=True)
-    if method:
-        ap.add_argument("--method", default="daft")
-    ap.add_argument("--config", default="configs/push_switch.yaml")
-    ap.add_argument("--profile", default="cpu")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
-    return ap
-
-
-def aggregation_parser(description: str, episodes: int, env: str) -> argparse.ArgumentParser:
-    """``bench_parser``'s options for the model-data aggregation scripts, which retrain DAFT in rounds:
-    ``--work`` (the rounds' episodes and models), ``--rounds``, ``--episodes`` a round, ``--weight``
-    (how many times each round's file counts) and ``--env`` (where the episodes are played)."""
-    ap = bench_parser(description, method=False)
-    ap.add_argument("--work", required=True, help="where the rounds' episodes and models go")
-    ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--episodes", type=int, default=episodes, help="real episodes added a round")
-    ap.add_argument("--weight", type=int, default=4, help="how many times each round's file counts")
-    ap.add_argument("--env", default=env)
-    return ap
-
-
 def _add_run_options(p: argparse.ArgumentParser) -> None:
     """The options every stage shares: which config, which profile, which run directory, overrides."""
     p.add_argument("--config", metavar="FILE", help="benchmark config, e.g. configs/push_switch.yaml")
-    p.add_argument("--profile", metavar="NAME", help="size profile overlaid on the config's defaults: tiny, cpu, paper")
+    p.add_argument(
+        "--profile",
+        metavar="NAME",
+        help="profile(s) overlaid on the config's defaults, left to right: tiny, cpu, paper, paper,tiny",
+    )
     p.add_argument("--run-dir", metavar="DIR", help="run directory (default: runs/BENCHMARK-PROFILE)")
     p.add_argument(
         "--set",
@@ -133,8 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--stage",
         choices=MODEL_STAGES,
         default="all",
-        help="1, 2.1, 2.2, 2.3 (each after the one before; 2.3, the open-loop refinement, needs "
-        "model.step2_3.steps > 0), all (DAFT + baselines), e2e, baselines",
+        help="1, 2.1, 2.2 (each after the one before), all (DAFT + baselines), e2e, baselines",
     )
     m.add_argument("--variant", choices=sorted(VARIANTS), help="an ablation of Fig. A3")
     m.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -169,6 +145,16 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--until", choices=RUN_STAGES, default="report", help="stop after this stage")
 
     SUBPARSERS["envs"] = sub.add_parser("envs", help="list the registered env ids and their splits")
+
+    cf = SUBPARSERS["config"] = sub.add_parser(
+        "config",
+        help="print the resolved config, or with --diff only where it differs from another profile",
+        description="Loads and checks the config as every stage does and prints it as YAML; `--diff paper` "
+        "prints instead each field whose value differs from the same config under that profile (the paper's "
+        "settings: `--diff paper`; the defaults alone: `--diff defaults`).",
+    )
+    _add_run_options(cf)
+    cf.add_argument("--diff", metavar="PROFILE", help="compare with this profile (or `defaults`, no profile)")
     return parser
 
 
@@ -225,7 +211,8 @@ def _load(args: argparse.Namespace):
     from pipelines.config import load_config
 
     cfg = load_config(args.config, args.profile, args.set)
-    run_dir = Path(args.run_dir or f"runs/{cfg.benchmark}-{args.profile or 'defaults'}")
+    profile = (args.profile or "defaults").replace(",", "+")
+    run_dir = Path(args.run_dir or f"runs/{cfg.benchmark}-{profile}")
     return cfg, run_dir
 
 
@@ -412,7 +399,33 @@ def _stage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         print_report(run_report(cfg, run_dir))
 
 
+def _config(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    """The resolved config as YAML, or a table of the fields where it differs from another profile."""
+    import yaml
+    from rich.console import Console
+    from rich.table import Table
+
+    from pipelines.config import config_diff, load_config, to_dict
+
+    if args.config is None:
+        parser.error("--config FILE is required")
+    cfg = load_config(args.config, args.profile, args.set)
+    if args.diff is None:
+        print(yaml.safe_dump(to_dict(cfg), sort_keys=False), end="")
+        return
+    other = load_config(args.config, None if args.diff == "defaults" else args.diff, args.set)
+    rows = config_diff(cfg, other)
+    this = args.profile or "defaults"
+    table = Table(title=f"{args.config}: {this} against {args.diff} ({len(rows)} fields differ)")
+    for col in ("field", this, args.diff):
+        table.add_column(col, overflow="fold")
+    for key, a, b in rows:
+        table.add_row(key, repr(a), repr(b))
+    Console().print(table)
+
+
 COMMANDS = {
+    "config": _config,
     "collect": _collect,
     "model": _model,
     "pretrain": _pretrain,

@@ -29,7 +29,7 @@ from policy.config import CEMSettings, PPOSettings
 from worldmodel.config import DAFTConfig
 
 #: what `daft-rl model --stage` accepts: one DAFT step, all of them (+ baselines), end to end, baselines
-MODEL_STAGES = ("1", "2.1", "2.2", "2.3", "all", "e2e", "baselines")
+MODEL_STAGES = ("1", "2.1", "2.2", "all", "e2e", "baselines")
 #: ablations of Fig. A3 by name → the DAFTConfig switch they flip
 VARIANTS: dict[str, dict[str, bool]] = {
     "no_latents": {"latents": False},  # I
@@ -54,7 +54,7 @@ class DatasetConfig:
     """gymnasium id; ``daft-rl envs`` lists them"""
     episodes: int
     """number of episodes (trajectories)"""
-    policy: Literal["random", "scripted", "noisy", "decoy", "explore", "sweep"] = "noisy"
+    policy: Literal["random", "scripted", "noisy", "decoy", "sweep"] = "noisy"
     """behaviour policy; noisy = the scripted expert with random actions and noise mixed in"""
     seed: int = 0
     """episode e is reset with seed + e"""
@@ -84,14 +84,15 @@ class StageConfig:
     lr: float
     """Adam learning rate of the networks"""
     batch_size: int
+    """windows per optimisation step"""
     window: int
     """steps per training window (T of A1–A8)"""
     graph_lr: float | None = None
     """learning rate of the graph logits (None: lr)"""
     gamma_sparse: float = 0.0
-    """weight of the sparsity term (A3 / A8)"""
+    """γ_sparse of A3 / A8: weight of the sparsity term (A2 in Steps 1 and 2.1, A7 from Step 2.2 on)"""
     gamma_kl: float = 0.0
-    """weight of the dNRI KL term (A8)"""
+    """γ_KL of A8: weight of the dNRI KL term (A6)"""
     gamma_uniform: float = 0.0
     """weight of KL(q ‖ uniform) on the edge posterior, annealed to 0 over the first 60 % of the stage"""
     gamma_edge: float = 0.0
@@ -99,14 +100,8 @@ class StageConfig:
     the sparsity warm-up, so an edge is on only where a neighbour's state helps the prediction"""
     sparse_warmup: float = 0.0
     """fraction of the stage trained without the sparsity term, so predictors learn to use their inputs"""
-    hold_patterns: bool = False
-    """Step 2.2: every interaction-pattern edge on during the warm-up, so dNRI edges become informative first"""
     decay_every: int = 100
     """epochs between halvings of the learning rate (D.2.3)"""
-    open_loop: float = 0.0
-    """weight of the open-loop term (not in the paper; 0: off): each window is also imagined from its
-    first state with its logged actions and scored step by step against the real one
-    (``WorldModel.open_loop_loss``), so errors that compound in imagination cost in training"""
 
 
 @dataclass
@@ -127,45 +122,38 @@ class ModelConfig:
     """The world-model stage: DAFT's three steps, the end-to-end variant, the baselines."""
 
     step1: StageConfig
+    """Step 1: class template graphs on D_single (A1–A3)"""
     step2_1: StageConfig
+    """Step 2.1: action binding on D_multi (A4)"""
     step2_2: StageConfig
+    """Step 2.2: θ, interaction patterns and the dynamic interaction graph on D_multi (A5–A8)"""
     e2e: StageConfig
+    """DAFT end to end: every part at once on D_multi (Table A8)"""
     baseline: StageConfig
-    step2_3: StageConfig = field(
-        default_factory=lambda: StageConfig(steps=0, lr=1.0e-3, batch_size=100, window=20, open_loop=1.0)
-    )
-    """open-loop refinement after Step 2.2 (not in the paper; ``steps: 0`` skips it): the predictors
-    alone train on the one-step and open-loop terms (``open_loop`` weighs the second), with θ, the
-    dynamic interaction graph, binding and every graph as Step 2.2 left them"""
+    """each baseline world model, on D_single and D_multi together"""
     daft: DAFTConfig = field(default_factory=DAFTConfig)
+    """DAFT's sizes and switches (worldmodel/config.py)"""
     single: str = "single"
     """dataset of D_single (a key of collect.datasets)"""
     multi: list[str] = field(default_factory=lambda: ["multi_push", "multi_switch"])
     """datasets of D_multi"""
     baselines: list[str] = field(default_factory=lambda: ["gnn", "self_attention", "deep_sets"])
+    """baseline world models the stage trains and measures beside DAFT (worldmodel/baselines.py)"""
     baseline_hidden: int = 128
+    """width of the baselines' encoders, messages and heads"""
     relative_action: bool = True
     """every world model (DAFT and the baselines alike) also reads the agent's position relative to each
     object (``WorldModel.relative_agent``); false: the agent's absolute state only, as before"""
-    baseline_relative_scale: float = 0.0
-    """the baselines' counterpart of ``model.daft.relative_scale``: the length (env units) their relative
-    position is measured in; 0: the agent's position spread"""
     val_fraction: float = 0.1
+    """share of each dataset's episodes held out (the metrics' windows come from them)"""
     eval_batches: int = 8
     """held-out batches for the metrics"""
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    """Lightning Trainer settings of every world-model stage"""
 
     def __post_init__(self) -> None:
-        for key, value in (
-            ("daft.relative_scale", self.daft.relative_scale),
-            ("baseline_relative_scale", self.baseline_relative_scale),
-        ):
-            if value < 0:
-                raise ConfigError(f"model.{key}: a length must be ≥ 0 (0: the agent's spread), got {value}")
-        for name in ("step1", "step2_1", "step2_2", "step2_3", "e2e", "baseline"):
-            w = getattr(self, name).open_loop
-            if w < 0:
-                raise ConfigError(f"model.{name}.open_loop: a loss weight must be ≥ 0 (0: off), got {w}")
+        if (scale := self.daft.relative_scale) < 0:
+            raise ConfigError(f"model.daft.relative_scale: a length must be ≥ 0 (0: the agent's spread), got {scale}")
 
 
 @dataclass
@@ -304,6 +292,7 @@ class PolicyConfig:
     seeds: list[int] = field(default_factory=lambda: [0])
     """policy seeds; the evaluation reports mean ± std over them"""
     iterations: int = 100
+    """PPO iterations (each: collect ``envs`` × ``horizon`` steps, then update)"""
     envs: int = 256
     """parallel episodes per iteration (imagined, or real envs without imagination)"""
     horizon: int = 20
@@ -314,56 +303,27 @@ class PolicyConfig:
     """datasets whose states start the imagined rollouts"""
     real_envs: list[str] = field(default_factory=lambda: ["daft/PushSwitch-2P-v2", "daft/PushSwitch-2S-v2"])
     """training envs of the no-imagination option, used in turn"""
-    bc_steps: int = 0
-    """behaviour-cloning steps on the start states' logged actions before PPO (not in the paper; 0: off)"""
-    bc_lr: float = 1.0e-3
     reach: float = 0.0
-    """weight of the reach shaping of PPO's experience and MPC's plans (policy/shaping.py; not in the paper; 0: off)"""
-    ppo_reach: Literal["dense", "potential"] = "dense"
-    """how PPO is paid the reach shaping: dense, w·Φ(s′) every step; potential, w(γΦ(s′) − Φ(s)), which
-    leaves PPO's optimum unchanged (with it the gripper moved away from the objects). CEM sums the
-    potential form over its plan: w(Φ(s_H) − Φ(s_0))"""
+    """weight of the reach shaping (policy/shaping.py; not in the paper; 0: off): PPO is paid w·Φ(s′)
+    every step, CEM w(Φ(s_H) − Φ(s_0)) over its plan"""
     reach_threshold: float = 0.05
     """an object counts as off its goal, for the reach shaping, while its reward is below minus this"""
-    reach_bonus: float = 0.0
-    """PPO's reach shaping also pays this per object on its goal (Φ − c·n_open; policy/shaping.py; 0: off)"""
-    members: list[str] = field(default_factory=list)
-    """run directories whose world model of the same method joins the run's own as an ensemble in
-    imagination (trained with other seeds: ``daft-rl model --set seed=K --run-dir DIR``; not in the paper)"""
-    disagreement: float = 0.0
-    """with ``members``: PPO's imagined reward loses this × the ensemble's spread (policy/imagination.py:
-    ImaginedEnv; 0: the members only share the stepping)"""
     checkpoint_every: int = 10
     """iterations between checkpoints of the learner (and points of the learning curve in the real env)"""
     curve_episodes: int = 4
     """real-env episodes per learning-curve point (0: none)"""
     ppo: PPOSettings = field(default_factory=PPOSettings)
+    """PPO's settings (learner: ppo)"""
     cem: CEMSettings = field(default_factory=CEMSettings)
+    """CEM-MPC's settings (learner: mpc)"""
 
     def __post_init__(self) -> None:
         if self.reach < 0:
             raise ConfigError(f"policy.reach: a shaping weight must be ≥ 0 (0: off), got {self.reach}")
         if self.reach_threshold <= 0:
             raise ConfigError(f"policy.reach_threshold: must be > 0, got {self.reach_threshold}")
-        if self.reach_bonus < 0:
-            raise ConfigError(f"policy.reach_bonus: must be ≥ 0 (0: off), got {self.reach_bonus}")
         if self.ppo.relative < 0:
             raise ConfigError(f"policy.ppo.relative: a length scale must be ≥ 0 (0: off), got {self.ppo.relative}")
-        if self.ppo.goal_offset < 0:
-            raise ConfigError(f"policy.ppo.goal_offset: a scale must be ≥ 0 (0: off), got {self.ppo.goal_offset}")
-        if self.ppo.actor_init <= 0:
-            raise ConfigError(
-                f"policy.ppo.actor_init: a scale must be > 0 (1: torch's default), got {self.ppo.actor_init}"
-            )
-        if self.disagreement < 0:
-            raise ConfigError(f"policy.disagreement: a penalty weight must be ≥ 0 (0: off), got {self.disagreement}")
-        if self.disagreement > 0 and not self.members:
-            raise ConfigError(
-                "policy.disagreement prices an ensemble's spread: name its further members' run directories "
-                "in policy.members"
-            )
-        if self.cem.disagreement < 0:
-            raise ConfigError(f"policy.cem.disagreement: a penalty weight must be ≥ 0, got {self.cem.disagreement}")
 
 
 @dataclass
@@ -392,13 +352,9 @@ class EvaluateConfig:
     adapt_episodes: int = 2
     """context trajectories collected in the new env"""
     adapt_steps: int = 40
-    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "explore", "sweep"] = "noisy"
-    refine_steps: int = 0
-    """gradient steps refining θ at adaptation (0: the amortised estimate alone)"""
-    refine_lr: float = 0.05
-    finetune_iterations: int = 0
-    """PPO iterations refining the policy in imagination in the new env, from its context trajectories
-    with the adapted θ (0: the policy is deployed as trained)"""
+    """steps of each context trajectory"""
+    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "sweep"] = "noisy"
+    """behaviour policy of the context trajectories (envs/datasets.py)"""
 
 
 @dataclass
@@ -419,8 +375,21 @@ class Config:
 
 
 # ------------------------------------------------------------------------------ loading
+def profile_names(profile: str | None) -> list[str]:
+    """``"paper,tiny"`` → ``["paper", "tiny"]``: profiles stack left to right, each overlaying the last."""
+    if profile is None:
+        return []
+    names = [n.strip() for n in profile.split(",")]
+    if not all(names):
+        raise ConfigError(f"profile {profile!r}: expected NAME or NAME,NAME,… (overlaid left to right)")
+    return names
+
+
 def load_config(path: str | Path, profile: str | None = None, overrides: list[str] | None = None) -> Config:
-    """Read, overlay and validate a config; the resolved mapping is ``to_dict(result)``."""
+    """Read, overlay and validate a config; the resolved mapping is ``to_dict(result)``.
+
+    ``profile`` names one profile or several separated by commas, overlaid on ``defaults`` in order.
+    """
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"no config file at {path}")
@@ -435,10 +404,10 @@ def load_config(path: str | Path, profile: str | None = None, overrides: list[st
         raise ConfigError(f"{path}: unknown top-level key(s) {sorted(unknown)}; expected 'defaults' and 'profiles'")
     merged = copy.deepcopy(raw.get("defaults") or {})
     profiles = raw.get("profiles") or {}
-    if profile is not None:
-        if profile not in profiles:
-            raise ConfigError(f"{path} has no profile {profile!r}; it has {sorted(profiles)}")
-        merged = _overlay(merged, profiles[profile] or {})
+    for name in profile_names(profile):
+        if name not in profiles:
+            raise ConfigError(f"{path} has no profile {name!r}; it has {sorted(profiles)}")
+        merged = _overlay(merged, profiles[name] or {})
     for item in overrides or []:
         key, sep, value = item.partition("=")
         if not sep or not key:
@@ -544,3 +513,19 @@ def to_dict(cfg: Any) -> Any:
 def save_config(cfg: Config, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+
+
+def flatten(data: Any, prefix: str = "") -> dict[str, Any]:
+    """Nested mappings → ``{"model.step1.lr": 2.5e-05, …}``; lists stay values."""
+    if not isinstance(data, dict) or not data:
+        return {prefix: data}
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        out.update(flatten(v, _join(prefix, str(k))))
+    return out
+
+
+def config_diff(a: Config, b: Config) -> list[tuple[str, Any, Any]]:
+    """Every dotted key whose resolved value differs between ``a`` and ``b``: (key, a's, b's); absent: None."""
+    fa, fb = flatten(to_dict(a)), flatten(to_dict(b))
+    return [(k, fa.get(k), fb.get(k)) for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k)]

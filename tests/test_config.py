@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -111,20 +112,58 @@ def test_run_dir_collect_skips_complete_and_refuses_changed_settings(tmp_path, c
     [
         "policy.reach=-1",
         "policy.reach_threshold=0",
-        "policy.cem.disagreement=-0.5",
         "policy.ppo.relative=-0.1",
-        "policy.ppo.goal_offset=-1",
-        "policy.ppo.actor_init=0",
-        "policy.reach_bonus=-0.5",
-        "policy.disagreement=-1",
         "model.daft.relative_scale=-0.02",
-        "model.baseline_relative_scale=-1",
-        "model.step2_2.open_loop=-1",
     ],
 )
 def test_a_meaningless_shaping_or_penalty_weight_is_refused_naming_the_key(override):
     config = Path(__file__).resolve().parents[1] / "configs" / "push_switch.yaml"
     with pytest.raises(ConfigError, match=override.split("=")[0].replace(".", r"\.")):
+        load_config(config, "tiny", [override])
+
+
+@pytest.mark.parametrize(
+    "override",
+    [
+        "policy.bc_steps=10",
+        "policy.bc_lr=0.001",
+        "policy.ppo_reach=potential",
+        "policy.reach_bonus=0.5",
+        "policy.members=[elsewhere]",
+        "policy.disagreement=1",
+        "policy.cem.disagreement=1",
+        "policy.ppo.goal_offset=0.1",
+        "policy.ppo.value_norm=true",
+        "policy.ppo.actor_init=0.01",
+        "evaluate.refine_steps=10",
+        "evaluate.refine_lr=0.1",
+        "evaluate.finetune_iterations=1",
+        "evaluate.adapt_policy=explore",
+    ],
+)
+def test_a_retired_option_is_refused_naming_the_key(override):
+    """Options retired for want of a measured gain (README): a config that still sets one fails at once."""
+    config = Path(__file__).resolve().parents[1] / "configs" / "push_switch.yaml"
+    with pytest.raises(ConfigError, match=re.escape(override.split("=")[0])):
+        load_config(config, "tiny", [override])
+
+
+@pytest.mark.parametrize(
+    "override",
+    [
+        "model.step2_3={steps: 0}",
+        "model.step2_2.open_loop=0",
+        "model.step2_2.hold_patterns=false",
+        "model.baseline_relative_scale=0",
+        "model.daft.null_binding=false",
+        "model.daft.hard_reach=false",
+    ],
+)
+def test_a_retired_world_model_option_is_refused_naming_the_key_even_when_off(override):
+    """Step 2.3, the open-loop term, held patterns, the baselines' own relative scale, null binding and
+    the 0/1 reach gate: retired for want of a measured gain (README)."""
+    config = Path(__file__).resolve().parents[1] / "configs" / "push_switch.yaml"
+    with pytest.raises(ConfigError, match="unknown key " + re.escape(repr(override.split("=")[0]))):
         load_config(config, "tiny", [override])
 
 

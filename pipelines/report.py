@@ -17,8 +17,10 @@ from envs.errors import DaftError
 from pipelines.config import Config
 
 
-def _cell(v: dict[str, float]) -> str:
-    return f"{v['mean']:.3f} ± {v['std']:.3f}"
+def _cell(v: dict[str, float], key: str = "", digits: int = 3) -> str:
+    """Mean ± std over seeds; with one seed the mean alone, since no spread was measured."""
+    mean, std = v[f"{key}mean"], v[f"{key}std"]
+    return f"{mean:.{digits}f}" if v["seeds"] < 2 else f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
 def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
@@ -30,7 +32,8 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     table: dict[str, dict[str, dict[str, float]]] = json.loads(src.read_text())["table"]
     splits = list(next(iter(table.values())))
     seeds = next(iter(next(iter(table.values())).values()))["seeds"]
-    title = f"Success rate on {cfg.benchmark}, mean ± std over {seeds} seed(s)"
+    over = "one policy seed" if seeds < 2 else f"mean ± std over {seeds} policy seeds"
+    title = f"Success rate on {cfg.benchmark}, {over}"
     methods = list(table)
     # settings down, methods across, as the appendix's tables (A3, A8)
     lines = [f"# {title}", "", "| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
@@ -42,7 +45,7 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
         lines += ["", "Mean episode return (dense reward: minus the goal distances summed over steps)", ""]
         lines += ["| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
         for s in splits:
-            cells = (f"{table[m][s]['return_mean']:.1f} ± {table[m][s]['return_std']:.1f}" for m in methods)
+            cells = (_cell(table[m][s], "return_", 1) for m in methods)
             lines.append(f"| {s} | " + " | ".join(cells) + " |")
     (run_dir / "report.md").write_text("\n".join(lines) + "\n")
     with open(run_dir / "report.csv", "w", newline="") as f:
@@ -56,9 +59,9 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
                         method,
                         s,
                         f"{r['mean']:.4f}",
-                        f"{r['std']:.4f}",
+                        f"{r['std']:.4f}" if r["seeds"] > 1 else "",
                         f"{r['return_mean']:.2f}",
-                        f"{r['return_std']:.2f}",
+                        f"{r['return_std']:.2f}" if r["seeds"] > 1 else "",
                         r["seeds"],
                     ]
                 )

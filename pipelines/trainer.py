@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+import logging
+import warnings
 from pathlib import Path
 
 import lightning as L
 
 from pipelines.config import TrainerConfig
+
+# Lightning's own notices (devices found, "max_steps reached", tips for its cloud products) are info
+# messages; the stages print their own progress and results. Warnings still show.
+logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
+# Lightning 2.6 builds torch's LeafSpec, which torch ≥ 2.10 deprecates: upstream, and nothing to act on here
+warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated", category=FutureWarning)
 
 
 def make_trainer(steps: int, t: TrainerConfig, work: Path, progress: bool) -> L.Trainer:

@@ -18,10 +18,9 @@ RUN_STAGES = ("collect", "model", "policy", "adapt", "evaluate", "report")
 
 
 def check_run(cfg: Config, run_dir: Path) -> None:
-    """Everything that can be checked before work starts: sections, methods, ensemble members, env ids,
-    datasets named."""
+    """Everything that can be checked before work starts: sections, methods, env ids, datasets named."""
     from envs.registry import make
-    from pipelines.policy import check_members, check_methods
+    from pipelines.policy import check_methods
 
     for section in ("model", "policy", "evaluate"):
         if getattr(cfg, section) is None:
@@ -35,7 +34,6 @@ def check_run(cfg: Config, run_dir: Path) -> None:
         if name not in names:
             raise ConfigError(f"{key}: no dataset {name!r} in collect.datasets (it has {sorted(names)})")
     check_methods(cfg, cfg.policy.methods)
-    check_members(cfg.policy)
     for env_id in [*cfg.evaluate.splits, *cfg.policy.real_envs]:
         make(env_id).close()
 

@@ -7,10 +7,19 @@ be overwritten) prints one line naming the problem and exits with code 2, withou
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
-from envs.errors import DaftError
+if "torch" not in sys.modules:
+    # Same seed, same numbers on any x86 CPU with AVX2: torch picks its kernels (AVX2 or AVX-512), MKL
+    # and oneDNN their code paths by the processor, and they round differently (weights 1e-8 apart after
+    # a few tiny-profile steps, enough for PPO to end elsewhere). Pinned before torch loads, for the
+    # command and the workers it spawns; a user's own setting wins (docs/architecture.md).
+    for key, value in (("ATEN_CPU_CAPABILITY", "avx2"), ("MKL_CBWR", "AVX2"), ("ONEDNN_MAX_CPU_ISA", "AVX2")):
+        os.environ.setdefault(key, value)
+
+from envs.errors import DaftError  # after the kernels are pinned
 
 
 def _positive_int(text: str) -> int:

@@ -147,7 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
     from pipelines.run import RUN_STAGES
 
     for name, text in stages.items():
-        p = SUBPARSERS[name] = sub.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".")
+        description = text[0].upper() + text[1:] + "; first every stage it needs that is incomplete (pipelines/run.py)."
+        p = SUBPARSERS[name] = sub.add_parser(name, help=text, description=description)
         _add_run_options(p)
         p.add_argument("--no-progress", action="store_true", help="no progress bars")
         if name == "run":
@@ -272,12 +273,16 @@ def _envs(_: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
 
 
 def _model(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
-    from pipelines.config import save_config
+    from pipelines.config import ConfigError, save_config
     from pipelines.model import run_model
+    from pipelines.run import run_stages
 
     if args.config is None:
         parser.error("--config FILE is required")
     cfg, run_dir = _load(args)
+    if cfg.model is None:
+        raise ConfigError("the config has no 'model' section")
+    run_stages(cfg, run_dir, "collect", progress=not args.no_progress)  # what the model stage reads
     metrics = run_model(cfg, run_dir, stage=args.stage, variant=args.variant, progress=not args.no_progress)
     save_config(cfg, run_dir / "config.yaml")
     print_model_metrics(metrics)
@@ -316,12 +321,16 @@ def print_model_metrics(metrics: dict) -> None:
 
 
 def _pretrain(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
-    from pipelines.config import save_config
+    from pipelines.config import ConfigError, save_config
     from pipelines.pretrain import run_pretrain
+    from pipelines.run import run_stages
 
     if args.config is None:
         parser.error("--config FILE is required")
     cfg, run_dir = _load(args)
+    if cfg.pretrain is None:
+        raise ConfigError("the config has no 'pretrain' section")
+    run_stages(cfg, run_dir, "collect", progress=not args.no_progress)  # the frames it reads
     metrics = run_pretrain(cfg, run_dir, encoder=args.encoder, progress=not args.no_progress)
     save_config(cfg, run_dir / "config.yaml")
     print_pretrain_metrics(metrics)
@@ -366,8 +375,6 @@ def _stage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     """policy, adapt, evaluate, report, run: each on a run directory, skipping what is complete."""
     from rich.console import Console
 
-    from pipelines.config import save_config
-
     if args.config is None:
         parser.error("--config FILE is required")
     cfg, run_dir = _load(args)
@@ -383,29 +390,20 @@ def _stage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         times = ", ".join(f"{k} {v:.0f} s" for k, v in out["seconds"].items())
         console.print(f"run directory: {run_dir}  ({times})")
         return
-    from pipelines.run import check_run
+    from pipelines.run import run_stages
 
-    check_run(cfg, run_dir)
-    save_config(cfg, run_dir / "config.yaml")
+    # the stage and whatever it needs that is not complete yet (pipelines/run.py orders them)
+    out = run_stages(cfg, run_dir, args.command, progress)[args.command]
     if args.command == "policy":
-        from pipelines.policy import run_policy
-
-        out = run_policy(cfg, run_dir, progress)
         console.print(f"policies in {run_dir / 'policies'}: {', '.join(out) or out}")
     elif args.command == "adapt":
-        from pipelines.evaluate import run_adapt
-
-        out = run_adapt(cfg, run_dir, progress)
         console.print(f"adapted {len(out)} new environments; results in {run_dir / 'adapt'}")
     elif args.command == "evaluate":
-        from pipelines.evaluate import run_evaluate
-
-        run_evaluate(cfg, run_dir, progress)
         console.print(f"success rates in {run_dir / 'metrics' / 'evaluate.json'}; `daft-rl report` prints the table")
     else:
-        from pipelines.report import print_report, run_report
+        from pipelines.report import print_report
 
-        print_report(run_report(cfg, run_dir))
+        print_report(out)
 
 
 def _config(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:

@@ -29,6 +29,16 @@ def dataset_path(run_dir: Path, name: str) -> Path:
     return Path(run_dir) / "data" / f"{name}.h5"
 
 
+def require_datasets(run_dir: Path, names: list[str], stage: str) -> None:
+    """A stage that reads datasets collects none: a missing one is an error naming the stage to run."""
+    missing = [n for n in names if not dataset_path(run_dir, n).exists()]
+    if missing:
+        raise DatasetError(
+            f"the {stage} stage reads {', '.join(missing)}, not in {Path(run_dir) / 'data'}; "
+            "run `daft-rl collect` (or the stage's own command, which collects first) first"
+        )
+
+
 def _mismatch(path: Path, d: DatasetConfig) -> str | None:
     """The first setting in which the file at ``path`` differs from ``d``, or None."""
     with open_dataset(path) as f:

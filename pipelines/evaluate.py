@@ -20,19 +20,18 @@ from typing import Any
 import numpy as np
 import torch
 
+from envs.errors import CheckpointError
 from envs.registry import make
 from pipelines.config import Config
 from pipelines.parallel import run_jobs, start_job
 from pipelines.policy import (
     adaptation_context,
-    ensure_models,
     load_method,
     load_policy,
     new_env_latents,
     policy_dir,
-    run_policy,
+    require_models,
 )
-from pipelines.run import check_run
 from policy.deploy import adapt, run_episodes, run_episodes_together
 from policy.mpc import MPCAgent
 
@@ -51,8 +50,7 @@ def _write(path: Path, data: dict[str, Any]) -> None:
 def run_adapt(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, Any]:
     """θ̂ of every object of every new env, per method (the world model is what adapts)."""
     run_dir = Path(run_dir)
-    check_run(cfg, run_dir)  # sections, methods, datasets and env ids, before any work
-    ensure_models(cfg, run_dir, cfg.policy.methods, progress)
+    require_models(cfg, run_dir, cfg.policy.methods)
     out: dict[str, Any] = {}
     for part in run_jobs([(_adapt_method, (cfg, run_dir, m)) for m in cfg.policy.methods], cfg.workers):
         out.update(part)
@@ -66,7 +64,7 @@ def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for env_id in ev.splits:
         for seed in pc.seeds:
-            path = run_dir / "adapt" / method / f"{slug(env_id)}-seed{seed}.json"
+            path = adapt_path(run_dir, method, env_id, seed)
             if not path.exists():
                 model = model or load_method(run_dir, method, cfg)
                 env = make(env_id)
@@ -87,12 +85,28 @@ def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
     return out
 
 
+def adapt_path(run_dir: Path, method: str, env_id: str, seed: int) -> Path:
+    return Path(run_dir) / "adapt" / method / f"{slug(env_id)}-seed{seed}.json"
+
+
+def load_adapted(cfg: Config, run_dir: Path) -> dict[str, Any]:
+    """The adapt stage's results, one per (method, split, seed); a missing one names the stage to run."""
+    out: dict[str, Any] = {}
+    for method in cfg.policy.methods:
+        for env_id in cfg.evaluate.splits:
+            for seed in cfg.policy.seeds:
+                path = adapt_path(run_dir, method, env_id, seed)
+                if not path.exists():
+                    raise CheckpointError(f"no adaptation at {path}; run `daft-rl adapt` (or `daft-rl run`) first")
+                out[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
+    return out
+
+
 def run_evaluate(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, Any]:
     """Success of every (method, seed) policy in every adapted new env; aggregates to metrics/evaluate.json."""
     run_dir = Path(run_dir)
-    check_run(cfg, run_dir)  # sections, methods, datasets and env ids, before any work
-    run_policy(cfg, run_dir, progress)
-    adapted = run_adapt(cfg, run_dir, progress)
+    require_models(cfg, run_dir, cfg.policy.methods)
+    adapted = load_adapted(cfg, run_dir)
     jobs = [(_evaluate_method, (cfg, run_dir, m, adapted, progress and cfg.workers <= 1)) for m in cfg.policy.methods]
     results: dict[str, Any] = {}
     for part in run_jobs(jobs, cfg.workers):

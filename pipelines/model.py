@@ -24,7 +24,7 @@ import torch
 from envs.datamodule import TrajectoryDataModule
 from envs.datasets import file_spec
 from envs.errors import DaftError
-from pipelines.collect import dataset_path, run_collect
+from pipelines.collect import dataset_path, require_datasets
 from pipelines.config import MODEL_STAGES, VARIANTS, Config, ConfigError, ModelConfig, StageConfig
 from worldmodel.base import WorldModel
 from worldmodel.baselines import make_baseline
@@ -132,7 +132,7 @@ def run_model(
     mc = cfg.model
     dcfg = daft_config(mc, variant)
     run_dir = Path(run_dir)
-    run_collect(cfg, run_dir, progress=progress)  # collects only what is missing
+    require_datasets(run_dir, [mc.single, *mc.multi], "model")
     torch.set_num_threads(mc.trainer.threads)
     spec = _check_datasets(cfg, run_dir, [mc.single, *mc.multi])
     name = "daft" + (f"-{variant}" if variant else "")

@@ -7,7 +7,7 @@
 
 A method is ``daft`` (the last DAFT step trained), ``daft-VARIANT`` (an ablation of Fig. A3),
 ``daft-e2e`` (the end-to-end model, Table A8) or a baseline world model (``gnn``, ``self_attention``,
-``deep_sets``). Models that are missing are trained first (and their datasets collected).
+``deep_sets``). The world models must be there: the model stage trains them (``pipelines/run.py``).
 """
 
 from __future__ import annotations
@@ -91,9 +91,8 @@ def _model_jobs(cfg: Config, run_dir: Path, missing: list[str], progress: bool) 
 
 
 def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool = True) -> None:
-    """Train (and collect for) every method's world model that is missing, ``cfg.workers`` at a time,
-    then measure them all (``metrics/model.json``)."""
-    from pipelines.collect import run_collect
+    """The model stage of a run: train every method's world model that is missing, ``cfg.workers`` at a
+    time, then measure them all (``metrics/model.json``)."""
     from pipelines.model import run_model
 
     check_methods(cfg, methods)
@@ -105,7 +104,6 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
         # trained, but the measurement was interrupted: measure again, train nothing
         missing_jobs: list[Job] = []
     else:
-        run_collect(cfg, run_dir, progress=progress)
         missing_jobs = _model_jobs(cfg, run_dir, missing, progress)
     run_jobs(missing_jobs, cfg.workers)
     measured = [m for m in methods if m in cfg.model.baselines]
@@ -114,6 +112,17 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
     for m in methods:
         if m.startswith("daft-") and m != "daft-e2e":
             run_model(cfg, run_dir, "all", variant=m[5:], progress=progress, baselines=[])
+
+
+def require_models(cfg: Config, run_dir: Path, methods: list[str]) -> None:
+    """A stage that reads world models trains none: a missing one is an error naming the stage to run."""
+    check_methods(cfg, methods)
+    for m in methods:
+        path = method_model(run_dir, m, cfg)
+        if not path.exists():
+            raise CheckpointError(
+                f"method {m!r} has no world model at {path}; run `daft-rl model` (or `daft-rl run`) first"
+            )
 
 
 def _metrics_files(cfg: Config, methods: list[str]) -> list[str]:
@@ -215,7 +224,7 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     if cfg.model is None:
         raise ConfigError("the policy stage needs the config's 'model' section")
     run_dir = Path(run_dir)
-    ensure_models(cfg, run_dir, pc.methods, progress)
+    require_models(cfg, run_dir, pc.methods)
     torch.set_num_threads(cfg.model.trainer.threads)
     summary: dict[str, Any] = {}
     if pc.learner == "mpc":
@@ -245,14 +254,11 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     (about 3 of the cpu profile's 11 minutes of ``model+policy``). Each job seeds itself as in the
     stages, so the models, policies and metrics are the same.
     """
-    from pipelines.collect import run_collect
-
     pc = cfg.policy
     if pc is None or cfg.model is None:
         raise ConfigError("training models and policies together needs the config's 'model' and 'policy' sections")
     check_methods(cfg, pc.methods)
     run_dir = Path(run_dir)
-    run_collect(cfg, run_dir, progress=progress)
     shown = progress and cfg.workers <= 1
     missing = [m for m in pc.methods if not method_model(run_dir, m, cfg).exists()]
     for name in _metrics_files(cfg, missing):  # what measured the models before these are trained is stale
@@ -266,7 +272,8 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
             if not (out / "policy.pt").exists():
                 jobs.append(((_train_one, (cfg, run_dir, m, s, out, shown, None)), after))
     run_after(jobs, cfg.workers)
-    return run_policy(cfg, run_dir, progress)  # everything is trained: this measures the models
+    ensure_models(cfg, run_dir, pc.methods, progress)  # everything is trained: this measures the models
+    return run_policy(cfg, run_dir, progress)  # … and this collects the curves
 
 
 def _train_one(

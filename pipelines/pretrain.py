@@ -38,7 +38,7 @@ from perception.metrics import (
     track_consistency,
 )
 from perception.slot_attention import KIND, SlotAttentionAE, check_compatible, load_encoder, save_encoder
-from pipelines.collect import dataset_path, run_collect
+from pipelines.collect import dataset_path, require_datasets
 from pipelines.config import Config, ConfigError, PretrainConfig, TrainerConfig
 
 ENCODERS = ("sa", "air")
@@ -200,9 +200,9 @@ def run_pretrain(cfg: Config, run_dir: Path, encoder: str = "sa", progress: bool
         metrics = json.loads(metrics_path.read_text())
         metrics.update(skipped=True, path=str(metrics_path))
         return metrics
-    run_collect(cfg, run_dir, progress=progress)  # collects only what is missing
-    torch.set_num_threads(_trainer(pc, encoder).threads)
     frames, test_name = datasets(pc, encoder)
+    require_datasets(run_dir, [*frames, test_name], "pretrain")
+    torch.set_num_threads(_trainer(pc, encoder).threads)
     spec = file_spec(dataset_path(run_dir, frames[0]))
     hparams = hparams_of(pc, class_names([c.name for c in spec.classes]))
     if model_path.exists():

@@ -1,7 +1,12 @@
-"""``run``: every stage of the pipeline in order on one run directory, each skipping what is complete.
+"""The pipeline as a declared graph of stages, and the one runner that orders and resumes them.
 
-collect → model → policy → adapt → evaluate → report. ``until`` stops after the named stage. The
-resolved config is written to ``RUN_DIR/config.yaml`` first, so a run directory says how it was made.
+Each stage names the stages whose outputs it needs, and what it reads and writes in the run
+directory. A stage does its own work only: it skips what is complete, resumes what was interrupted,
+and fails with a clear error when an input is missing, never producing another stage's outputs on the
+way. :func:`run_stages` runs a target and every stage it needs, in order; ``daft-rl run`` is the
+target ``report`` (or ``--until``), and each stage command (``daft-rl policy`` …) is its own target.
+A new benchmark adds a config, and perhaps a stage here, not a new chain of calls.
+
 With several workers and PPO, ``model`` and ``policy`` run as one step, ``model+policy``: each
 method's policies start as soon as its own world model is trained.
 """
@@ -9,12 +14,143 @@ method's policies start as soon as its own world model is trained.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from pipelines.config import Config, ConfigError, save_config
 
-RUN_STAGES = ("collect", "model", "policy", "adapt", "evaluate", "report")
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage: what it needs before it can run, what it reads and writes (run-directory paths)."""
+
+    name: str
+    needs: tuple[str, ...]
+    reads: tuple[str, ...]
+    writes: tuple[str, ...]
+    run: Callable[[Config, Path, bool], Any]
+    sections: tuple[str, ...] = ()
+    """config sections it needs (checked before any work)"""
+
+
+def _collect(cfg: Config, run_dir: Path, progress: bool) -> Any:
+    from pipelines.collect import run_collect
+
+    return run_collect(cfg, run_dir, progress=progress)
+
+
+def _pretrain(cfg: Config, run_dir: Path, progress: bool) -> Any:
+    from pipelines.pretrain import run_pretrain
+
+    return run_pretrain(cfg, run_dir, progress=progress)
+
+
+def _model(cfg: Config, run_dir: Path, progress: bool) -> Any:
+    from pipelines.policy import ensure_models
+
+    assert cfg.model is not None and cfg.policy is not None
+    return ensure_models(cfg, run_dir, cfg.policy.methods, progress)
+
+
+def _policy(cfg: Config, run_dir: Path, progress: bool) -> Any:
+    from pipelines.policy import run_policy
+
+    return run_policy(cfg, run_dir, progress)
+
+
+def _models_and_policies(cfg: Config, run_dir: Path, progress: bool) -> Any:
+    from pipelines.policy import run_models_and_policies
+
+    return run_models_and_policies(cfg, run_dir, progress)
+
+
+def _adapt(cfg: Config, run_dir: Path, progress: bool) -> Any:
+    from pipelines.evaluate import run_adapt
+
+    return run_adapt(cfg, run_dir, progress)
+
+
+def _evaluate(cfg: Config, run_dir: Path, progress: bool) -> Any:
+    from pipelines.evaluate import run_evaluate
+
+    return run_evaluate(cfg, run_dir, progress)
+
+
+def _report(cfg: Config, run_dir: Path, progress: bool) -> Any:
+    from pipelines.report import run_report
+
+    return run_report(cfg, run_dir)
+
+
+#: every stage, in the order the runner takes them
+STAGES: dict[str, Stage] = {
+    s.name: s
+    for s in (
+        Stage("collect", (), (), ("data/NAME.h5",), _collect),
+        Stage(
+            "pretrain",
+            ("collect",),
+            ("data/FRAMES.h5",),
+            ("models/encoder-*", "metrics/pretrain-*.json", "figures/"),
+            _pretrain,
+            ("pretrain",),
+        ),
+        Stage(
+            "model",
+            ("collect",),
+            ("data/*.h5",),
+            ("models/METHOD/", "metrics/model*.json", "figures/graphs*.png"),
+            _model,
+            ("model", "policy"),
+        ),
+        Stage(
+            "policy",
+            ("model",),
+            ("models/METHOD/", "data/STARTS.h5"),
+            ("policies/METHOD/seedK/",),
+            _policy,
+            ("model", "policy"),
+        ),
+        Stage("adapt", ("model",), ("models/METHOD/",), ("adapt/METHOD/SPLIT-seedK.json",), _adapt, ("evaluate",)),
+        Stage(
+            "evaluate",
+            ("policy", "adapt"),
+            ("models/METHOD/", "policies/METHOD/seedK/policy.pt", "adapt/"),
+            ("evaluate/METHOD/SPLIT-seedK.json", "metrics/evaluate.json"),
+            _evaluate,
+            ("evaluate",),
+        ),
+        Stage(
+            "report",
+            ("evaluate",),
+            ("metrics/evaluate.json", "policies/METHOD/seedK/curve.json"),
+            ("report.md", "report.csv", "figures/"),
+            _report,
+        ),
+    )
+}
+
+
+def plan(target: str) -> list[str]:
+    """``target`` and every stage it needs, transitively, in the runner's order."""
+    if target not in STAGES:
+        raise ConfigError(f"unknown stage {target!r}; stages are {tuple(STAGES)}")
+    wanted: set[str] = set()
+
+    def add(name: str) -> None:
+        if name not in wanted:
+            wanted.add(name)
+            for n in STAGES[name].needs:
+                add(n)
+
+    add(target)
+    return [n for n in STAGES if n in wanted]
+
+
+#: the stages of ``daft-rl run`` (``--until`` picks where it stops)
+RUN_STAGES = tuple(plan("report"))
 
 
 def check_run(cfg: Config, run_dir: Path) -> None:
@@ -38,38 +174,40 @@ def check_run(cfg: Config, run_dir: Path) -> None:
         make(env_id).close()
 
 
-def run_all(cfg: Config, run_dir: Path, until: str = "report", progress: bool = True) -> dict[str, Any]:
-    """Run the stages up to ``until``; returns what each produced and the wall time of each."""
-    from pipelines.collect import run_collect
-    from pipelines.evaluate import run_adapt, run_evaluate
-    from pipelines.policy import ensure_models, run_models_and_policies, run_policy
-    from pipelines.report import run_report
+def run_stages(cfg: Config, run_dir: Path, target: str = "report", progress: bool = True) -> dict[str, Any]:
+    """Run ``target`` and every stage it needs, in order, each skipping what is complete.
 
-    if until not in RUN_STAGES:
-        raise ConfigError(f"unknown stage {until!r}; stages are {RUN_STAGES}")
+    The resolved config is written to ``RUN_DIR/config.yaml`` first, so a run directory says how it was
+    made. Returns what each stage produced and the wall time of each.
+    """
+    names = plan(target)
+    for name in names:
+        for section in STAGES[name].sections:
+            if getattr(cfg, section) is None:
+                raise ConfigError(f"stage {name!r} needs the config's {section!r} section")
     run_dir = Path(run_dir)
-    check_run(cfg, run_dir)
+    if any(n in names for n in ("policy", "adapt", "evaluate", "report")):
+        check_run(cfg, run_dir)
     save_config(cfg, run_dir / "config.yaml")
-    steps = {
-        "collect": lambda: run_collect(cfg, run_dir, progress=progress),
-        "model": lambda: ensure_models(cfg, run_dir, cfg.policy.methods, progress),
-        "policy": lambda: run_policy(cfg, run_dir, progress),
-        "adapt": lambda: run_adapt(cfg, run_dir, progress),
-        "evaluate": lambda: run_evaluate(cfg, run_dir, progress),
-        "report": lambda: run_report(cfg, run_dir),
-    }
-    stages: list[str] = list(RUN_STAGES[: RUN_STAGES.index(until) + 1])
-    if "policy" in stages and cfg.policy.learner == "ppo" and cfg.workers > 1:
-        # a policy waits for its own world model only: see run_models_and_policies
-        stages[stages.index("model") : stages.index("policy") + 1] = ["model+policy"]
-        steps["model+policy"] = lambda: run_models_and_policies(cfg, run_dir, progress)
+    # a policy waits for its own world model only: see run_models_and_policies
+    fuse = "policy" in names and cfg.policy is not None and cfg.policy.learner == "ppo" and cfg.workers > 1
     out: dict[str, Any] = {"seconds": {}}
-    for name in stages:
+    for name in names:
+        if fuse and name == "policy":
+            continue
+        label, step = ("model+policy", _models_and_policies) if fuse and name == "model" else (name, STAGES[name].run)
         t0 = time.perf_counter()
-        result = steps[name]()
-        out["seconds"][name] = time.perf_counter() - t0
-        if name == "model+policy":
+        result = step(cfg, run_dir, progress)
+        out["seconds"][label] = time.perf_counter() - t0
+        if label == "model+policy":
             out["model"], out["policy"] = None, result
         else:
             out[name] = result
     return out
+
+
+def run_all(cfg: Config, run_dir: Path, until: str = "report", progress: bool = True) -> dict[str, Any]:
+    """``daft-rl run``: every stage of the pipeline up to ``until``."""
+    if until not in RUN_STAGES:
+        raise ConfigError(f"unknown stage {until!r}; stages are {RUN_STAGES}")
+    return run_stages(cfg, run_dir, until, progress)

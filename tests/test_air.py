@@ -17,6 +17,7 @@ from perception.air import AIR, match_tracks, read_glimpse, write_glimpse
 from perception.extract import extract
 from perception.metrics import hard_masks, match_slots, track_consistency
 from pipelines.cli import main
+from pipelines.collect import run_collect
 from pipelines.config import ConfigError, load_config
 from pipelines.pretrain import run_pretrain
 from worldmodel.training import CheckpointError
@@ -211,6 +212,7 @@ def test_extract_gives_position_scale_and_appearance_groups():
 def tiny_air(tmp_path_factory):
     run = tmp_path_factory.mktemp("pretrain-air")
     cfg = load_config(CONFIG, "tiny")
+    run_collect(cfg, run, progress=False)  # the frames: the collect stage's
     return cfg, run, run_pretrain(cfg, run, encoder="air", progress=False)
 
 

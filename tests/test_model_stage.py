@@ -14,7 +14,7 @@ from conftest import fit_on_two_ranks
 
 from envs.errors import DaftError
 from pipelines.cli import main
-from pipelines.collect import dataset_path
+from pipelines.collect import dataset_path, run_collect
 from pipelines.config import VARIANTS, ConfigError, load_config
 from pipelines.model import run_model
 from worldmodel.training import CheckpointError, load_model
@@ -26,8 +26,16 @@ CONFIG = Path(__file__).resolve().parents[1] / "configs" / "push_switch.yaml"
 def tiny_run(tmp_path_factory):
     run = tmp_path_factory.mktemp("run")
     cfg = load_config(CONFIG, "tiny")
+    run_collect(cfg, run, progress=False)
     metrics = run_model(cfg, run, stage="all", progress=False)
     return cfg, run, metrics
+
+
+def test_the_model_stage_collects_nothing_itself(tmp_path):
+    """The datasets are the collect stage's: without them the model stage says which to run."""
+    with pytest.raises(DaftError, match=r"the model stage reads single, multi_push, multi_switch.*daft-rl collect"):
+        run_model(load_config(CONFIG, "tiny"), tmp_path / "empty", stage="1", progress=False)
+    assert not (tmp_path / "empty" / "data").exists()
 
 
 def test_tiny_run_trains_every_step_and_writes_metrics(tiny_run):
@@ -246,6 +254,7 @@ def test_the_metrics_read_eval_batches_held_out_windows_and_the_baselines_their_
 def test_a_step_before_its_predecessor_is_a_clear_error(tmp_path):
     cfg = load_config(CONFIG, "tiny")
     run = tmp_path / "run"
+    run_collect(cfg, run, progress=False)
     with pytest.raises(CheckpointError, match=r"step 2\.1 needs step 1 first"):
         run_model(cfg, run, stage="2.1", progress=False)
     run_model(cfg, run, stage="1", progress=False)
@@ -315,6 +324,7 @@ def test_step_1_under_ddp_ends_with_the_same_weights_on_both_ranks(tiny_run, tmp
 def test_every_ablation_and_the_end_to_end_variant_train_in_the_tiny_profile(tmp_path, variant):
     cfg = load_config(CONFIG, "tiny")
     run = tmp_path / "run"
+    run_collect(cfg, run, progress=False)
     if variant is None:  # end to end: everything at once on D_multi (Table A8)
         metrics = run_model(cfg, run, stage="e2e", progress=False)
         assert metrics["daft_stage"] == "e2e" and (run / "models" / "daft" / "e2e.pt").exists()

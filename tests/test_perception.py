@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import lightning as L
@@ -24,6 +25,7 @@ from perception.metrics import (
 )
 from perception.slot_attention import SlotAttentionAE, load_encoder, save_encoder
 from pipelines.cli import main
+from pipelines.collect import run_collect
 from pipelines.config import load_config
 from pipelines.pretrain import run_pretrain
 
@@ -298,6 +300,7 @@ def test_extract_gives_an_object_batch_of_tracks():
 def tiny_pretrain(tmp_path_factory):
     run = tmp_path_factory.mktemp("pretrain")
     cfg = load_config(CONFIG, "tiny")
+    run_collect(cfg, run, progress=False)  # the frames: the collect stage's
     return cfg, run, run_pretrain(cfg, run, progress=False)
 
 
@@ -348,6 +351,7 @@ def test_a_checkpoint_of_another_resolution_or_encoder_is_a_clear_error(tiny_pre
     assert load_encoder(tmp_path / "ok.pt", 16)[0].slot_dim == 8
     # a resume from a last.ckpt of another architecture is refused too
     mixed = tmp_path / "mixed"
+    shutil.copytree(run / "data", mixed / "data")
     (mixed / "models" / "lightning" / "pretrain-sa").mkdir(parents=True)
     ck = torch.load(run / "models" / "lightning" / "pretrain-sa" / "last.ckpt", weights_only=False)
     ck["hyper_parameters"]["slots"] = 7

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from envs.errors import DaftError
 from pipelines.cli import main
 from pipelines.config import ConfigError, load_config
 from pipelines.evaluate import slug
@@ -163,10 +164,30 @@ def test_every_shipped_config_with_a_policy_runs_its_tiny_profile(modelled, tmp_
         assert (run / "report.md").read_text().count("\n| ") >= len(cfg.evaluate.splits), path
 
 
-def test_report_without_an_evaluation_is_a_clear_error(tmp_path, capsys):
-    code = main(["report", "--config", str(CONFIG), "--profile", "tiny", "--run-dir", str(tmp_path / "none")])
-    assert code == 2
-    assert "run `daft-rl evaluate` first" in capsys.readouterr().err
+def test_a_stage_runs_no_other_stage_and_names_the_one_missing(modelled, tmp_path):
+    """Stages read what earlier ones wrote and produce nothing of theirs; the runner orders them."""
+    from pipelines.evaluate import run_adapt, run_evaluate
+    from pipelines.report import run_report
+    from pipelines.run import plan
+
+    cfg = load_config(CONFIG, "tiny")
+    empty = tmp_path / "empty"
+    with pytest.raises(DaftError, match=r"run `daft-rl evaluate` first"):
+        run_report(cfg, empty)
+    with pytest.raises(DaftError, match=r"no world model at .*run `daft-rl model`"):
+        run_adapt(cfg, empty, progress=False)
+    run = shutil.copytree(modelled, tmp_path / "run")  # datasets and world models, nothing after
+    with pytest.raises(DaftError, match=r"no adaptation at .*run `daft-rl adapt`"):
+        run_evaluate(cfg, run, progress=False)
+    assert not (run / "policies").exists() and not (run / "adapt").exists()
+    assert not empty.exists()
+    assert plan("evaluate") == ["collect", "model", "policy", "adapt", "evaluate"]
+    assert plan("adapt") == ["collect", "model", "adapt"] and plan("pretrain") == ["collect", "pretrain"]
+    # a stage command runs what its stage needs first: adapt on the modelled run trains no policy
+    code = main(["adapt", "--config", str(CONFIG), "--profile", "tiny", "--run-dir", str(run), "--no-progress"])
+    n = len(cfg.policy.methods) * len(cfg.evaluate.splits) * len(cfg.policy.seeds)
+    assert code == 0 and len(list((run / "adapt").rglob("*.json"))) == n
+    assert not (run / "policies").exists()
 
 
 def test_a_missing_method_model_is_named():

@@ -249,8 +249,9 @@ class WorldModel(nn.Module, ABC):
     ) -> Tensor:
         """Test-time refinement of θ: gradient steps on the prediction loss with everything else frozen.
 
-        Starts from the amortised estimate (or ``start``); returns θ [B, M, K]. Used at adaptation
-        (Step 4), where a few real trajectories of a new env are all there is.
+        Starts from the amortised estimate (or ``start``); returns θ [B, M, K]. For adaptation (Step 4)
+        from Python: the pipeline's adapt stage keeps the amortised estimate, since no run measured a
+        gain from refining it (``evaluate.refine_steps``, retired: docs/experiments.md).
         """
         was_training = self.training
         self.eval()

@@ -138,6 +138,7 @@ def one_thread():
     torch.set_num_threads(n)
 
 
+@pytest.mark.slow
 def test_recovers_switching_springs(one_thread):
     torch.manual_seed(0)
     M, T, steps, B = 3, 10, 1200, 32

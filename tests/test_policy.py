@@ -334,6 +334,7 @@ def test_dense_reach_shaping_pays_minus_the_distance_the_step_leaves():
         assert torch.allclose(r, torch.full((2,), -0.6 - 2.0 * nearest), atol=1e-5)
 
 
+@pytest.mark.slow
 def test_ppo_with_dense_reach_shaping_goes_to_an_object_the_reward_is_silent_about():
     """The object reward is constant; only the shaping says where to go, and in its dense form PPO follows it."""
     torch.manual_seed(0)

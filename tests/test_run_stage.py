@@ -46,6 +46,7 @@ def _outputs(run: Path) -> dict[str, bytes]:
     return {str(f.relative_to(run)): f.read_bytes() for f in sorted(run.rglob("*")) if f.suffix in kept}
 
 
+@pytest.mark.slow
 def test_tiny_run_writes_every_stage_and_the_table(modelled, tmp_path):
     run = _copy(modelled, tmp_path / "run")
     cfg = load_config(CONFIG, "tiny")
@@ -110,6 +111,7 @@ def test_a_model_stage_interrupted_while_measuring_measures_again_without_traini
     assert json.loads(metrics.read_text())["one_step_error"] == kept["one_step_error"]
 
 
+@pytest.mark.slow
 def test_an_interrupted_policy_stage_resumes_to_the_same_metrics(modelled, tmp_path):
     sets = ["policy.methods=[daft, gnn]", "policy.iterations=3", "policy.checkpoint_every=2"]
     cfg = load_config(CONFIG, "tiny", sets)
@@ -151,6 +153,7 @@ def test_bad_config_fails_before_any_work(tmp_path, capsys, override, message):
     assert not run.exists()
 
 
+@pytest.mark.slow
 def test_every_shipped_config_with_a_policy_runs_its_tiny_profile(modelled, tmp_path):
     """Configs of the whole pipeline; perception-only configs are run by their own stage's tests."""
     for path in sorted((ROOT / "configs").glob("*.yaml")):
@@ -197,6 +200,7 @@ def test_a_missing_method_model_is_named():
         check_methods(load_config(CONFIG, "tiny"), ["daft-wings"])
 
 
+@pytest.mark.slow
 def test_two_workers_give_the_same_numbers_as_one(modelled, tmp_path):
     base = ["policy.methods=[daft, gnn]", "evaluate.splits=[daft/PushSwitch-2P-v2, daft/PushSwitch-3S-L-v2]"]
     one = _copy(modelled, tmp_path / "one")
@@ -213,6 +217,7 @@ def test_two_workers_give_the_same_numbers_as_one(modelled, tmp_path):
     assert ta == tb
 
 
+@pytest.mark.slow
 def test_models_and_policies_trained_side_by_side_match_the_stages_in_turn(modelled, tmp_path):
     """With two workers ``run`` trains the models and policies as jobs side by side, each policy after
     its own model: the models, their metrics, the curves and the table are those of one worker

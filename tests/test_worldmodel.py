@@ -96,6 +96,7 @@ def test_straight_through_samples_are_binary_and_pass_gradients():
     assert logits.grad is not None and logits.grad.abs().sum() > 0
 
 
+@pytest.mark.slow
 def test_sparsity_recovers_a_known_sparse_graph():
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)

@@ -40,10 +40,6 @@ The known pitfalls, and what this module does about them:
   its prior centred on ``scale_prior`` (glimpse side / image side), which keeps one glimpse from
   swallowing two neighbours.
 
-With ``colour="flat"`` the decoder draws α alone and z_what's last 3 dimensions are the object's
-colour, whose posterior mean is the frame's mean colour under α: an unseen colour is then drawn
-right, at the price of slower training (measured in the README).
-
 Inputs carry a colour-blind channel (the max over RGB) next to RGB, so where an object is does not
 hinge on a colour seen in training (Spriteworld's test split is blue, unseen).
 
@@ -176,7 +172,6 @@ class AIR(L.LightningModule):
         temperature: float = 0.5,
         absent_kl: bool = True,
         alpha_bias: float = -3.0,
-        colour: str = "decoded",
         track_gate: float = 0.5,
         class_names: list[str] | None = None,
         lr: float = 1e-4,
@@ -202,15 +197,12 @@ class AIR(L.LightningModule):
             nn.Linear(2 * g_in, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, mlp_hidden), nn.ReLU()
         )
         self.what_head = nn.Linear(mlp_hidden, 2 * z_what)
-        if colour not in ("decoded", "flat") or (colour == "flat" and z_what < 4):
-            raise ValueError(f"colour {colour!r}: 'decoded', or 'flat' with z_what ≥ 4 (its last 3 are the colour)")
-        self.flat = colour == "flat"
-        self.decoder = nn.Sequential(  # z_what (flat: its shape part) → α (flat) or RGB + α per glimpse pixel
-            nn.Linear(z_what - 3 if self.flat else z_what, mlp_hidden),
+        self.decoder = nn.Sequential(  # z_what → RGB + α per glimpse pixel
+            nn.Linear(z_what, mlp_hidden),
             nn.ReLU(),
             nn.Linear(mlp_hidden, mlp_hidden),
             nn.ReLU(),
-            nn.Linear(mlp_hidden, (1 if self.flat else 4) * glimpse * glimpse),
+            nn.Linear(mlp_hidden, 4 * glimpse * glimpse),
         )
         self.class_head = nn.Sequential(
             nn.Linear(z_what + 1, mlp_hidden // 2), nn.ReLU(), nn.Linear(mlp_hidden // 2, len(self.class_names))
@@ -329,19 +321,8 @@ class AIR(L.LightningModule):
             kl_where = kl_where + taken * gaussian_kl(mu_w, sd_w, self.where_prior_mu, self.where_prior_std)
             mu_z, sd_z = self.what_head(g).chunk(2, -1)
             sd_z = F.softplus(sd_z) + 1e-4
-            if self.flat:
-                # z_what = (shape, colour): the shape decodes to α, the colour's posterior mean is the
-                # frame's mean colour under that α, so a colour never seen in training is still read right
-                z_shape = mu_z[:, :-3] + sd_z[:, :-3] * noise(mu_z[:, :-3].shape) if sample else mu_z[:, :-3]
-                a = torch.sigmoid(self.decoder(z_shape).view(B, 1, G, G))
-                colour = (a * patch[:, :3]).sum((2, 3)) / (a.sum((2, 3)) + 1e-3)
-                mu_z = torch.cat([mu_z[:, :-3], colour], -1)
-                z_colour = colour + sd_z[:, -3:] * noise(colour.shape) if sample else colour
-                z_what = torch.cat([z_shape, z_colour], -1)
-                dec = torch.cat([z_colour.clamp(0, 1)[:, :, None, None].expand(-1, -1, G, G), a], 1)
-            else:
-                z_what = mu_z + sd_z * noise(mu_z.shape) if sample else mu_z
-                dec = torch.sigmoid(self.decoder(z_what).view(B, 4, G, G))
+            z_what = mu_z + sd_z * noise(mu_z.shape) if sample else mu_z
+            dec = torch.sigmoid(self.decoder(z_what).view(B, 4, G, G))
             kl_what = kl_what + taken * gaussian_kl(mu_z, sd_z, torch.zeros_like(mu_z), torch.ones_like(sd_z))
             # write back onto the canvas
             written = write_glimpse(dec, where, R)
@@ -496,6 +477,8 @@ def features(enc: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, slice]]:
 
 # ------------------------------------------------------------------ saving
 READ_OUT = ("track_gate",)  # hyperparameters that do not change the trained weights
+#: retired for want of a measured gain (docs/experiments.md): ``colour: flat`` (α decoded, the colour a latent)
+RETIRED = checkpoint.Retired(options={"colour": "decoded"})
 
 
 def save_encoder(module: AIR, path: Path, meta: dict[str, Any] | None = None) -> Path:
@@ -504,10 +487,14 @@ def save_encoder(module: AIR, path: Path, meta: dict[str, Any] | None = None) ->
 
 
 def load_encoder(path: Path, resolution: int | None = None) -> tuple[AIR, dict[str, Any]]:
-    """Rebuild a saved AIR encoder; a missing, damaged, other-encoder or other-resolution file is a CheckpointError."""
-    return checkpoint.load_encoder(path, AIR, KIND, "AIR", resolution)
+    """Rebuild a saved AIR encoder; a missing, damaged, other-encoder or other-resolution file, or one trained
+    with a retired option on (:data:`RETIRED`), is a CheckpointError."""
+    return checkpoint.load_encoder(path, AIR, KIND, "AIR", resolution, RETIRED)
 
 
 def check_compatible(path: Path, kind: Any, hparams: dict[str, Any], resolution: int | None, want: dict | None = None):
-    """Refuse a checkpoint of another encoder, resolution or (when ``want`` is given) architecture."""
-    checkpoint.check_compatible(path, kind, hparams, resolution, want, kind=KIND, name="AIR", read_out=READ_OUT)
+    """Refuse a checkpoint of another encoder, resolution or (when ``want`` is given) architecture, or with a
+    retired option on."""
+    checkpoint.check_compatible(
+        path, kind, hparams, resolution, want, kind=KIND, name="AIR", read_out=READ_OUT, retired=RETIRED
+    )

@@ -2,17 +2,55 @@
 
 A checkpoint of another encoder, another resolution or (when the caller says what it wants) another
 architecture is a :class:`~envs.errors.CheckpointError` naming the difference, never a
-silent mismatch.
+silent mismatch. So is one trained with an option this version retired, unless it was off then.
 """
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
+
+#: the commit whose code last has the retired options (docs/experiments.md, *Retired options*)
+RETIRED_IN = "e2ed4b2"
+
+
+@dataclass(frozen=True)
+class Retired:
+    """What an encoder's checkpoints may still carry of options this version retired.
+
+    ``options``: hyperparameters removed, each → the value that meant off (a checkpoint with it off
+    loads as if it had none); ``values``: choices removed from a hyperparameter that stays.
+    """
+
+    options: Mapping[str, Any] = field(default_factory=dict)
+    values: Mapping[str, Collection[Any]] = field(default_factory=dict)
+
+    def check(self, path: Path, hparams: Mapping[str, Any], kind: str) -> None:
+        """A CheckpointError naming the option (``pretrain.KIND.KEY``) if ``hparams`` has a retired one on."""
+        from envs.errors import CheckpointError
+
+        for key, off in self.options.items():
+            if key in hparams and hparams[key] != off:
+                raise CheckpointError(
+                    f"{path} was trained with pretrain.{kind}.{key}={hparams[key]!r}, an option this version "
+                    f"retired (it showed no gain); only checkpoints with it off ({off!r}) load. Commit "
+                    f"{RETIRED_IN} still has it"
+                )
+        for key, gone in self.values.items():
+            if key in hparams and hparams[key] in gone:
+                raise CheckpointError(
+                    f"{path} was trained with pretrain.{kind}.{key}={hparams[key]!r}, a choice this version "
+                    f"retired (it showed no gain); retrain it. Commit {RETIRED_IN} still has it"
+                )
+
+    def strip(self, hparams: Mapping[str, Any]) -> dict[str, Any]:
+        """``hparams`` less the retired options (checked off by :meth:`check`)."""
+        return {k: v for k, v in hparams.items() if k not in self.options}
 
 
 def save_encoder(module: nn.Module, path: Path, kind: str, meta: dict[str, Any] | None = None) -> Path:
@@ -27,10 +65,15 @@ def save_encoder(module: nn.Module, path: Path, kind: str, meta: dict[str, Any] 
 
 
 def load_encoder(
-    path: Path, cls: type[nn.Module], kind: str, name: str, resolution: int | None = None
+    path: Path,
+    cls: type[nn.Module],
+    kind: str,
+    name: str,
+    resolution: int | None = None,
+    retired: Retired | None = None,
 ) -> tuple[Any, dict[str, Any]]:
-    """Rebuild a saved encoder of class ``cls``; a missing, damaged, other-encoder or other-resolution file is
-    a CheckpointError (``name`` says which encoder in the message)."""
+    """Rebuild a saved encoder of class ``cls``; a missing, damaged, other-encoder or other-resolution file, or
+    one with a ``retired`` option on, is a CheckpointError (``name`` says which encoder in the message)."""
     from envs.errors import CheckpointError
 
     path = Path(path)
@@ -41,8 +84,8 @@ def load_encoder(
         found, hparams = blob.get("kind"), dict(blob["hparams"])
     except Exception as e:  # torch raises many kinds on a damaged file
         raise CheckpointError(f"{path} is not a readable encoder checkpoint: {e}") from e
-    check_compatible(path, found, hparams, resolution, kind=kind, name=name)
-    module = cls(**hparams)
+    check_compatible(path, found, hparams, resolution, kind=kind, name=name, retired=retired)
+    module = cls(**(retired or Retired()).strip(hparams))
     try:
         module.load_state_dict(blob["state"])
     except RuntimeError as e:
@@ -61,8 +104,10 @@ def check_compatible(
     kind: str,
     name: str,
     read_out: Collection[str] = (),
+    retired: Retired | None = None,
 ) -> None:
-    """Refuse a checkpoint of another encoder, resolution or (when ``want`` is given) architecture.
+    """Refuse a checkpoint of another encoder, resolution or (when ``want`` is given) architecture, or one
+    trained with a ``retired`` option on.
 
     Keys in ``read_out`` (settings that do not change the trained weights) may differ.
     """
@@ -71,6 +116,7 @@ def check_compatible(
     if found != kind:
         article = "an" if name[:1] in "AEIOU" else "a"
         raise CheckpointError(f"{path} holds a {found!r} encoder, not {article} {name} ({kind!r}) one")
+    (retired or Retired()).check(path, hparams, kind)
     if resolution is not None and hparams.get("resolution") != resolution:
         raise CheckpointError(
             f"{path} was trained at {hparams.get('resolution')}×{hparams.get('resolution')} pixels, "

@@ -33,6 +33,7 @@ from perception.metrics import hard_masks, match_slots
 from perception.schedule import adam_warmup_decay
 
 KIND = "sa"
+DECODERS = ("cnn", "attention")
 
 
 def position_grid(size: int) -> torch.Tensor:
@@ -171,36 +172,16 @@ class Encoder(nn.Module):
 class BroadcastDecoder(nn.Module):
     """Spatial-broadcast decoder (Watters et al. 2019): each slot tiled on a grid, + positions, → RGB and a mask logit.
 
-    ``cnn``: broadcast on ``broadcast × broadcast`` then stride-2 transposed convolutions up to the
-    image (SA's CLEVR/Multi-dSprites decoders: 8×8, 5×5 kernels); ``mlp``: a per-location MLP on a
-    grid of ``size / subpixel`` cells, each cell's last layer giving its ``subpixel × subpixel``
-    pixels (a sub-pixel convolution), so 64×64 masks cost a 16×16 grid's MLP at ``subpixel`` 4.
-    The MLP's first layer is applied to the slot and to the position embedding separately and
-    summed, which equals a 1×1 convolution of the broadcast without materialising it.
+    The ``cnn`` decoder: broadcast on ``broadcast × broadcast`` then stride-2 transposed convolutions
+    up to the image (SA's CLEVR/Multi-dSprites decoders: 8×8, 5×5 kernels).
     """
 
-    def __init__(
-        self, size: int, dim: int, kind: str, channels: int, kernel: int, layers: int, broadcast: int, subpixel: int = 1
-    ):
+    def __init__(self, size: int, dim: int, channels: int, kernel: int, layers: int, broadcast: int):
         super().__init__()
-        self.kind, self.size = kind, size
-        if kind == "mlp":
-            if subpixel < 1 or size % subpixel:
-                raise ValueError(f"decoder 'mlp': subpixel {subpixel} must divide the image size {size}")
-            self.subpixel = subpixel
-            self.broadcast = size // subpixel
-            self.register_buffer("grid", position_grid(self.broadcast).reshape(-1, 4), persistent=False)
-            self.slot_in = nn.Linear(dim, channels)
-            self.pos_in = nn.Linear(4, channels, bias=False)
-            mods: list[nn.Module] = [nn.ReLU()]
-            for _ in range(layers - 1):
-                mods += [nn.Linear(channels, channels), nn.ReLU()]
-            mods.append(nn.Linear(channels, 4 * subpixel**2))
-            self.net = nn.Sequential(*mods)
-            return
+        self.size = size
         ups = math.log2(size / broadcast)
-        if kind != "cnn" or ups < 0 or ups != int(ups):
-            raise ValueError(f"decoder {kind!r}: broadcast {broadcast} must be the image size {size} over a power of 2")
+        if ups < 0 or ups != int(ups):
+            raise ValueError(f"decoder 'cnn': broadcast {broadcast} must be the image size {size} over a power of 2")
         self.broadcast = broadcast
         self.pos = SoftPositionEmbed(dim, broadcast)
         convs: list[nn.Module] = []
@@ -218,13 +199,8 @@ class BroadcastDecoder(nn.Module):
     def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``slots [B, K, D]`` → per-slot RGB ``[B, K, 3, H, W]`` and mask logits ``[B, K, H, W]``."""
         B = slots.shape[0]
-        if self.kind == "mlp":
-            h = self.slot_in(slots)[:, :, None] + self.pos_in(self.grid)[None, None]  # [B, K, cells, C]
-            g, s = self.broadcast, self.subpixel
-            out = rearrange(self.net(h), "b k (h w) (c i j) -> b k c (h i) (w j)", h=g, i=s, j=s)
-        else:
-            x = repeat(slots, "b k d -> (b k) d h w", h=self.broadcast, w=self.broadcast)
-            out = rearrange(self.net(self.pos(x)), "(b k) c h w -> b k c h w", b=B)
+        x = repeat(slots, "b k d -> (b k) d h w", h=self.broadcast, w=self.broadcast)
+        out = rearrange(self.net(self.pos(x)), "(b k) c h w -> b k c h w", b=B)
         return out[:, :, :3], out[:, :, 3]
 
 
@@ -250,7 +226,6 @@ class SlotAttentionAE(L.LightningModule):
         decoder_kernel: int = 5,
         decoder_layers: int = 1,
         broadcast: int = 8,
-        subpixel: int = 1,
         encoder_stride: int = 1,
         locality: float = 0.0,
         colour_augment: bool = False,
@@ -264,6 +239,8 @@ class SlotAttentionAE(L.LightningModule):
         image_every: int = 500,
     ):
         super().__init__()
+        if decoder not in DECODERS:
+            raise ValueError(f"decoder {decoder!r}: one of {', '.join(map(repr, DECODERS))}")
         self.save_hyperparameters()
         self.resolution, self.num_slots, self.slot_dim = resolution, slots, slot_dim
         self.class_names = list(class_names or ["background", "object"])
@@ -278,7 +255,7 @@ class SlotAttentionAE(L.LightningModule):
             self.decoder = nn.Sequential(nn.Linear(slot_dim, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, 3))
         else:
             self.decoder = BroadcastDecoder(
-                resolution, slot_dim, decoder, decoder_channels, decoder_kernel, decoder_layers, broadcast, subpixel
+                resolution, slot_dim, decoder_channels, decoder_kernel, decoder_layers, broadcast
             )
         self.class_head = nn.Sequential(
             nn.Linear(slot_dim, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, len(self.class_names))
@@ -392,6 +369,8 @@ class SlotAttentionAE(L.LightningModule):
 
 # ------------------------------------------------------------------ saving
 READ_OUT = ("mask_posterior_std",)  # hyperparameters that do not change the trained weights
+#: retired for want of a measured gain (docs/experiments.md): the sub-pixel MLP decoder
+RETIRED = checkpoint.Retired(options={"subpixel": 1}, values={"decoder": ("mlp",)})
 
 
 def save_encoder(module: SlotAttentionAE, path: Path, meta: dict[str, Any] | None = None) -> Path:
@@ -400,12 +379,14 @@ def save_encoder(module: SlotAttentionAE, path: Path, meta: dict[str, Any] | Non
 
 
 def load_encoder(path: Path, resolution: int | None = None) -> tuple[SlotAttentionAE, dict[str, Any]]:
-    """Rebuild a saved SA encoder; a missing, damaged, other-encoder or other-resolution file is a CheckpointError."""
-    return checkpoint.load_encoder(path, SlotAttentionAE, KIND, "Slot Attention", resolution)
+    """Rebuild a saved SA encoder; a missing, damaged, other-encoder or other-resolution file, or one trained
+    with a retired option on (:data:`RETIRED`), is a CheckpointError."""
+    return checkpoint.load_encoder(path, SlotAttentionAE, KIND, "Slot Attention", resolution, RETIRED)
 
 
 def check_compatible(path: Path, kind: Any, hparams: dict[str, Any], resolution: int | None, want: dict | None = None):
-    """Refuse a checkpoint of another encoder, resolution or (when ``want`` is given) architecture."""
+    """Refuse a checkpoint of another encoder, resolution or (when ``want`` is given) architecture, or with a
+    retired option on."""
     checkpoint.check_compatible(
-        path, kind, hparams, resolution, want, kind=KIND, name="Slot Attention", read_out=READ_OUT
+        path, kind, hparams, resolution, want, kind=KIND, name="Slot Attention", read_out=READ_OUT, retired=RETIRED
     )

@@ -172,17 +172,15 @@ class SlotAttentionSettings:
     encoder_kernel: int = 5
     encoder_stride: Literal[1, 2] = 1
     """2: the first convolution halves the grid Slot Attention attends over (a quarter of the cost)"""
-    decoder: Literal["cnn", "mlp", "attention"] = "cnn"
-    """cnn: broadcast on a small grid + transposed convs (SA's); mlp: a broadcast per-location MLP;
-    attention: each slot's mask is its last attention map and its colour is flat (flat-colour sprites)"""
+    decoder: Literal["cnn", "attention"] = "cnn"
+    """cnn: broadcast on a small grid + transposed convs (SA's); attention: each slot's mask is its last
+    attention map and its colour is flat (flat-colour sprites)"""
     decoder_channels: int = 64
     decoder_kernel: int = 5
     decoder_layers: int = 1
     """stride-1 layers after the upsampling ones"""
     broadcast: int = 8
     """grid the cnn decoder broadcasts each slot on (resolution / a power of 2)"""
-    subpixel: int = 1
-    """mlp decoder: each cell of its grid decodes subpixel × subpixel pixels (1: a cell per pixel)"""
     locality: float = 0.0
     """σ (in image widths) of a Gaussian prior keeping each slot but the first near its attention centroid; 0: none"""
     colour_augment: bool = False
@@ -230,9 +228,6 @@ class AIRSettings:
     switching a step off saves only its z_pres KL; false: AIR's KL, weighted by z_pres"""
     alpha_bias: float = -3.0
     """initial bias of the decoded glimpse's α logit: glimpses start transparent (an empty canvas)"""
-    colour: Literal["decoded", "flat"] = "decoded"
-    """decoded: the decoder draws RGB + α (AIR's); flat: it draws α, and each object's colour is a latent
-    (z_what's last 3) whose posterior mean is the frame's mean colour under α (flat-coloured sprites)"""
     track_gate: float = 0.5
     """cost (in [−1, 1] image units) of starting or pausing a track, for the Hungarian matching across frames"""
     steps: int | None = None

@@ -66,10 +66,9 @@ def test_a_written_glimpse_reads_back_where_it_was_written():
 
 
 # ------------------------------------------------------------------ the model
-@pytest.mark.parametrize("colour", ["decoded", "flat"])
-def test_shapes_masks_and_every_parameter_gets_a_gradient(colour):
+def test_shapes_masks_and_every_parameter_gets_a_gradient():
     torch.manual_seed(0)
-    m = AIR(**TINY, colour=colour)
+    m = AIR(**TINY)
     x = torch.from_numpy(squares(4)[0])
     out = m(x)
     N = TINY["max_objects"]
@@ -92,20 +91,6 @@ def test_shapes_masks_and_every_parameter_gets_a_gradient(colour):
     torch.testing.assert_close(a["z_where"], b["z_where"])
     with pytest.raises(ValueError, match="this encoder takes 16×16"):
         m(torch.zeros(1, 8, 8, 3, dtype=torch.uint8))
-
-
-def test_a_flat_colour_is_read_off_the_frame_even_one_never_seen():
-    torch.manual_seed(0)
-    frame = np.zeros((1, 16, 16, 3), np.uint8)
-    frame[0, 6:9, 6:9] = (40, 90, 230)  # Spriteworld's blue, not among the training colours
-    m = AIR(**TINY, colour="flat").eval()
-    out = m(torch.from_numpy(frame))
-    # the first step attends to the square (the peak of unexplained intensity) and takes its colour
-    assert out["z_where"][0, 0, 1:].sub(torch.tensor([-0.0625, -0.0625])).abs().max() < 0.1
-    c = out["z_what"][0, 0, -3:]
-    assert c[2] > 2 * c[1] > 2 * c[0] > 0
-    with pytest.raises(ValueError, match="z_what ≥ 4"):
-        AIR(**{**TINY, "z_what": 3}, colour="flat")
 
 
 def test_a_tiny_air_lowers_its_loss_in_a_few_dozen_steps():
@@ -240,7 +225,7 @@ def test_air_and_sa_refuse_each_others_checkpoints(tiny_air, tmp_path):
     cfg, run, _ = tiny_air
     with pytest.raises(CheckpointError, match="'air' encoder, not a Slot Attention"):
         slot_attention.load_encoder(run / "models" / "air.pt")
-    sa = slot_attention.SlotAttentionAE(resolution=16, slots=3, slot_dim=8, encoder_channels=8, decoder="mlp")
+    sa = slot_attention.SlotAttentionAE(resolution=16, slots=3, slot_dim=8, encoder_channels=8)
     slot_attention.save_encoder(sa, tmp_path / "sa.pt")
     with pytest.raises(CheckpointError, match="'sa' encoder, not an AIR"):
         air.load_encoder(tmp_path / "sa.pt")
@@ -258,6 +243,35 @@ def test_air_and_sa_refuse_each_others_checkpoints(tiny_air, tmp_path):
     # another architecture in the config is refused too
     with pytest.raises(CheckpointError, match="max_objects=3"):
         run_pretrain(load_config(CONFIG, "tiny", ["pretrain.air.max_objects=4"]), run, encoder="air", progress=False)
+
+
+def test_a_checkpoint_with_the_retired_flat_colour_loads_when_off_and_names_it_when_on(tiny_air, tmp_path):
+    """``colour: flat`` is retired (docs/experiments.md): a checkpoint saved before with the decoded colour
+    loads as the same encoder; one trained with the flat colour is refused, as a model or as a last.ckpt."""
+    cfg, run, _ = tiny_air
+    torch.manual_seed(0)
+    m = AIR(**TINY)
+    path = air.save_encoder(m, tmp_path / "air.pt")
+    blob = torch.load(path, weights_only=False)
+    blob["hparams"]["colour"] = "decoded"  # as a checkpoint of the version before saved it
+    torch.save(blob, path)
+    again, _ = air.load_encoder(path, 16)
+    assert "colour" not in again.hparams
+    assert all(torch.equal(a, b) for a, b in zip(m.state_dict().values(), again.state_dict().values()))
+    blob["hparams"]["colour"] = "flat"
+    torch.save(blob, path)
+    with pytest.raises(CheckpointError, match=r"pretrain\.air\.colour='flat', .*retired"):
+        air.load_encoder(path, 16)
+    with pytest.raises(ConfigError, match=r"unknown key 'pretrain\.air\.colour'"):
+        load_config(CONFIG, "tiny", ["pretrain.air.colour=decoded"])
+    mixed = tmp_path / "mixed"
+    shutil.copytree(run / "data", mixed / "data")
+    (mixed / "models" / "lightning" / "pretrain-air").mkdir(parents=True)
+    ck = torch.load(run / "models" / "lightning" / "pretrain-air" / "last.ckpt", weights_only=False)
+    ck["hyper_parameters"]["colour"] = "flat"
+    torch.save(ck, mixed / "models" / "lightning" / "pretrain-air" / "last.ckpt")
+    with pytest.raises(CheckpointError, match=r"pretrain\.air\.colour='flat', .*retired"):
+        run_pretrain(cfg, mixed, encoder="air", progress=False)
 
 
 def test_cli_pretrain_air_and_config_errors_name_the_key(tiny_air, capsys):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -26,7 +27,7 @@ from perception.metrics import (
 from perception.slot_attention import SlotAttentionAE, load_encoder, save_encoder
 from pipelines.cli import main
 from pipelines.collect import run_collect
-from pipelines.config import load_config
+from pipelines.config import ConfigError, load_config
 from pipelines.pretrain import run_pretrain
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "spriteworld.yaml"
@@ -38,9 +39,11 @@ TINY = dict(
     encoder_channels=16,
     encoder_layers=2,
     encoder_kernel=3,
-    decoder="mlp",
+    decoder="cnn",
     decoder_channels=32,
+    decoder_kernel=3,
     decoder_layers=1,
+    broadcast=4,
     class_names=["background", "sprite", "agent"],
 )
 
@@ -124,28 +127,25 @@ def test_shapes_and_every_parameter_gets_a_gradient():
     loss.backward()
     missing = [n for n, p in m.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
     assert not missing
-    # given slots initialise SA (tracks), and the CNN decoder upsamples from its broadcast grid
+    # given slots initialise SA (tracks); the CNN decoder upsamples from its broadcast grid
     out2 = m(x, slots=out["slots"].detach())
     assert out2["slots"].shape == (4, 3, 16)
-    cnn = SlotAttentionAE(**{**TINY, "decoder": "cnn", "broadcast": 4, "decoder_kernel": 3})
-    assert cnn(x)["recon"].shape == (4, 3, 16, 16)
+    assert m.decoder.broadcast == 4
     with pytest.raises(ValueError, match="power of 2"):
-        SlotAttentionAE(**{**TINY, "decoder": "cnn", "broadcast": 5})
+        SlotAttentionAE(**{**TINY, "broadcast": 5})
+    with pytest.raises(ValueError, match="decoder 'mlp': one of 'cnn', 'attention'"):  # retired
+        SlotAttentionAE(**{**TINY, "decoder": "mlp"})
 
 
-def test_strided_encoder_and_subpixel_decoder_keep_the_image_size():
+def test_strided_encoder_keeps_the_image_size():
     x = torch.randint(0, 256, (2, 16, 16, 3), dtype=torch.uint8)
-    m = SlotAttentionAE(**{**TINY, "encoder_stride": 2, "subpixel": 4, "decoder_layers": 2})
+    m = SlotAttentionAE(**{**TINY, "encoder_stride": 2, "decoder_layers": 2})
     out = m(x)
     assert out["attn"].shape == (2, 3, 8 * 8)  # SA attends over the halved grid
     assert out["masks"].shape == (2, 3, 16, 16) and out["rgb"].shape == (2, 3, 3, 16, 16)
     torch.testing.assert_close(out["masks"].sum(1), torch.ones(2, 16, 16))
-    # each 4×4 block of pixels is one decoder cell: pixels inside a block may differ (sub-pixel outputs)
-    assert m.decoder.broadcast == 4
     out["recon"].sum().backward()
     assert all(p.grad is not None for n, p in m.named_parameters() if not n.startswith("class_head"))
-    with pytest.raises(ValueError, match="subpixel 3"):
-        SlotAttentionAE(**{**TINY, "subpixel": 3})
     with pytest.raises(ValueError, match="stride 3"):
         SlotAttentionAE(**{**TINY, "encoder_stride": 3})
 
@@ -357,6 +357,45 @@ def test_a_checkpoint_of_another_resolution_or_encoder_is_a_clear_error(tiny_pre
     ck["hyper_parameters"]["slots"] = 7
     torch.save(ck, mixed / "models" / "lightning" / "pretrain-sa" / "last.ckpt")
     with pytest.raises(CheckpointError, match="slots=7"):
+        run_pretrain(cfg, mixed, progress=False)
+
+
+@pytest.mark.parametrize(
+    "key, off, on", [("subpixel", 1, 4), ("decoder", "cnn", "mlp"), ("decoder", "attention", "mlp")]
+)
+def test_a_checkpoint_with_a_retired_option_loads_when_off_and_names_it_when_on(tmp_path, key, off, on):
+    """The sub-pixel MLP decoder (``decoder: mlp``, ``subpixel``) is retired (docs/experiments.md): a
+    checkpoint saved before with it off loads as the same encoder; one trained with it is refused."""
+    torch.manual_seed(0)
+    m = SlotAttentionAE(**{**TINY, "decoder": off} if key == "decoder" else TINY)
+    path = save_encoder(m, tmp_path / "sa.pt")
+    blob = torch.load(path, weights_only=False)
+    blob["hparams"].setdefault("subpixel", 1)  # as a checkpoint of the version before saved it
+    blob["hparams"][key] = off
+    torch.save(blob, path)
+    again, _ = load_encoder(path, 16)
+    assert "subpixel" not in again.hparams and again.hparams["decoder"] == m.hparams["decoder"]
+    assert all(torch.equal(a, b) for a, b in zip(m.state_dict().values(), again.state_dict().values()))
+    blob["hparams"][key] = on
+    torch.save(blob, path)
+    with pytest.raises(CheckpointError, match=re.escape(f"pretrain.sa.{key}={on!r}") + ".*retired"):
+        load_encoder(path, 16)
+
+
+def test_a_retired_option_in_a_config_or_a_last_ckpt_is_refused_naming_it(tiny_pretrain, tmp_path):
+    cfg, run, _ = tiny_pretrain
+    with pytest.raises(ConfigError, match=re.escape("unknown key 'pretrain.sa.subpixel'")):
+        load_config(CONFIG, "tiny", ["pretrain.sa.subpixel=1"])
+    with pytest.raises(ConfigError, match=re.escape("pretrain.sa.decoder: expected one of ['cnn', 'attention']")):
+        load_config(CONFIG, "tiny", ["pretrain.sa.decoder=mlp"])
+    # a resume from a last.ckpt trained with the sub-pixel MLP decoder is refused before any training
+    mixed = tmp_path / "mixed"
+    shutil.copytree(run / "data", mixed / "data")
+    (mixed / "models" / "lightning" / "pretrain-sa").mkdir(parents=True)
+    ck = torch.load(run / "models" / "lightning" / "pretrain-sa" / "last.ckpt", weights_only=False)
+    ck["hyper_parameters"].update(decoder="mlp", subpixel=4)
+    torch.save(ck, mixed / "models" / "lightning" / "pretrain-sa" / "last.ckpt")
+    with pytest.raises(CheckpointError, match=r"pretrain\.sa\.(subpixel=4|decoder='mlp'), .*retired"):
         run_pretrain(cfg, mixed, progress=False)
 
 

@@ -19,3 +19,16 @@ class DatasetError(DaftError):
 
 class CheckpointError(DaftError):
     """A checkpoint (world model, encoder or policy) is missing, damaged, or of another spec or kind."""
+
+
+def drop_retired(path: object, saved: dict, retired: dict, prefix: str, commit: str) -> dict:
+    """``saved`` (a checkpoint's stored settings) less the ``retired`` options it carries, each mapped
+    to the value that meant off; one that was on is a :class:`CheckpointError` naming ``prefix + key``."""
+    kept = dict(saved)
+    for key, off in retired.items():
+        if key in kept and (value := kept.pop(key)) != off:
+            raise CheckpointError(
+                f"{path} was trained with {prefix}{key}={value!r}, an option since retired (it showed no gain); "
+                f"only checkpoints with it off ({off!r}) load. Commit {commit} still has it"
+            )
+    return kept

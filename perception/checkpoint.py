@@ -32,15 +32,9 @@ class Retired:
 
     def check(self, path: Path, hparams: Mapping[str, Any], kind: str) -> None:
         """A CheckpointError naming the option (``pretrain.KIND.KEY``) if ``hparams`` has a retired one on."""
-        from envs.errors import CheckpointError
+        from envs.errors import CheckpointError, drop_retired
 
-        for key, off in self.options.items():
-            if key in hparams and hparams[key] != off:
-                raise CheckpointError(
-                    f"{path} was trained with pretrain.{kind}.{key}={hparams[key]!r}, an option this version "
-                    f"retired (it showed no gain); only checkpoints with it off ({off!r}) load. Commit "
-                    f"{RETIRED_IN} still has it"
-                )
+        drop_retired(path, dict(hparams), dict(self.options), f"pretrain.{kind}.", RETIRED_IN)
         for key, gone in self.values.items():
             if key in hparams and hparams[key] in gone:
                 raise CheckpointError(

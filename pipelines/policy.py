@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from envs.datasets import TrajectoryWindows, collate, open_dataset
+from envs.errors import CheckpointError, drop_retired
 from envs.registry import make
 from envs.spec import ObjectBatch
 from pipelines.collect import dataset_path
@@ -32,7 +33,7 @@ from policy.networks import SetActorCritic
 from policy.ppo import PPO
 from policy.shaping import ReachPotential
 from worldmodel.base import WorldModel
-from worldmodel.training import CheckpointError, load_model
+from worldmodel.training import load_model
 
 
 # ------------------------------------------------------------------------------ methods
@@ -371,12 +372,7 @@ def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
         raise CheckpointError(f"no trained policy at {path}; run `daft-rl policy` first")
     try:
         d = torch.load(path, weights_only=False)
-        c = d["config"]
-        for key, off in RETIRED_NET_OPTIONS.items():
-            if c.get(key, off) != off:
-                raise CheckpointError(
-                    f"{path} was trained with policy.ppo.{key}={c[key]!r}, an option since retired; retrain it"
-                )
+        c = drop_retired(path, d["config"], RETIRED_NET_OPTIONS, "policy.ppo.", "d87a75b")
         net = SetActorCritic(
             model.spec,
             c["n_latents"],

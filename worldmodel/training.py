@@ -23,7 +23,7 @@ import lightning as L
 import torch
 from torch import Tensor
 
-from envs.errors import CheckpointError
+from envs.errors import CheckpointError, drop_retired
 from envs.spec import EnvSpec, ObjectBatch
 from worldmodel.base import WorldModel
 from worldmodel.config import DAFTConfig
@@ -196,12 +196,5 @@ def load_model(path: Path, spec: EnvSpec | None = None) -> tuple[WorldModel, dic
 
 def _without_retired(path: Path, kind: str, config: dict[str, Any]) -> dict[str, Any]:
     """A saved config less the retired options it carries, each of which must have been off."""
-    config = dict(config)
     retired, prefix = (RETIRED_DAFT, "model.daft.") if kind == "daft" else (RETIRED_BASELINE, "model.baseline_")
-    for key, off in retired.items():
-        if key in config and (value := config.pop(key)) != off:
-            raise CheckpointError(
-                f"{path} was trained with {prefix}{key}={value!r}, an option this version retired (it showed "
-                f"no gain); only checkpoints with it off ({off!r}) load. Commit {RETIRED_IN} still has it"
-            )
-    return config
+    return drop_retired(path, config, retired, prefix, RETIRED_IN)

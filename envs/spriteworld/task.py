@@ -24,7 +24,7 @@ import numpy as np
 
 from envs.errors import LayoutError
 from envs.spec import Attribute, EnvSpec, ObjectClass, pattern, template
-from envs.spriteworld.lattice import LATTICE, clearance, plan_reach
+from envs.spriteworld.lattice import GRID, clearance, plan_reach
 from envs.spriteworld.sim import AGENT_BOUNDING
 
 #: RGB 0-255; white and grey are the agent's and the goal marker's, never a sprite's
@@ -282,12 +282,11 @@ class SpriteworldTask:
 
     def _agent_start(self, rng: np.random.Generator, position: np.ndarray, shapes: list[str]) -> np.ndarray | None:
         """A lattice point clear of every sprite, so the first step starts untouched."""
-        grid = np.stack(np.meshgrid(LATTICE, LATTICE, indexing="ij"), -1).reshape(-1, 2)
-        clear = clearance(grid, position, shapes) > AGENT_BOUNDING + 0.02
+        clear = clearance(GRID, position, shapes) > AGENT_BOUNDING + 0.02
         ok = np.flatnonzero(clear.all(1))
         if not len(ok):
             return None
-        return grid[rng.choice(ok)].copy()
+        return GRID[rng.choice(ok)].copy()
 
     def _goal(self, rng: np.random.Generator, position: np.ndarray, answer: int) -> np.ndarray | None:
         others = np.arange(len(position)) != answer

@@ -1,12 +1,26 @@
-# Spriteworld (the OCRL benchmark, Appendix D.2.2–D.2.3): the perception stage for now —
-# `daft-rl pretrain --config configs/spriteworld.yaml [--profile tiny|cpu|paper] [--encoder sa|air]`.
-# `defaults` holds D.2.3's data and the encoders' published sizes (AIR's σ aside); profiles overlay it and stack;
-# departures are listed in docs/deviations.md. Any field can be overridden: --set pretrain.steps=2000
+# Spriteworld (the OCRL benchmark, Appendix D.2.1–D.2.4), its four tasks on three splits, Tables A4–A7:
+#   daft-rl run --config configs/spriteworld.yaml --obs symbolic --profile cpu   (the world models on object batches)
+#   daft-rl pretrain --config configs/spriteworld.yaml --profile cpu --encoder sa|air   (the encoders, on frames)
+# Each task is a sub-run in RUN_DIR/TASK/ with `{task}` in the env ids below replaced by its name.
+# `defaults` holds D.2.3's data and settings; profiles overlay it and stack; departures are listed in
+# docs/deviations.md. Any field can be overridden: --set pretrain.steps=2000
 defaults:
   benchmark: spriteworld
   seed: 0
+  tasks: [ObjectGoal, ObjectInteraction, ObjectComparison, PropertyComparison]
   collect:
     datasets:
+      # D_single (D.2.3): 300 single-sprite trajectories × 50 steps, random moves, for Step 1
+      single: {env: "daft/Spriteworld-{task}-Single-v0", episodes: 300, max_steps: 50, policy: random, seed: 0,
+               env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
+      # the training split's multi-sprite data (3, 5, 7 sprites; green, red, yellow; circles, boxes): the
+      # scripted expert (with 5 % random moves) and random moves, for the reward and termination head
+      multi_expert: {env: "daft/Spriteworld-{task}-Train-v0", episodes: 150, max_steps: 50, policy: noisy,
+                     seed: 100000, env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
+      multi_random: {env: "daft/Spriteworld-{task}-Train-v0", episodes: 150, max_steps: 50, policy: random,
+                     seed: 200000, env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
+      # where imagined episodes start: the training split's first states
+      starts: {env: "daft/Spriteworld-{task}-Train-v0", episodes: 1000, max_steps: 2, policy: random, seed: 300000}
       # D.2.3: 200 trajectories × 50 steps of the training split (green/red/yellow circles and boxes, 3/5/7 sprites)
       frames: {env: daft/Spriteworld-ObjectGoal-Train-v0, episodes: 200, max_steps: 50, policy: random,
                obs_mode: pixels, image_size: 64, seed: 0,
@@ -37,6 +51,36 @@ defaults:
     attribute_groups: {}
     presence_threshold: 0.002
     eval_episodes: 8
+  model:
+    single: single
+    multi: [multi_expert, multi_random]
+    # D.2.3: Step 1 only (no object-object interaction), sparsity 0.3, batch 64, lr 0.002, on every
+    # transition but those that reach the goal; the same data and exclusion for the baselines
+    daft_steps: ["1"]
+    step1: {steps: 20000, lr: 0.002, batch_size: 64, window: 10, gamma_sparse: 0.3, skip_success: true}
+    baseline: {steps: 20000, lr: 0.002, batch_size: 64, window: 10, skip_success: true}
+    # the learned reward and termination imagination reads (worldmodel/outcome.py), one per task
+    outcome: {steps: 4000, lr: 1.0e-3, batch_size: 256, hidden: 128}
+  # D.2.4: PPO (lr 0.003, entropy 0.05, MLP 256-128) on episodes imagined from the training split's first
+  # states; a categorical policy over the four moves. model_free: the same PPO on real env steps; random: the floor
+  policy:
+    methods: [daft, daft-unfactored_template, gnn, self_attention, deep_sets, model_free, random]
+    seeds: [0, 1, 2]
+    iterations: 200
+    envs: 256
+    horizon: 40
+    start_stride: 1
+    starts: [starts]
+    real_envs: ["daft/Spriteworld-{task}-Train-v0"]
+    curve_episodes: 0
+    ppo: {lr: 0.003, entropy: 0.05, hidden: [256, 128], set_context: true, gamma: 0.97}
+    model_free: {iterations: 200, envs: 16, horizon: 64}
+  # every task on its three splits: training, unseen counts (2, 4, 6, 8; the comparisons 4, 6, 8) and
+  # unseen colours and shapes (blue, triangles)
+  evaluate:
+    splits: ["daft/Spriteworld-{task}-Train-v0", "daft/Spriteworld-{task}-UnseenCount-v0",
+             "daft/Spriteworld-{task}-UnseenColourShape-v0"]
+    episodes: 50
 
 profiles:
   # tiny: seconds, for the tests
@@ -45,6 +89,10 @@ profiles:
       datasets:
         frames: {episodes: 2, max_steps: 6, image_size: 16}
         test_frames: {episodes: 1, max_steps: 4, image_size: 16}
+        single: {episodes: 3, max_steps: 8}
+        multi_expert: {episodes: 3, max_steps: 8}
+        multi_random: {episodes: 3, max_steps: 8}
+        starts: {episodes: 4}
     pretrain:
       steps: 3
       batch_size: 4
@@ -57,6 +105,22 @@ profiles:
       air: {resolution: 16, max_objects: 3, z_what: 4, glimpse: 4, lstm_hidden: 16, encoder_channels: 8,
             mlp_hidden: 16, prior_anneal_steps: 2, steps: 3, batch_size: 4, warmup_steps: 2}
       eval_episodes: 1
+    model:
+      step1: {steps: 4, batch_size: 8, window: 6}
+      baseline: {steps: 3, batch_size: 8, window: 6}
+      baseline_hidden: 32
+      eval_batches: 2
+      daft: {mlp: 16, gru: 16, binding_hidden: 16, latent_hidden: 16, interaction_hidden: 16}
+      outcome: {steps: 3, batch_size: 16, hidden: 16}
+    policy:
+      seeds: [0]
+      iterations: 2
+      envs: 8
+      horizon: 4
+      checkpoint_every: 1
+      ppo: {hidden: [16, 16], embed: 16, minibatch: 16, epochs: 2}
+      model_free: {iterations: 2, envs: 2, horizon: 4}
+    evaluate: {episodes: 1}
   # cpu: a 2-core CPU; SA with attention-map masks, a locality prior and colour augmentation, ~20 minutes
   cpu:
     collect:

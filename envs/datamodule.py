@@ -31,6 +31,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         seed: int = 0,
         num_workers: int = 0,
         spec: EnvSpec | None = None,
+        skip_success: bool = False,
     ):
         super().__init__()
         self.paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
@@ -40,7 +41,7 @@ class TrajectoryDataModule(L.LightningDataModule):
             raise DatasetError(f"val_fraction must be in [0, 1), got {val_fraction}")
         self.window, self.batch_size = window, batch_size
         self.val_fraction, self.seed, self.num_workers = val_fraction, seed, num_workers
-        self.spec = spec
+        self.spec, self.skip_success = spec, skip_success
         self.train_set: ConcatDataset | None = None
         self.val_set: ConcatDataset | None = None
 
@@ -57,9 +58,10 @@ class TrajectoryDataModule(L.LightningDataModule):
                 self.spec = spec
             order = rng.permutation(E)
             n_val = round(E * self.val_fraction) if E > 1 else 0
-            train.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[n_val:].tolist())))
+            skip = self.skip_success
+            train.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[n_val:].tolist()), skip))
             if n_val:
-                val.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[:n_val].tolist())))
+                val.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[:n_val].tolist()), skip))
         self.train_set = ConcatDataset(train)
         self.val_set = ConcatDataset(val) if val else None
 

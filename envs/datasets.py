@@ -5,6 +5,8 @@ One file holds the episodes of one env variant. Per episode ``e`` with ``L = len
 * ``attrs [E, S, M, D]``, ``agent [E, S, G]`` -- states s^0 … s^L (S = max steps + 1, zero-padded)
 * ``actions [E, S-1, A]``, ``rewards [E, S-1, M]`` -- a^t taken in s^t and each object's reward for it
 * ``contacts_gripper [E, S-1, M]``, ``contacts_objects [E, S-1, M, M]`` -- who touched during step t
+* ``successes [E, S-1]``, ``failures [E, S-1]`` -- the env's ``is_success`` / ``is_failure`` after step t
+  (what a learned reward and termination head is trained on; files from before them lack both)
 * ``cls [E, M]``, ``present [E, M]``, ``latents [E, M, K]`` (true θ), ``length [E]``, ``success [E]``,
   ``returns [E]``
 * pixels only: ``frames [E, S, H, W, 3]`` uint8 and ``masks [E, S, H, W]`` (object index, -1 none, -2 gripper)
@@ -392,6 +394,8 @@ def _create_arrays(f: h5py.File, E: int, S: int, M: int, D: int, spec: EnvSpec, 
     ds("rewards", (E, S - 1, M), np.float32)
     ds("contacts_gripper", (E, S - 1, M), bool)
     ds("contacts_objects", (E, S - 1, M, M), bool)
+    ds("successes", (E, S - 1), bool)
+    ds("failures", (E, S - 1), bool)
     ds("cls", (E, M), np.int64)
     ds("present", (E, M), np.int8)
     ds("latents", (E, M, len(spec.latent_names)), np.float32)
@@ -486,6 +490,8 @@ def _store(f: h5py.File, e: int, ep: _Episode, state: dict, info: dict, t: int, 
     """Episode ``e``'s buffers into the file; ``state``/``info`` are its last step's."""
     f["attrs"][e], f["agent"][e], f["actions"][e], f["rewards"][e] = ep.attrs, ep.agent, ep.actions, ep.rewards
     f["contacts_gripper"][e], f["contacts_objects"][e] = ep.cg, ep.co
+    if "successes" in f:  # a partial file begun before these arrays existed resumes without them
+        f["successes"][e], f["failures"][e] = ep.successes, ep.failures
     f["cls"][e], f["present"][e], f["latents"][e] = state["cls"], state["present"], info["latents"]
     f["length"][e], f["success"][e], f["returns"][e] = t, bool(info["is_success"]), ret
     if pixels:
@@ -502,6 +508,8 @@ class _Episode:
         self.rewards = np.zeros((S - 1, M), np.float32)
         self.cg = np.zeros((S - 1, M), bool)
         self.co = np.zeros((S - 1, M, M), bool)
+        self.successes = np.zeros(S - 1, bool)
+        self.failures = np.zeros(S - 1, bool)
         if pixels:
             self.frames = np.zeros((S, size, size, 3), np.uint8)
             self.masks = np.full((S, size, size), -1, np.int16)
@@ -514,6 +522,7 @@ class _Episode:
     def record_step(self, t: int, action: np.ndarray, info: dict) -> None:
         self.actions[t], self.rewards[t] = action, info["rewards"]
         self.cg[t], self.co[t] = info["contacts_gripper"], info["contacts_objects"]
+        self.successes[t], self.failures[t] = bool(info["is_success"]), bool(info.get("is_failure", False))
 
 
 class _progress:
@@ -627,16 +636,22 @@ def summarize(path: str | os.PathLike) -> DatasetSummary:
 class TrajectoryWindows:
     """All windows of ``window`` consecutive steps in some episodes of one file (a torch-style dataset).
 
-    Item ``k`` is a dict with ``attrs [T, M, D]``, ``agent [T, G]``, ``actions [T, A]``, ``rewards [T, M]``,
-    ``cls [M]``, ``present [M]``, ``latents [M, K]``, ``contacts_gripper [T, M]``, ``contacts_objects
-    [T, M, M]`` and, for pixel files, ``frames [T, H, W, 3]`` and ``masks [T, H, W]``. Every state in a
+    ``skip_success`` leaves out the windows with a step that reaches the goal (a sparse task's
+    Step 1, D.2.3). Item ``k`` is a dict with ``attrs [T, M, D]``, ``agent [T, G]``, ``actions [T, A]``,
+    ``rewards [T, M]``, ``cls [M]``, ``present [M]``, ``latents [M, K]``, ``contacts_gripper [T, M]``,
+    ``contacts_objects [T, M, M]`` and, for pixel files, ``frames [T, H, W, 3]`` and ``masks [T, H, W]``. Every state in a
     window has its action, so the model pairs (s^t, a^t) → s^{t+1} inside a window of T states.
     The symbolic arrays are read into memory on first use (each process its own copy); frames and
     masks are read from the file per window.
     """
 
     def __init__(
-        self, path: str | os.PathLike, window: int, spec: EnvSpec | None = None, episodes: Sequence[int] | None = None
+        self,
+        path: str | os.PathLike,
+        window: int,
+        spec: EnvSpec | None = None,
+        episodes: Sequence[int] | None = None,
+        skip_success: bool = False,
     ):
         self.path = Path(path)
         if window < 1:
@@ -646,8 +661,15 @@ class TrajectoryWindows:
             length = f["length"][:]
             self.pixels = "frames" in f
             self.n_objects = f["attrs"].shape[2]
+            # skip_success: no window holds a step that reaches the goal (D.2.3, Spriteworld's Step 1)
+            hit = f["successes"][:] if skip_success and "successes" in f else None
         eps = range(len(length)) if episodes is None else episodes
-        self.index = [(e, t) for e in eps for t in range(0, int(length[e]) - window + 1)]
+        self.index = [
+            (e, t)
+            for e in eps
+            for t in range(0, int(length[e]) - window + 1)
+            if hit is None or not hit[e, t : t + window - 1].any()
+        ]
         if not self.index:
             raise DatasetError(f"{self.path}: no episode has {window} steps (longest: {int(length.max())})")
         self.window = window

@@ -41,7 +41,9 @@ def _spriteworld_grid() -> dict[str, dict[str, Any]]:
     for name, task in SPRITEWORLD_TASKS.items():
         for split_name, split in SPRITEWORLD_SPLITS.items():
             grid[f"daft/Spriteworld-{name}-{split_name}-v0"] = {"task": task, "split": split}
-    # D_single: one sprite to push onto a goal, the object-interaction layout
+        # D_single of each task (D.2.3): one sprite of the training colours and shapes
+        grid[f"daft/Spriteworld-{name}-Single-v0"] = {"task": task, "single_object": True}
+    # the object-interaction one under its first name: one sprite to push onto a goal
     grid["daft/Spriteworld-Single-v0"] = {"task": "object_interaction", "single_object": True}
     return grid
 

@@ -153,6 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--no-progress", action="store_true", help="no progress bars")
         if name == "run":
             p.add_argument("--until", choices=RUN_STAGES, default="report", help="stop after this stage")
+            p.add_argument(
+                "--obs",
+                choices=("symbolic",),
+                default="symbolic",
+                help="what the world models and policies read: the envs' object batches (symbolic)",
+            )
 
     SUBPARSERS["envs"] = sub.add_parser("envs", help="list the registered env ids and their splits")
 
@@ -182,9 +188,20 @@ def _collect(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         from pipelines.collect import run_collect
         from pipelines.config import save_config
 
+        from pipelines.config import ConfigError, for_task, without_tasks
+
         cfg, run_dir = _load(args)
-        summaries = run_collect(cfg, run_dir, overwrite=args.overwrite, progress=not args.no_progress)
         save_config(cfg, run_dir / "config.yaml")  # what the data in the run directory was made with
+        summaries = []
+        if cfg.tasks:  # each task's datasets in RUN_DIR/TASK/data, the task-free frames in RUN_DIR/data
+            for t in cfg.tasks:
+                summaries += run_collect(for_task(cfg, t), run_dir / t, args.overwrite, not args.no_progress)
+            try:
+                cfg = without_tasks(cfg)
+            except ConfigError:
+                cfg = None
+        if cfg is not None:
+            summaries += run_collect(cfg, run_dir, overwrite=args.overwrite, progress=not args.no_progress)
         print_summaries(summaries, title=f"datasets in {run_dir / 'data'}")
         return
     missing = [o for o in ("--env", "--episodes", "--out") if getattr(args, o[2:]) is None]
@@ -282,10 +299,14 @@ def _model(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     cfg, run_dir = _load(args)
     if cfg.model is None:
         raise ConfigError("the config has no 'model' section")
-    run_stages(cfg, run_dir, "collect", progress=not args.no_progress)  # what the model stage reads
-    metrics = run_model(cfg, run_dir, stage=args.stage, variant=args.variant, progress=not args.no_progress)
+    from pipelines.config import for_task
+
     save_config(cfg, run_dir / "config.yaml")
-    print_model_metrics(metrics)
+    # one model stage per task of a config of several (RUN_DIR/TASK/), else the config's own
+    for sub, where in [(for_task(cfg, t), run_dir / t) for t in cfg.tasks] or [(cfg, run_dir)]:
+        run_stages(sub, where, "collect", progress=not args.no_progress)  # what the model stage reads
+        metrics = run_model(sub, where, stage=args.stage, variant=args.variant, progress=not args.no_progress)
+        print_model_metrics(metrics)
 
 
 def print_model_metrics(metrics: dict) -> None:
@@ -330,6 +351,10 @@ def _pretrain(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None
     cfg, run_dir = _load(args)
     if cfg.pretrain is None:
         raise ConfigError("the config has no 'pretrain' section")
+    if cfg.tasks:  # the encoders learn from the task-free frames
+        from pipelines.config import without_tasks
+
+        cfg = without_tasks(cfg)
     run_stages(cfg, run_dir, "collect", progress=not args.no_progress)  # the frames it reads
     metrics = run_pretrain(cfg, run_dir, encoder=args.encoder, progress=not args.no_progress)
     save_config(cfg, run_dir / "config.yaml")
@@ -386,14 +411,25 @@ def _stage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
 
         out = run_all(cfg, run_dir, until=args.until, progress=progress)
         if "report" in out:
-            print_report(out["report"])
+            from pipelines.report import print_tasks_report
+
+            (print_tasks_report if cfg.tasks else print_report)(out["report"])
         times = ", ".join(f"{k} {v:.0f} s" for k, v in out["seconds"].items())
         console.print(f"run directory: {run_dir}  ({times})")
         return
     from pipelines.run import run_stages
 
     # the stage and whatever it needs that is not complete yet (pipelines/run.py orders them)
-    out = run_stages(cfg, run_dir, args.command, progress)[args.command]
+    result = run_stages(cfg, run_dir, args.command, progress)
+    if cfg.tasks:  # one sub-run per task (pipelines/run.py: run_tasks)
+        if "report" in result:
+            from pipelines.report import print_tasks_report
+
+            print_tasks_report(result["report"])
+        else:
+            console.print(f"{args.command}: done for {', '.join(cfg.tasks)} in {run_dir}/TASK/")
+        return
+    out = result[args.command]
     if args.command == "policy":
         console.print(f"policies in {run_dir / 'policies'}: {', '.join(out) or out}")
     elif args.command == "adapt":

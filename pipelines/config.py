@@ -102,6 +102,9 @@ class StageConfig:
     """fraction of the stage trained without the sparsity term, so predictors learn to use their inputs"""
     decay_every: int = 100
     """epochs between halvings of the learning rate (D.2.3)"""
+    skip_success: bool = False
+    """leave out the windows with a step that reaches the goal (D.2.3: Spriteworld's Step 1 learns the
+    graphs between states and actions on every transition but those)"""
 
 
 @dataclass
@@ -118,21 +121,43 @@ class TrainerConfig:
 
 
 @dataclass
+class OutcomeConfig:
+    """The learned reward and termination head of a sparse task (worldmodel/outcome.py)."""
+
+    steps: int = 3000
+    """optimisation steps"""
+    lr: float = 1.0e-3
+    batch_size: int = 256
+    """transitions per step, half of them success or failure steps"""
+    hidden: int = 128
+    data: list[str] = field(default_factory=list)
+    """datasets it learns from (keys of collect.datasets; empty: model.multi)"""
+
+
+#: DAFT's training steps, in order (C.1.1)
+DAFT_STEPS = ("1", "2.1", "2.2")
+
+
+@dataclass
 class ModelConfig:
     """The world-model stage: DAFT's three steps, the end-to-end variant, the baselines."""
 
     step1: StageConfig
     """Step 1: class template graphs on D_single (A1–A3)"""
-    step2_1: StageConfig
-    """Step 2.1: action binding on D_multi (A4)"""
-    step2_2: StageConfig
-    """Step 2.2: θ, interaction patterns and the dynamic interaction graph on D_multi (A5–A8)"""
-    e2e: StageConfig
-    """DAFT end to end: every part at once on D_multi (Table A8)"""
     baseline: StageConfig
     """each baseline world model, on D_single and D_multi together"""
+    step2_1: StageConfig | None = None
+    """Step 2.1: action binding on D_multi (A4)"""
+    step2_2: StageConfig | None = None
+    """Step 2.2: θ, interaction patterns and the dynamic interaction graph on D_multi (A5–A8)"""
+    e2e: StageConfig | None = None
+    """DAFT end to end: every part at once on D_multi (Table A8)"""
     daft: DAFTConfig = field(default_factory=DAFTConfig)
     """DAFT's sizes and switches (worldmodel/config.py)"""
+    daft_steps: list[str] = field(default_factory=lambda: list(DAFT_STEPS))
+    """DAFT's steps the stage trains, a prefix of 1, 2.1, 2.2 (Spriteworld: Step 1 alone, D.2.3)"""
+    outcome: OutcomeConfig | None = None
+    """a learned reward and termination head for imagination (sparse tasks); None: the models' own rewards"""
     single: str = "single"
     """dataset of D_single (a key of collect.datasets)"""
     multi: list[str] = field(default_factory=lambda: ["multi_push", "multi_switch"])
@@ -152,6 +177,8 @@ class ModelConfig:
     """Lightning Trainer settings of every world-model stage"""
 
     def __post_init__(self) -> None:
+        if not self.daft_steps or self.daft_steps != list(DAFT_STEPS[: len(self.daft_steps)]):
+            raise ConfigError(f"model.daft_steps: a prefix of {list(DAFT_STEPS)}, got {self.daft_steps}")
         if (scale := self.daft.relative_scale) < 0:
             raise ConfigError(f"model.daft.relative_scale: a length must be ≥ 0 (0: the agent's spread), got {scale}")
 
@@ -275,6 +302,17 @@ class PretrainConfig:
 
 
 @dataclass
+class ModelFreeConfig:
+    """The ``model_free`` reference: the same PPO and network on real env steps (the OCRL setting)."""
+
+    iterations: int = 100
+    envs: int = 16
+    """real envs stepped in turn"""
+    horizon: int = 64
+    """steps per env per iteration; a budget of iterations × envs × horizon real env steps"""
+
+
+@dataclass
 class PolicyConfig:
     """The policy stage: one policy per method and seed, learned in imagination (or on real steps)."""
 
@@ -309,6 +347,8 @@ class PolicyConfig:
     """real-env episodes per learning-curve point (0: none)"""
     ppo: PPOSettings = field(default_factory=PPOSettings)
     """PPO's settings (learner: ppo)"""
+    model_free: ModelFreeConfig = field(default_factory=ModelFreeConfig)
+    """the budget of the ``model_free`` method (PPO on real env steps)"""
     cem: CEMSettings = field(default_factory=CEMSettings)
     """CEM-MPC's settings (learner: mpc)"""
 
@@ -363,6 +403,9 @@ class Config:
     """global seed of the run"""
     workers: int = 1
     """processes that run a stage's independent jobs (datasets, models, policies) side by side"""
+    tasks: list[str] = field(default_factory=list)
+    """one sub-run per task in RUN_DIR/TASK/, each with ``{task}`` in its env ids replaced by the task's
+    name (Spriteworld: ObjectGoal, …); empty: one run of the config as written"""
     model: ModelConfig | None = None
     policy: PolicyConfig | None = None
     evaluate: EvaluateConfig | None = None
@@ -498,6 +541,45 @@ def _join(where: str, name: str) -> str:
 
 def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def without_tasks(cfg: Config) -> Config:
+    """A config of several tasks as its task-free part: the datasets whose env ids name no task (the
+    frames ``pretrain`` reads), no tasks."""
+    data = to_dict(cfg)
+    data["tasks"] = []
+    data["collect"]["datasets"] = {k: v for k, v in data["collect"]["datasets"].items() if "{task}" not in v["env"]}
+    if not data["collect"]["datasets"]:
+        raise ConfigError("every dataset of this config names a {task}: run it through its tasks")
+    return build(Config, data, "")
+
+
+def for_task(cfg: Config, task: str) -> Config:
+    """The sub-run of one task: ``{task}`` in every env id replaced, no further tasks, and only the
+    datasets its stages read (a config's pixel datasets belong to ``pretrain``)."""
+    data = to_dict(cfg)
+    data["tasks"] = []
+
+    def fill(v: Any) -> Any:
+        if isinstance(v, str):
+            return v.replace("{task}", task)
+        if isinstance(v, list):
+            return [fill(x) for x in v]
+        if isinstance(v, dict):
+            return {k: fill(x) for k, x in v.items()}
+        return v
+
+    data = fill(data)
+    used = set()
+    if cfg.model is not None:
+        used |= {cfg.model.single, *cfg.model.multi}
+        if cfg.model.outcome is not None:
+            used |= set(cfg.model.outcome.data)
+    if cfg.policy is not None:
+        used |= set(cfg.policy.starts)
+    if used:
+        data["collect"]["datasets"] = {k: v for k, v in data["collect"]["datasets"].items() if k in used}
+    return build(Config, data, "")
 
 
 def to_dict(cfg: Any) -> Any:

@@ -25,9 +25,11 @@ from envs.registry import make
 from pipelines.config import Config
 from pipelines.parallel import run_jobs, start_job
 from pipelines.policy import (
+    REFERENCES,
     adaptation_context,
     load_method,
     load_policy,
+    load_run_outcome,
     new_env_latents,
     policy_dir,
     require_models,
@@ -66,13 +68,16 @@ def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
         for seed in pc.seeds:
             path = adapt_path(run_dir, method, env_id, seed)
             if not path.exists():
-                model = model or load_method(run_dir, method, cfg)
                 env = make(env_id)
                 t0 = time.perf_counter()
                 latents = new_env_latents(env, seed)
-                batch = adaptation_context(env, latents, seed, ev)
+                if method in REFERENCES or not latents.shape[-1]:  # nothing to adapt: no model, or no θ
+                    theta, edge_rate = None, None
+                else:
+                    model = model or load_method(run_dir, method, cfg)
+                    batch = adaptation_context(env, latents, seed, ev)
+                    theta, edge_rate = adapt(model, batch)
                 env.close()
-                theta, edge_rate = adapt(model, batch)
                 record = {
                     "env": env_id,
                     "seed": seed,
@@ -134,16 +139,26 @@ def _evaluate_method(
                 a = adapted[f"{method}/{slug(env_id)}/seed{seed}"]
                 theta = None if a["theta"] is None else torch.tensor(a["theta"], dtype=torch.float32)[None]
                 latents = np.asarray(a["true_latents"])
-                model = model or load_method(run_dir, method, cfg)
                 env = make(env_id)
                 t0 = time.perf_counter()
-                if pc.learner == "mpc":  # every episode's search in one batch (policy/mpc.py)
-                    agent = MPCAgent(model, pc.cem, seed=seed, reach=pc.reach, reach_threshold=pc.reach_threshold)
+                if method == "random":  # the floor: uniform actions
+                    r = run_episodes(env, random_actor(env, seed), ev.episodes, seed, latents, None)
+                elif pc.learner == "mpc":  # every episode's search in one batch (policy/mpc.py)
+                    model = model or load_method(run_dir, method, cfg)
+                    agent = MPCAgent(
+                        model,
+                        pc.cem,
+                        seed=seed,
+                        reach=pc.reach,
+                        reach_threshold=pc.reach_threshold,
+                        outcome=load_run_outcome(cfg, run_dir),
+                    )
                     envs = [env] + [make(env_id) for _ in range(ev.episodes - 1)]
                     r = run_episodes_together(envs, agent, seed, latents, theta)
                     for other in envs[1:]:
                         other.close()
                 else:
+                    model = model or load_method(run_dir, method, cfg)
                     net = load_policy(policy_dir(run_dir, method, seed) / "policy.pt", model)
                     r = run_episodes(env, net.act, ev.episodes, seed, latents, theta if net.n_latents else None)
                 split = env.unwrapped.task.split
@@ -153,6 +168,21 @@ def _evaluate_method(
             results[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
             bar.advance(task)
     return results
+
+
+def random_actor(env, seed: int):
+    """Uniform random actions (one-hot moves for a discrete env), seeded: the floor of a table."""
+    spec = env.unwrapped.object_spec
+    rng = np.random.default_rng([seed, 11])
+
+    def act(obs) -> torch.Tensor:
+        if spec.continuous_actions:
+            return torch.from_numpy(rng.uniform(-1, 1, (1, spec.action_size)).astype(np.float32))
+        a = torch.zeros(1, spec.action_size)
+        a[0, rng.integers(spec.action_size)] = 1.0
+        return a
+
+    return act
 
 
 def aggregate(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:

@@ -62,6 +62,7 @@ def _datamodule(cfg: Config, run_dir: Path, names: list[str], stage: StageConfig
         val_fraction=cfg.model.val_fraction,
         seed=cfg.seed,
         spec=spec,
+        skip_success=stage.skip_success,
     )
 
 
@@ -159,12 +160,12 @@ def run_model(
         timings[step] = train_daft_step(cfg, model, step, paths, spec, mdir / "lightning" / step, progress)
         save_model(model, path[step], "daft", {"seconds": timings[step], "steps": s.steps})
 
-    # a single step needs the one before it to exist; "all" runs whatever is missing, in order
+    # a single step needs the one before it to exist; "all" runs whatever is missing of model.daft_steps
     if stage in ("1", "all"):
         train_daft("1", None, [mc.single])
-    if stage in ("2.1", "all"):
+    if stage == "2.1" or (stage == "all" and "2.1" in mc.daft_steps):
         train_daft("2.1", "1", mc.multi)
-    if stage in ("2.2", "all"):
+    if stage == "2.2" or (stage == "all" and "2.2" in mc.daft_steps):
         train_daft("2.2", "2.1", mc.multi)
     if stage == "e2e":
         train_daft("e2e", None, mc.multi)
@@ -183,7 +184,11 @@ def run_model(
 
 def daft_stage(mc: ModelConfig, step: str) -> StageConfig:
     """The config's settings for DAFT step ``step`` ("1", "2.1", "2.2", "e2e")."""
-    return {"1": mc.step1, "2.1": mc.step2_1, "2.2": mc.step2_2, "e2e": mc.e2e}[step]
+    s = {"1": mc.step1, "2.1": mc.step2_1, "2.2": mc.step2_2, "e2e": mc.e2e}[step]
+    if s is None:
+        key = {"2.1": "step2_1", "2.2": "step2_2", "e2e": "e2e"}[step]
+        raise ConfigError(f"DAFT step {step} needs the config's model.{key} section")
+    return s
 
 
 def train_daft_step(
@@ -195,7 +200,13 @@ def train_daft_step(
     s = daft_stage(mc, step)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     dm = TrajectoryDataModule(
-        paths, window=s.window, batch_size=s.batch_size, val_fraction=mc.val_fraction, seed=cfg.seed, spec=spec
+        paths,
+        window=s.window,
+        batch_size=s.batch_size,
+        val_fraction=mc.val_fraction,
+        seed=cfg.seed,
+        spec=spec,
+        skip_success=s.skip_success,
     )
     t0 = time.perf_counter()
     _fit(_module(model, step, s), dm, s, mc, work, progress)
@@ -225,7 +236,7 @@ def evaluate(
 ) -> dict[str, Any]:
     """Metrics on held-out D_multi windows (the same windows for every model), written as JSON and PNG."""
     mc = cfg.model
-    s = mc.step2_2
+    s = replace(mc.step2_2 or mc.step1, skip_success=False)  # held-out windows of D_multi, goal steps too
     dm = _datamodule(cfg, run_dir, mc.multi, s, spec)
     dm.setup()
     held_out = [b for _, b in zip(range(mc.eval_batches), dm.eval_dataloader())]
@@ -294,7 +305,7 @@ def _figure(model: DAFTWorldModel, run_dir: Path, variant: str | None) -> Path:
         key = f"class template: {oc.name}"
         figs_l[key], figs_t[key] = _template_block(learned, c, n, K), _template_block(tt, c, n, K)
         labels[key] = ([*names, "reward"], [*names, "action", *spec.latent_names])
-    if not model.config.single_class:
+    if not model.config.single_class and model.stage != "1":
         box = spec.classes[0]
         key = f"interaction pattern: {box.name}→{box.name}"
         n = len(box.attributes)
@@ -302,3 +313,37 @@ def _figure(model: DAFTWorldModel, run_dir: Path, variant: str | None) -> Path:
         labels[key] = (box.attribute_names(), box.attribute_names())
     name = "graphs" + (f"-{variant}" if variant else "") + ".png"
     return heatmaps(figs_l, figs_t, labels, run_dir / "figures" / name, f"learned vs true graphs ({model.stage})")
+
+
+def outcome_path(run_dir: Path) -> Path:
+    """Where a run's learned reward and termination head lives."""
+    return Path(run_dir) / "models" / "outcome.pt"
+
+
+def run_outcome(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, Any] | None:
+    """The reward and termination head of a sparse task (``model.outcome``), trained once per run and
+    shared by every world model; its held-out precision and recall go to ``metrics/outcome.json``.
+    Nothing to do without ``model.outcome``; skipped when its file exists."""
+    from worldmodel.outcome import save_outcome, train_outcome
+
+    if cfg.model is None or cfg.model.outcome is None:
+        return None
+    oc, mc = cfg.model.outcome, cfg.model
+    run_dir = Path(run_dir)
+    path = outcome_path(run_dir)
+    metrics_path = run_dir / "metrics" / "outcome.json"
+    if not path.exists():
+        names = oc.data or list(mc.multi)
+        require_datasets(run_dir, names, "outcome")
+        torch.set_num_threads(mc.trainer.threads)
+        spec = _check_datasets(cfg, run_dir, names)
+        paths = [dataset_path(run_dir, n) for n in names]
+        model, metrics = train_outcome(
+            paths, spec, oc.steps, oc.lr, oc.batch_size, oc.hidden, mc.val_fraction, cfg.seed
+        )
+        metrics["data"] = names
+        save_outcome(model, path, metrics)
+    metrics = json.loads(path.with_suffix(".json").read_text())
+    metrics_path.parent.mkdir(parents=True, exist_ok=True)
+    metrics_path.write_text(json.dumps(metrics, indent=2))
+    return metrics

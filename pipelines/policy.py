@@ -8,6 +8,9 @@
 A method is ``daft`` (the last DAFT step trained), ``daft-VARIANT`` (an ablation of Fig. A3),
 ``daft-e2e`` (the end-to-end model, Table A8) or a baseline world model (``gnn``, ``self_attention``,
 ``deep_sets``). The world models must be there: the model stage trains them (``pipelines/run.py``).
+Two references need none: ``model_free``, the same PPO and network on real env steps of
+``policy.real_envs`` (``policy.model_free`` sets its budget), and ``random``, uniform actions, which
+trains nothing.
 """
 
 from __future__ import annotations
@@ -35,8 +38,18 @@ from policy.shaping import ReachPotential
 from worldmodel.base import WorldModel
 from worldmodel.training import load_model
 
-
 # ------------------------------------------------------------------------------ methods
+#: methods without a world model: PPO on real env steps, and uniform random actions
+REFERENCES = ("model_free", "random")
+
+
+class DataStats:
+    """What a policy without a world model takes from one: the spec, and input statistics from the data."""
+
+    def __init__(self, spec, norm):
+        self.spec, self.norm = spec, norm
+
+
 def method_model(run_dir: Path, method: str, cfg: Config | None = None) -> Path:
     """Where a method's world model lives (whether or not it exists yet).
 
@@ -48,7 +61,7 @@ def method_model(run_dir: Path, method: str, cfg: Config | None = None) -> Path:
     if method == "daft" or method.startswith("daft-"):
         d = models / method
         if cfg is not None and cfg.model is not None:
-            return d / "step2.2.pt"
+            return d / f"step{cfg.model.daft_steps[-1]}.pt"
         for step in ("2.2", "2.1", "1"):
             if (d / f"step{step}.pt").exists():
                 return d / f"step{step}.pt"
@@ -64,11 +77,12 @@ def policy_dir(run_dir: Path, method: str, seed: int) -> Path:
 def check_methods(cfg: Config, methods: list[str]) -> None:
     baselines = cfg.model.baselines if cfg.model else []
     for m in methods:
-        ok = m in ("daft", "daft-e2e") or m in baselines or (m.startswith("daft-") and m[5:] in VARIANTS)
+        ok = m in ("daft", "daft-e2e", *REFERENCES) or m in baselines
+        ok = ok or (m.startswith("daft-") and m[5:] in VARIANTS)
         if not ok:
             raise ConfigError(
-                f"unknown method {m!r}; methods are daft, daft-e2e, daft-VARIANT ({', '.join(sorted(VARIANTS))}) "
-                f"or a baseline of model.baselines ({', '.join(baselines)})"
+                f"unknown method {m!r}; methods are daft, daft-e2e, daft-VARIANT ({', '.join(sorted(VARIANTS))}), "
+                f"a baseline of model.baselines ({', '.join(baselines)}), model_free or random"
             )
 
 
@@ -97,6 +111,7 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
     from pipelines.model import run_model
 
     check_methods(cfg, methods)
+    methods = [m for m in methods if m not in REFERENCES]
     missing = [m for m in methods if not method_model(run_dir, m, cfg).exists()]
     if not missing:
         metrics = Path(run_dir) / "metrics"
@@ -119,6 +134,8 @@ def require_models(cfg: Config, run_dir: Path, methods: list[str]) -> None:
     """A stage that reads world models trains none: a missing one is an error naming the stage to run."""
     check_methods(cfg, methods)
     for m in methods:
+        if m in REFERENCES:
+            continue
         path = method_model(run_dir, m, cfg)
         if not path.exists():
             raise CheckpointError(
@@ -133,11 +150,40 @@ def _metrics_files(cfg: Config, methods: list[str]) -> list[str]:
 
 
 def load_method(run_dir: Path, method: str, cfg: Config | None = None) -> WorldModel:
+    """A method's world model, in eval mode; for ``model_free`` its :class:`DataStats` (needs ``cfg``)."""
+    if method == "model_free":
+        return data_stats(run_dir, cfg)  # type: ignore[return-value]
     path = method_model(run_dir, method, cfg)
     if not path.exists():
         raise CheckpointError(f"method {method!r} has no world model at {path}; run `daft-rl model` first")
     model, _ = load_model(path)
     return model.eval()
+
+
+def data_stats(run_dir: Path, cfg: Config | None) -> DataStats:
+    """The spec and input statistics of the model-free policy: from the model stage's datasets, as
+    the world models take theirs."""
+    from envs.datasets import file_spec
+    from worldmodel.base import Normalizer, SpecTensors, sample_windows
+
+    if cfg is None or cfg.model is None:
+        raise ConfigError("the model-free policy takes its input statistics from the config's model datasets")
+    paths = [dataset_path(run_dir, n) for n in (cfg.model.single, *cfg.model.multi)]
+    specs = [file_spec(p) for p in paths]
+    spec = specs[0].with_max_objects(max(s.max_objects for s in specs))
+    norm = Normalizer(spec)
+    norm.fit(sample_windows(paths, spec, cfg.seed), SpecTensors(spec))
+    return DataStats(spec, norm)
+
+
+def load_run_outcome(cfg: Config, run_dir: Path):
+    """The run's reward and termination head, where the config has one (``model.outcome``), else None."""
+    if cfg.model is None or cfg.model.outcome is None:
+        return None
+    from pipelines.model import outcome_path
+    from worldmodel.outcome import load_outcome
+
+    return load_outcome(outcome_path(run_dir))
 
 
 # ------------------------------------------------------------------------------ pieces
@@ -155,9 +201,12 @@ def start_pool(run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
     return StartPool(model, episodes, pc.start_stride)
 
 
-def imagined_env(model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int) -> ImaginedEnv:
-    """PPO's imagined experience as the policy config asks for it (reach shaping included)."""
-    return ImaginedEnv(model, pool, pc.envs, pc.horizon, seed=seed, reach=pc.reach, reach_threshold=pc.reach_threshold)
+def imagined_env(model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int, outcome=None) -> ImaginedEnv:
+    """PPO's imagined experience as the policy config asks for it (reach shaping and, for a sparse
+    task, the learned reward and termination ``outcome`` included)."""
+    return ImaginedEnv(
+        model, pool, pc.envs, pc.horizon, seed=seed, reach=pc.reach, reach_threshold=pc.reach_threshold, outcome=outcome
+    )
 
 
 def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCritic:
@@ -174,12 +223,17 @@ def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCri
         agent_std=n.agent_std,
         relative=pc.ppo.relative,
         separate_critic=pc.ppo.separate_critic,
+        set_context=pc.ppo.set_context,
     )
 
 
 def new_env_latents(env, seed: int) -> np.ndarray:
-    """One new environment of a split: its objects' (mass, friction), drawn from the split's latent set."""
-    return env.unwrapped.task.sample(np.random.default_rng([seed, 7])).latents
+    """One new environment of a split: its objects' (mass, friction), drawn from the split's latent set;
+    ``[M, 0]`` for an env whose objects have no latents (Spriteworld)."""
+    task = env.unwrapped.task
+    if not env.unwrapped.object_spec.latent_names:
+        return np.zeros((task.n_objects, 0), np.float32)
+    return task.sample(np.random.default_rng([seed, 7])).latents
 
 
 def adaptation_context(env, latents: np.ndarray, seed: int, ev: EvaluateConfig) -> ObjectBatch:
@@ -197,7 +251,7 @@ class CurveProbe:
             env = make(env_id)
             latents = new_env_latents(env, seed)
             theta = None
-            if ev is not None and n_latents:
+            if ev is not None and n_latents and not isinstance(model, DataStats):
                 theta, _ = adapt(model, adaptation_context(env, latents, seed, ev))
             self.items.append((env_id, env, latents, theta))
         self.episodes, self.seed = pc.curve_episodes, seed
@@ -230,7 +284,7 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     summary: dict[str, Any] = {}
     if pc.learner == "mpc":
         return {"learner": "mpc", "note": "MPC plans at evaluation time; nothing to train"}
-    todo = [(m, s) for m in pc.methods for s in pc.seeds]
+    todo = [(m, s) for m in pc.methods for s in pc.seeds if m != "random"]
     out = {(m, s): policy_dir(run_dir, m, s) for m, s in todo}
     jobs: list[Job] = [
         (_train_one, (cfg, run_dir, m, s, out[m, s], progress and cfg.workers <= 1, stop_after))
@@ -261,12 +315,14 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     check_methods(cfg, pc.methods)
     run_dir = Path(run_dir)
     shown = progress and cfg.workers <= 1
-    missing = [m for m in pc.methods if not method_model(run_dir, m, cfg).exists()]
+    missing = [m for m in pc.methods if m not in REFERENCES and not method_model(run_dir, m, cfg).exists()]
     for name in _metrics_files(cfg, missing):  # what measured the models before these are trained is stale
         (run_dir / "metrics" / name).unlink(missing_ok=True)
     order = sorted(missing, key=lambda m: m not in cfg.model.baselines)  # baselines first, else as listed
     jobs: list[tuple[Job, int | None]] = [(_model_jobs(cfg, run_dir, [m], shown)[0], None) for m in order]
     for m in pc.methods:
+        if m == "random":
+            continue
         after = order.index(m) if m in order else None
         for s in pc.seeds:
             out = policy_dir(run_dir, m, s)
@@ -286,19 +342,24 @@ def _train_one(
     start_job(cfg.model.trainer.threads, cfg.seed, method, seed)
     model = load_method(run_dir, method, cfg)
     torch.manual_seed(seed)  # the stream the policy net is initialised from (as before start_job existed)
-    if pc.imagination:
+    model_free = method == "model_free"
+    if pc.imagination and not model_free:
         pool = start_pool(run_dir, model, pc)
-        source: Any = imagined_env(model, pool, pc, seed)
+        source: Any = imagined_env(model, pool, pc, seed, load_run_outcome(cfg, run_dir))
         n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
+        horizon, iterations = pc.horizon, pc.iterations
     else:
-        ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(pc.envs)]
+        mf = pc.model_free
+        n_envs = mf.envs if model_free else pc.envs
+        ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(n_envs)]
         potential = ReachPotential(model.spec, pc.reach_threshold) if pc.reach else None
         source = RealEnv([lambda i=i: make(i) for i in ids], seed, potential, pc.reach)
         n_latents = 0  # no model in the loop, no θ
+        horizon, iterations = (mf.horizon, mf.iterations) if model_free else (pc.horizon, pc.iterations)
     net = make_net(model, pc, n_latents)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "learner.pt"
-    learner = PPO(net, pc.ppo, pc.horizon, seed=seed)
+    learner = PPO(net, pc.ppo, horizon, seed=seed)
     curve: list[dict[str, Any]] = []
     if ckpt.exists():
         try:
@@ -318,14 +379,14 @@ def _train_one(
         from rich.progress import Progress
 
         with Progress(disable=not progress, transient=True) as bar:
-            task = bar.add_task(f"policy {method} seed {seed}", total=pc.iterations, completed=learner.iterations)
-            while learner.iterations < pc.iterations:
+            task = bar.add_task(f"policy {method} seed {seed}", total=iterations, completed=learner.iterations)
+            while learner.iterations < iterations:
                 stats = learner.iteration(source)
                 it = learner.iterations
                 for k, v in stats.items():
                     if k != "iteration":
                         writer.add_scalar(k, v, it)
-                if it % pc.checkpoint_every == 0 or it == pc.iterations:
+                if it % pc.checkpoint_every == 0 or it == iterations:
                     point: dict[str, Any] = {"iteration": it, "reward": stats["reward"]}
                     if probe is not None:
                         point["success"] = probe(learner.net)
@@ -347,6 +408,8 @@ def _train_one(
         if probe is not None:
             probe.close()
     meta = {"method": method, "seed": seed, "n_latents": n_latents, "seconds": time.perf_counter() - t0}
+    if isinstance(source, RealEnv):  # what a policy learned on the real env cost in env steps
+        meta["env_steps"] = learner.iterations * horizon * source.n
     (out / "curve.json").write_text(json.dumps({"meta": meta, "curve": curve}, indent=2))
     torch.save({"net": learner.net.state_dict(), "config": _net_config(pc, n_latents), "meta": meta}, out / "policy.pt")
 
@@ -358,6 +421,7 @@ def _net_config(pc: PolicyConfig, n_latents: int) -> dict[str, Any]:
         "embed": pc.ppo.embed,
         "relative": pc.ppo.relative,
         "separate_critic": pc.ppo.separate_critic,
+        "set_context": pc.ppo.set_context,
     }
 
 
@@ -380,6 +444,7 @@ def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
             embed=c["embed"],
             relative=c.get("relative", 0.0),
             separate_critic=c.get("separate_critic", False),  # checkpoints from before the option shared it
+            set_context=c.get("set_context", False),
         )
         net.load_state_dict(d["net"])
     except (KeyError, RuntimeError, EOFError) as e:

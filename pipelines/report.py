@@ -145,3 +145,170 @@ def print_report(report: dict[str, Any]) -> None:
     console = Console()
     console.print(t)
     console.print(f"table: {report['markdown']} (and .csv); figures: {', '.join(report['figures'])}")
+
+
+# ------------------------------------------------------------------------------ several tasks
+#: the appendix's tables over tasks, by the split each shows
+TASK_TABLES = (
+    ("A4", "train", "training split"),
+    ("A5", "unseen_count", "unseen object numbers"),
+    ("A6", "unseen_colour_shape", "unseen colours and shapes"),
+)
+#: Table A7: DAFT against DAFT without (factored) class template graphs
+ABLATION = "daft-unfactored_template"
+
+
+def _env_steps(task_dir: Path) -> dict[str, Any]:
+    """Real env steps of a task's run: in its datasets, in each method's PPO on the real env, in evaluation."""
+    import h5py
+
+    data = 0
+    for path in sorted((task_dir / "data").glob("*.h5")):
+        with h5py.File(path, "r") as f:
+            data += int(f.attrs["n_steps"])
+    learned: dict[str, int] = {}
+    for c in sorted(task_dir.glob("policies/*/seed*/curve.json")):
+        meta = json.loads(c.read_text())["meta"]
+        if "env_steps" in meta:
+            learned[meta["method"]] = learned.get(meta["method"], 0) + int(meta["env_steps"])
+    evaluation: dict[str, int] = {}
+    for r in sorted(task_dir.glob("evaluate/*/*.json")):
+        d = json.loads(r.read_text())
+        n = round(d["length"] * len(d["successes"]))
+        evaluation[d["method"]] = evaluation.get(d["method"], 0) + n
+    return {"data": data, "learning": learned, "evaluation": evaluation}
+
+
+def run_tasks_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
+    """Tables A4–A7 over a config's tasks (rows) and methods (columns), in markdown, CSV and a figure,
+    with each method's real env steps and each task's reward-head and graph scores."""
+    run_dir = Path(run_dir)
+    tables: dict[str, dict[str, dict[str, Any]]] = {}  # task → method → split → cell
+    steps: dict[str, Any] = {}
+    extras: dict[str, Any] = {}
+    for task in cfg.tasks:
+        src = run_dir / task / "metrics" / "evaluate.json"
+        if not src.exists():
+            raise DaftError(f"no evaluation results at {src}; run `daft-rl evaluate` (or `daft-rl run`) first")
+        tables[task] = json.loads(src.read_text())["table"]
+        steps[task] = _env_steps(run_dir / task)
+        extra: dict[str, Any] = {}
+        for name in ("outcome", "model"):
+            p = run_dir / task / "metrics" / f"{name}.json"
+            if p.exists():
+                extra[name] = json.loads(p.read_text())
+        extras[task] = extra
+    methods = list(next(iter(tables.values())))
+    seeds = next(iter(next(iter(next(iter(tables.values())).values())).values()))["seeds"]
+    over = "one policy seed" if seeds < 2 else f"mean ± std over {seeds} policy seeds"
+    lines = [f"# {cfg.benchmark}: success rate, {over}", ""]
+    rows_csv = []
+    for name, split, what in TASK_TABLES:
+        lines += [f"## Table {name}: {what}", "", "| task | " + " | ".join(methods) + " |"]
+        lines.append("|---" * (len(methods) + 1) + "|")
+        for task in cfg.tasks:
+            cells = [(_cell(tables[task][m][split]) if split in tables[task][m] else "–") for m in methods]
+            lines.append(f"| {task} | " + " | ".join(cells) + " |")
+            for m in methods:
+                if split in tables[task][m]:
+                    v = tables[task][m][split]
+                    rows_csv.append([name, task, m, split, f"{v['mean']:.4f}", f"{v['std']:.4f}", v["seeds"]])
+        lines.append("")
+    if ABLATION in methods and "daft" in methods:
+        lines += ["## Table A7: DAFT without class template graphs (training split)", ""]
+        lines += ["| task | daft | daft w/o class template graphs |", "|---|---|---|"]
+        for task in cfg.tasks:
+            t = tables[task]
+            lines.append(f"| {task} | {_cell(t['daft']['train'])} | {_cell(t[ABLATION]['train'])} |")
+        lines.append("")
+    lines += ["## Real env steps", "", "Data: the task's datasets (every world model learns from them); learning: PPO"]
+    lines += ["on the real env (model_free); evaluation: the episodes of this table, per method.", ""]
+    lines += ["| task | data | " + " | ".join(f"{m} (learning + evaluation)" for m in methods) + " |"]
+    lines.append("|---" * (len(methods) + 2) + "|")
+    for task in cfg.tasks:
+        s = steps[task]
+        cells = [f"{s['learning'].get(m, 0):,} + {s['evaluation'].get(m, 0):,}" for m in methods]
+        lines.append(f"| {task} | {s['data']:,} | " + " | ".join(cells) + " |")
+    lines += ["", "## Reward and termination head (held-out steps, P > 0.5)", ""]
+    lines += [
+        "| task | success precision | success recall | failure precision | failure recall |",
+        "|---|---|---|---|---|",
+    ]
+    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+    for task in cfg.tasks:
+        o = extras[task].get("outcome")
+        if o:
+            h = o["held_out"]
+            cells = [fmt(h[k][q]) for k in ("success", "failure") for q in ("precision", "recall")]
+            lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    lines += ["", "## Class template graph against the true one (DAFT)", ""]
+    lines += ["| task | wrong edges | of | figure |", "|---|---|---|---|"]
+    for task in cfg.tasks:
+        mm = extras[task].get("model", {})
+        for key, g in (mm.get("graphs") or {}).items():
+            if key.startswith("template"):
+                lines.append(f"| {task} ({key}) | {g['wrong']} | {g['edges']} | {task}/figures/graphs.png |")
+    (run_dir / "report.md").write_text("\n".join(lines) + "\n")
+    with open(run_dir / "report.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["table", "task", "method", "split", "success_mean", "success_std", "seeds"])
+        w.writerows(rows_csv)
+    figure = _tasks_figure(cfg, tables, methods, run_dir / "figures" / "success.png")
+    return {
+        "tables": tables,
+        "methods": methods,
+        "steps": steps,
+        "markdown": str(run_dir / "report.md"),
+        "figures": [figure],
+        "title": lines[0][2:],
+    }
+
+
+def _tasks_figure(cfg: Config, tables: dict[str, Any], methods: list[str], path: Path) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, len(TASK_TABLES), figsize=(5 * len(TASK_TABLES), 3.8), sharey=True)
+    x = np.arange(len(cfg.tasks))
+    w = 0.8 / max(len(methods), 1)
+    for ax, (name, split, what) in zip(np.atleast_1d(axes), TASK_TABLES):
+        for k, m in enumerate(methods):
+            cells = [tables[t][m].get(split, {"mean": 0.0, "std": 0.0}) for t in cfg.tasks]
+            ax.bar(
+                x + (k - (len(methods) - 1) / 2) * w,
+                [c["mean"] for c in cells],
+                w,
+                yerr=[c["std"] for c in cells],
+                label=m,
+                capsize=2,
+            )
+        ax.set_xticks(x, cfg.tasks, rotation=20, ha="right", fontsize=8)
+        ax.set_ylim(0, 1.05)
+        ax.set_title(f"Table {name}: {what}", fontsize=9)
+    np.atleast_1d(axes)[0].set_ylabel("success rate")
+    np.atleast_1d(axes)[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+def print_tasks_report(report: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    methods = report["methods"]
+    for name, split, what in TASK_TABLES:
+        t = Table(title=f"Table {name}: {what} — {report['title']}")
+        t.add_column("task")
+        for m in methods:
+            t.add_column(m, justify="right")
+        for task, row in report["tables"].items():
+            t.add_row(task, *(_cell(row[m][split]) if split in row[m] else "–" for m in methods))
+        console.print(t)
+    console.print(f"tables: {report['markdown']} (and .csv); figures: {', '.join(report['figures'])}")

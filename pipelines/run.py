@@ -47,6 +47,12 @@ def _pretrain(cfg: Config, run_dir: Path, progress: bool) -> Any:
     return run_pretrain(cfg, run_dir, progress=progress)
 
 
+def _outcome(cfg: Config, run_dir: Path, progress: bool) -> Any:
+    from pipelines.model import run_outcome
+
+    return run_outcome(cfg, run_dir, progress)
+
+
 def _model(cfg: Config, run_dir: Path, progress: bool) -> Any:
     from pipelines.policy import ensure_models
 
@@ -98,6 +104,13 @@ STAGES: dict[str, Stage] = {
             ("pretrain",),
         ),
         Stage(
+            "outcome",
+            ("collect",),
+            ("data/*.h5",),
+            ("models/outcome.pt", "metrics/outcome.json"),
+            _outcome,
+        ),
+        Stage(
             "model",
             ("collect",),
             ("data/*.h5",),
@@ -107,8 +120,8 @@ STAGES: dict[str, Stage] = {
         ),
         Stage(
             "policy",
-            ("model",),
-            ("models/METHOD/", "data/STARTS.h5"),
+            ("model", "outcome"),
+            ("models/METHOD/", "models/outcome.pt", "data/STARTS.h5"),
             ("policies/METHOD/seedK/",),
             _policy,
             ("model", "policy"),
@@ -180,6 +193,12 @@ def run_stages(cfg: Config, run_dir: Path, target: str = "report", progress: boo
     The resolved config is written to ``RUN_DIR/config.yaml`` first, so a run directory says how it was
     made. Returns what each stage produced and the wall time of each.
     """
+    if cfg.tasks and target == "pretrain":  # the encoders learn from the task-free frames
+        from pipelines.config import without_tasks
+
+        cfg = without_tasks(cfg)
+    if cfg.tasks:
+        return run_tasks(cfg, Path(run_dir), target, progress)
     names = plan(target)
     for name in names:
         for section in STAGES[name].sections:
@@ -203,6 +222,24 @@ def run_stages(cfg: Config, run_dir: Path, target: str = "report", progress: boo
             out["model"], out["policy"] = None, result
         else:
             out[name] = result
+    return out
+
+
+def run_tasks(cfg: Config, run_dir: Path, target: str = "report", progress: bool = True) -> dict[str, Any]:
+    """A config of several tasks: each task's sub-run in ``RUN_DIR/TASK/`` (``config.for_task``), one after
+    another, then, for the target ``report``, the tables over tasks (``RUN_DIR/report.md``)."""
+    from pipelines.config import for_task
+
+    save_config(cfg, run_dir / "config.yaml")
+    out: dict[str, Any] = {"seconds": {}, "tasks": {}}
+    for task in cfg.tasks:
+        t0 = time.perf_counter()
+        out["tasks"][task] = run_stages(for_task(cfg, task), run_dir / task, target, progress)
+        out["seconds"][task] = time.perf_counter() - t0
+    if target == "report":
+        from pipelines.report import run_tasks_report
+
+        out["report"] = run_tasks_report(cfg, run_dir)
     return out
 
 

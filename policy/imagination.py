@@ -76,6 +76,10 @@ class ImaginedEnv:
     The reward is the sum of the model's per-object rewards over present objects (r = Σ r_i, A1),
     plus ``reach`` × Φ(s′), PPO's dense reach shaping (:mod:`policy.shaping`), where that is on; an
     imagined episode is truncated at the horizon, so the learner bootstraps from its value there.
+
+    With an ``outcome`` head (a sparse task: :mod:`worldmodel.outcome`) the reward is 1 where the
+    head says the step succeeds, and an episode ends where it says the step succeeds or fails; that
+    episode restarts from a new real start (its recurrent state cleared) and runs on to the horizon.
     """
 
     episodic = True
@@ -89,8 +93,10 @@ class ImaginedEnv:
         seed: int = 0,
         reach: float = 0.0,
         reach_threshold: float = 0.05,
+        outcome: Any = None,
     ):
         self.model, self.pool, self.n, self.horizon = model.eval(), pool, n, horizon
+        self.outcome = outcome
         self.generator = torch.Generator().manual_seed(seed)
         self.reach = reach
         self.potential = ReachPotential(model.spec, reach_threshold) if reach else None
@@ -116,14 +122,41 @@ class ImaginedEnv:
         state.agent = self.pool.clamp_agent(state.agent)
         self._state = state
         self._t += 1
-        reward = (rewards * state.present).sum(-1)
+        terminal = torch.zeros(self.n, dtype=torch.bool)
+        if self.outcome is not None:  # a sparse task: the learned reward and termination
+            p_success, p_failure = self.outcome(state)
+            reward = (p_success > 0.5).float()
+            terminal = (p_success > 0.5) | (p_failure > 0.5)
+        else:
+            reward = (rewards * state.present).sum(-1)
         if self.potential is not None:  # reach shaping (policy/shaping.py)
             phi = self.potential(state.attrs, state.cls, state.present, state.agent, rewards)
             reward = dense(reward, phi, self.reach)
         done = torch.full((self.n,), self._t >= self.horizon)
         obs = Observation(state.attrs, state.cls, state.present, state.agent, self._latents)
         self.final = obs
-        return obs, reward, torch.zeros(self.n, dtype=torch.bool), done
+        if terminal.any() and not done.all():
+            obs = self._restart(terminal)
+        return obs, reward, terminal, done & ~terminal
+
+    def _restart(self, rows: Tensor) -> Observation:
+        """Episodes ``rows`` (ended) begin again from new real starts, their recurrent state zeroed."""
+        k = int(rows.sum())
+        fresh = self.pool.sample(k, self.generator)
+        st = self._state
+        attrs, cls, present, agent = st.attrs.clone(), st.cls.clone(), st.present.clone(), st.agent.clone()
+        attrs[rows], cls[rows], present[rows], agent[rows] = fresh.attrs, fresh.cls, fresh.present, fresh.agent
+        self._state = State(attrs, cls, present, agent)
+        if self._latents is not None and fresh.latents is not None:
+            self._latents = self._latents.clone()
+            self._latents[rows] = fresh.latents
+            self._ctx.latents = self._latents
+        h = self._ctx.hidden
+        if isinstance(h, Tensor):  # [B·M, …] or [B, M, …]: B leads either way
+            h = h.clone(memory_format=torch.contiguous_format)
+            h.view(self.n, -1)[rows] = 0.0
+            self._ctx.hidden = h
+        return Observation(attrs, cls, present, agent, self._latents)
 
     def state_dict(self) -> dict[str, Any]:
         return {"generator": self.generator.get_state()}

@@ -57,6 +57,37 @@ def cem(
     return mu
 
 
+def cem_discrete(
+    score: Callable[[Tensor], Tensor],
+    horizon: int,
+    n_actions: int,
+    settings: CEMSettings,
+    generator: torch.Generator,
+    probs: Tensor | None = None,
+    batch: int = 1,
+) -> Tensor:
+    """CEM over sequences of discrete moves: per step a categorical, refitted to the elites' counts.
+
+    ``score(one_hot [E, N, H, A]) -> [E, N]``; returns the fitted probabilities ``[E, H, A]`` (the
+    plan is their argmax). The likeliest sequence always competes; ``settings.min_std`` is read as
+    the floor of every probability, so no move is ruled out for good.
+    """
+    E, N = batch, settings.samples
+    p = torch.full((E, horizon, n_actions), 1.0 / n_actions) if probs is None else probs.clone()
+    n_elite = max(1, round(N * settings.elite_fraction))
+    floor = min(settings.min_std, 1.0 / n_actions)
+    for _ in range(settings.iterations):
+        idx = torch.multinomial(p.reshape(-1, n_actions), N, replacement=True, generator=generator)  # [E·H, N]
+        idx = idx.reshape(E, horizon, N).transpose(1, 2).clone()  # [E, N, H]
+        idx[:, 0] = p.argmax(-1)
+        cand = torch.nn.functional.one_hot(idx, n_actions).float()
+        top = score(cand).topk(n_elite, dim=1).indices
+        elite = cand.gather(1, top[..., None, None].expand(-1, -1, horizon, n_actions))
+        p = elite.mean(1).clamp(min=floor)
+        p = p / p.sum(-1, keepdim=True)
+    return p
+
+
 class MPCAgent:
     """Plan with a world model at every real step; ``reset`` at each new episode."""
 
@@ -68,8 +99,11 @@ class MPCAgent:
         gamma: float = 1.0,
         reach: float = 0.0,
         reach_threshold: float = 0.05,
+        outcome=None,
     ):
         self.model, self.s, self.gamma = model.eval(), settings, gamma
+        self.outcome = outcome  # a sparse task's learned reward and termination (worldmodel/outcome.py)
+        self.discrete = not model.spec.continuous_actions
         self.reach = reach
         self.potential = ReachPotential(self.model.spec, reach_threshold) if reach else None
         self.generator = torch.Generator().manual_seed(seed)
@@ -124,6 +158,8 @@ class MPCAgent:
             ctx: Context = model.start_context(lat)
             ctx.hidden = hidden
             attrs, rewards, agents = model.rollout(tiled, actions.reshape(E * N, H, A), ctx)
+            if self.outcome is not None:  # success until the first predicted end; a failure costs 1
+                return self._sparse_return(tiled, attrs, agents, discount).reshape(E, N)
             r = (rewards * tiled.present[:, None]).sum(-1)  # [E·N, H]
             if self.potential is not None:  # r_h + w (γ Φ(s_{h+1}) − Φ(s_h)), policy/shaping.py
                 phi = self.potential(attrs, tiled.cls[:, None], tiled.present[:, None], agents, rewards)
@@ -131,11 +167,27 @@ class MPCAgent:
                 r = potential(r, phi, before, self.reach, self.gamma)
             return (r * discount).sum(-1).reshape(E, N)
 
-        warm = None if self.plan is None else torch.cat([self.plan[:, 1:], torch.zeros(E, 1, A)], 1)
-        self.plan = cem(score, H, A, self.s, self.generator, warm, batch=E)
+        if self.discrete:  # self.plan holds the categoricals; the move is the likeliest first one
+            warm = None if self.plan is None else torch.cat([self.plan[:, 1:], torch.full((E, 1, A), 1.0 / A)], 1)
+            self.plan = cem_discrete(score, H, A, self.s, self.generator, warm, batch=E)
+            action = torch.nn.functional.one_hot(self.plan[:, 0].argmax(-1), A).float()
+        else:
+            warm = None if self.plan is None else torch.cat([self.plan[:, 1:], torch.zeros(E, 1, A)], 1)
+            self.plan = cem(score, H, A, self.s, self.generator, warm, batch=E)
+            action = self.plan[:, 0]
         if self.memory.maxlen:
-            self.memory.append((state, self.plan[:, 0]))
-        return self.plan[:, 0]
+            self.memory.append((state, action))
+        return action
+
+    def _sparse_return(self, start: State, attrs: Tensor, agents: Tensor, discount: Tensor) -> Tensor:
+        """``[E·N]``: Σ_h γ^h (P(success) − P(failure)) of step h, while no earlier step has ended."""
+        B, H = attrs.shape[:2]
+        rep = lambda v: v[:, None].expand(B, H, *v.shape[1:]).flatten(0, 1)  # noqa: E731
+        states = State(attrs.flatten(0, 1), rep(start.cls), rep(start.present), agents.flatten(0, 1))
+        p_s, p_f = (p.view(B, H) for p in self.outcome(states))
+        ended = torch.cat([torch.zeros(B, 1), (p_s + p_f).clamp(max=1)[:, :-1]], 1)
+        alive = (1 - ended).cumprod(1)
+        return (alive * (p_s - p_f) * discount).sum(-1)
 
 
 def _rows(state: State, rows: Tensor) -> State:

@@ -5,8 +5,10 @@ positions are one layer away; optionally its position relative to the agent's at
 since per-attribute normalisation leaves a few millimetres of difference too small to act on) goes
 through a shared encoder; an attention readout queried by the agent state, plus a masked mean,
 pools the set (:class:`SetReadout`; the critic has one of its own unless ``separate_critic`` is
-off); MLP heads (256-128 in the paper, D.2.4) give a Gaussian over the continuous action and the
-value.
+off); MLP heads (256-128 in the paper, D.2.4) give the value and a Gaussian over a continuous
+action, or, for a spec of discrete actions (Spriteworld's four moves), a categorical over them whose
+actions reach the env as one-hot vectors, as the datasets store them. With ``set_context`` each row
+also holds its difference from the mean row, for tasks about the object that differs.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torch.distributions import Normal
+from torch.distributions import Categorical, Normal
 
 from envs.errors import CheckpointError
 from envs.spec import EnvSpec
@@ -99,10 +101,12 @@ class SetActorCritic(nn.Module):
         agent_std: Tensor | None = None,
         relative: float = 0.0,
         separate_critic: bool = True,
+        set_context: bool = False,
     ):
         super().__init__()
         C, D, G, A = spec.n_classes, spec.D, spec.agent_size, spec.action_size
         self.n_classes, self.n_latents = C, n_latents
+        self.discrete, self.set_context = not spec.continuous_actions, bool(set_context)
         if relative < 0:
             raise ValueError(f"relative: a length scale must be ≥ 0 (0: off), got {relative}")
         self.relative = float(relative)
@@ -115,7 +119,7 @@ class SetActorCritic(nn.Module):
         self.register_buffer("std", torch.ones(C, D) if std is None else std.clone())
         self.register_buffer("agent_mean", torch.zeros(G) if agent_mean is None else agent_mean.clone())
         self.register_buffer("agent_std", torch.ones(G) if agent_std is None else agent_std.clone())
-        d_obj = D + C + n_latents + G + n_rel
+        d_obj = D + C + n_latents + G + n_rel + (D if self.set_context else 0)
         self.readout = SetReadout(d_obj, G, embed)
         # the critic's own readout: with one shared between the two heads, the value loss (returns of
         # tens against normalised advantages of one) sent it gradients 130-660 times the policy
@@ -133,6 +137,10 @@ class SetActorCritic(nn.Module):
         g = (obs.agent - self.agent_mean) / self.agent_std
         M = x.shape[1]
         parts = [x, F.one_hot(cls, self.n_classes).to(x.dtype)]
+        if self.set_context:
+            present = obs.present[..., None].to(x.dtype)
+            mean = (x * present).sum(1, keepdim=True) / present.sum(1, keepdim=True).clamp(min=1)
+            parts.append((x - mean) * present)
         if self.n_latents:
             if obs.latents is None:
                 raise ValueError("this policy reads θ: the observation needs latents [B, M, K]")
@@ -144,12 +152,14 @@ class SetActorCritic(nn.Module):
             parts.append((position - obs.agent[:, None, : cols.shape[-1]]) / self.relative)
         return torch.cat(parts, -1), g
 
-    def _policy(self, f: Tensor) -> Normal:
+    def _policy(self, f: Tensor) -> Normal | Categorical:
+        if self.discrete:
+            return Categorical(logits=self.actor(f))
         mean = self.actor(f)
         std = self.log_std.clamp(-3.0, 0.0).exp()  # never wider than the action range
         return Normal(mean, std.expand_as(mean))
 
-    def forward(self, obs: Observation) -> tuple[Normal, Tensor]:
+    def forward(self, obs: Observation) -> tuple[Normal | Categorical, Tensor]:
         x, g = self.rows(obs)
         present = obs.present.bool()
         f = self.readout(x, g, present)
@@ -171,8 +181,12 @@ class SetActorCritic(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: Observation, deterministic: bool = True) -> Tensor:
-        """Actions in [-1, 1] for deployment: the mean, or a sample (the critic is not run)."""
+        """Actions in [-1, 1] for deployment: the mean (discrete: the likeliest move, one-hot), or a
+        sample (the critic is not run)."""
         x, g = self.rows(obs)
         dist = self._policy(self.readout(x, g, obs.present.bool()))
+        if isinstance(dist, Categorical):
+            idx = dist.probs.argmax(-1) if deterministic else dist.sample()
+            return F.one_hot(idx, dist.probs.shape[-1]).to(x.dtype)
         a = dist.mean if deterministic else dist.sample()
         return a.clamp(-1.0, 1.0)

@@ -1,6 +1,8 @@
 """PPO (Schulman et al. 2017) over a batched experience source: imagined (D.2.4) or real (Table A9).
 
-One iteration collects ``horizon`` steps from each of the source's ``n`` episodes, computes GAE
+A Gaussian policy for continuous actions (Push & Switch), a categorical one for discrete moves
+(Spriteworld: D.2.4's lr 0.003, entropy 0.05). One iteration collects ``horizon`` steps from each of
+the source's ``n`` episodes, computes GAE
 advantages (bootstrapping from the value at truncations, not at terminations), and runs ``epochs``
 passes of clipped-surrogate minibatch updates with a value loss and an entropy bonus (0.05, D.2.4).
 The learner runs on the CPU beside the world model that feeds it: the networks are small and the
@@ -12,11 +14,22 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
+from torch.distributions import Categorical, Distribution
 
 from policy.config import PPOSettings
 from policy.imagination import Source
 from policy.networks import Observation, SetActorCritic
+
+
+def log_prob(dist: Distribution, a: Tensor) -> Tensor:
+    """log π(a) per sample: a Gaussian's summed over action dims, a categorical's of the index."""
+    return dist.log_prob(a) if isinstance(dist, Categorical) else dist.log_prob(a).sum(-1)
+
+
+def entropy(dist: Distribution) -> Tensor:
+    return dist.entropy() if isinstance(dist, Categorical) else dist.entropy().sum(-1)
 
 
 class PPO:
@@ -40,13 +53,18 @@ class PPO:
         for _ in range(self.horizon):
             obs = self._obs
             dist, v = self.net(obs)
-            noise = torch.randn(dist.mean.shape, generator=self.generator)
-            a = dist.mean + dist.stddev * noise
+            if isinstance(dist, Categorical):  # discrete moves: an index, sent to the source one-hot
+                a = torch.multinomial(dist.probs, 1, generator=self.generator).squeeze(-1)
+                env_action = F.one_hot(a, dist.probs.shape[-1]).float()
+            else:
+                noise = torch.randn(dist.mean.shape, generator=self.generator)
+                a = dist.mean + dist.stddev * noise
+                env_action = a.clamp(-1.0, 1.0)
             obs_list.append(obs)
             actions.append(a)
-            logps.append(dist.log_prob(a).sum(-1))
+            logps.append(log_prob(dist, a))
             values.append(v)
-            self._obs, r, te, tr = source.step(a.clamp(-1.0, 1.0))
+            self._obs, r, te, tr = source.step(env_action)
             rewards.append(r)
             term.append(te)
             trunc.append(tr)
@@ -96,12 +114,12 @@ class PPO:
             for start in range(0, N, self.s.minibatch):
                 idx = perm[start : start + self.s.minibatch]
                 dist, v = self.net(obs.index(idx))
-                logp = dist.log_prob(actions[idx]).sum(-1)
+                logp = log_prob(dist, actions[idx])
                 ratio = (logp - logp_old[idx]).exp()
                 a = adv[idx]
                 pl = -torch.min(ratio * a, ratio.clamp(1 - self.s.clip, 1 + self.s.clip) * a).mean()
                 vl = ((v - ret[idx]) ** 2).mean()
-                ent = dist.entropy().sum(-1).mean()
+                ent = entropy(dist).mean()
                 loss = pl + self.s.value_coef * vl - self.s.entropy * ent
                 self.opt.zero_grad()
                 loss.backward()

@@ -250,7 +250,6 @@ def test_actions_index_or_vector():
         ({"task": "object_comparison", "split": "unseen_count", "n_objects": 2}, "n_objects"),
         ({"target": ("purple", "circle")}, "target"),
         ({"target": ("blue", "circle")}, "target"),  # blue is unseen in training
-        ({"task": "property_comparison", "single_object": True}, "single_object"),
         ({"obs_mode": "depth"}, "obs_mode"),
         ({"image_size": 4}, "image_size"),
     ],

@@ -148,6 +148,21 @@ class Normalizer(nn.Module):
         return (agent - self.agent_mean) / self.agent_std
 
 
+def sample_windows(paths: list, spec: EnvSpec, seed: int = 0, windows: int = 2048) -> list[ObjectBatch]:
+    """Up to ``windows`` two-step windows of each file, one batch a file: enough for :meth:`Normalizer.fit`
+    where no world model's statistics are at hand (the reward head, a model-free policy)."""
+    import numpy as np
+
+    from envs.datasets import TrajectoryWindows, collate
+
+    batches = []
+    for path in paths:
+        ds = TrajectoryWindows(path, window=2, spec=spec)
+        pick = np.random.default_rng(seed).permutation(len(ds))[:windows]
+        batches.append(collate([ds[int(k)] for k in pick]))
+    return batches
+
+
 def position_columns(spec: EnvSpec) -> Tensor:
     """``[C, P]``: where each class keeps its position in the padded row, for what compares object
     positions with the agent's (``relative_action``, reach shaping): the agent state starts with one."""

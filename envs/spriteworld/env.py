@@ -27,7 +27,8 @@ class SpriteworldEnv(gym.Env):
     the object batch, instance masks and class labels in ``info``. Actions are an index into
     (up, down, left, right) or any length-4 vector, whose argmax is taken (the datasets' one-hots).
     ``info`` carries per-object rewards (sparse: 1 on the target / odd sprite in the success step),
-    the contacts of the step and, to fit the data contract, latents of width 0.
+    ``is_success`` and ``is_failure`` of the step, its contacts and, to fit the data contract,
+    latents of width 0.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -91,7 +92,7 @@ class SpriteworldEnv(gym.Env):
         self._positions = lay.position.copy()
         self._states = self.task.object_states(self._positions, np.zeros_like(self._positions))
         M = self.task.n_objects
-        self._success = False
+        self._success = self._failure = False
         obs = self._observe()
         return obs, self._info(np.zeros(M, bool), np.zeros((M, M), bool), np.zeros(M, np.float32))
 
@@ -121,7 +122,7 @@ class SpriteworldEnv(gym.Env):
         self._t += 1
         self._states = self.task.object_states(after, after - before)
         success, failure = self.task.outcome(after, touch)
-        self._success = success
+        self._success, self._failure = success, failure
         rewards = self.task.object_rewards(success)
         obs = self._observe()
         info = self._info(touch, touch_objects, rewards)
@@ -192,6 +193,7 @@ class SpriteworldEnv(gym.Env):
             "contacts_objects": touch_objects,
             "rewards": rewards,
             "is_success": self._success,
+            "is_failure": self._failure,  # the agent touched a sprite other than the answer
             "split": self.task.split,
         }
         if self.obs_mode == "pixels":

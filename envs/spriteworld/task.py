@@ -173,11 +173,7 @@ class SpriteworldTask:
                 f"target {tuple(target)} is not in split {split!r}: colours {sp.colours}, shapes {sp.shapes}"
             )
         self.target = (COLOURS_INDEX[target[0]], SHAPES.index(target[1]))
-        if self.single_object:
-            if task not in ("object_goal", "object_interaction"):
-                raise LayoutError(
-                    f"single_object needs a task with a target (object_goal, object_interaction), got {task!r}"
-                )
+        if self.single_object:  # D_single: one sprite, which is the answer (the comparisons' trivially)
             counts: tuple[int, ...] = (1,)
         else:
             counts = sp.counts

@@ -1,0 +1,204 @@
+"""A learned reward and termination: whether arriving in a state succeeds or fails the episode.
+
+Sparse tasks (Spriteworld) pay 1 when the agent reaches the answer sprite, and end the episode
+unsuccessfully when it touches another. Neither is a property of one object: success in the
+comparison tasks depends on which sprite differs from the others, and both depend on where the
+agent is. So imagination reads them off a set network that sees the agent and every object:
+
+    h_i = enc([x_i, class one-hot, (agent − position_i) / step, x_i − mean_j x_j])
+    h_i ← h_i + attention(h)_i                    (one self-attention layer over present objects)
+    success logit = logsumexp_i s(h_i),  failure logit = logsumexp_i f(h_i)
+
+``step`` is the agent's RMS displacement per step, so "touching" is a few units wide in any arena;
+``x_i − mean_j x_j`` makes "the odd one" one layer away. The logsumexp is a soft "some object
+decides it", so the head takes any number of objects. Trained by binary cross-entropy on the
+datasets' per-step ``successes`` and ``failures`` (the state the step arrived in), beside the world
+model, and shared by every world model of a run, so a table compares dynamics models, not heads.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from envs.errors import CheckpointError, DatasetError
+from envs.spec import EnvSpec
+from worldmodel.base import Normalizer, SpecTensors, State, position_columns, sample_windows
+
+
+class OutcomeModel(nn.Module):
+    """P(success) and P(failure) of arriving in a state, from the agent and all objects."""
+
+    def __init__(self, spec: EnvSpec, hidden: int = 128, heads: int = 4):
+        super().__init__()
+        self.spec, self.hidden = spec, hidden
+        self.tensors = SpecTensors(spec)
+        self.norm = Normalizer(spec)
+        self.register_buffer("position_cols", position_columns(spec), persistent=False)
+        C, D, P = spec.n_classes, spec.D, self.position_cols.shape[1]
+        self.encoder = nn.Sequential(nn.Linear(2 * D + C + P, hidden), nn.SiLU(), nn.Linear(hidden, hidden), nn.SiLU())
+        self.attention = nn.MultiheadAttention(hidden, heads, batch_first=True)
+        self.norm_h = nn.LayerNorm(hidden)
+        self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.SiLU(), nn.Linear(hidden, 2))
+
+    def logits(self, state: State) -> Tensor:
+        """``[B, 2]``: the success and failure logits of arriving in ``state``."""
+        cls, present = state.cls.long(), state.present.bool()
+        x = self.norm.states(state.attrs, cls) * present[..., None]
+        cols = self.position_cols[cls]  # [B, M, P]
+        pos = state.attrs.gather(-1, cols)
+        step = self.norm.agent_delta_std[: cols.shape[-1]]
+        rel = (state.agent[:, None, : cols.shape[-1]] - pos) / step
+        n = present.sum(1, keepdim=True).clamp(min=1)[..., None]
+        mean = x.sum(1, keepdim=True) / n
+        onehot = F.one_hot(cls, self.spec.n_classes).to(x.dtype)
+        h = self.encoder(torch.cat([x, onehot, rel, (x - mean) * present[..., None]], -1))
+        padding = ~present & present.any(1, keepdim=True)
+        a, _ = self.attention(
+            self.norm_h(h), self.norm_h(h), self.norm_h(h), key_padding_mask=padding, need_weights=False
+        )
+        per_object = self.head(h + a).masked_fill(~present[..., None], float("-inf"))  # [B, M, 2]
+        return per_object.logsumexp(1)
+
+    @torch.no_grad()
+    def __call__(self, state: State) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+        """(P(success) [B], P(failure) [B]) of arriving in ``state``."""
+        p = self.logits(state).sigmoid()
+        return p[:, 0], p[:, 1]
+
+
+# ------------------------------------------------------------------------------ data
+def transitions(paths: list[Path], spec: EnvSpec, episodes: str = "train", val_fraction: float = 0.1, seed: int = 0):
+    """Every step of the files' ``episodes`` ("train", "val" or "all") as (state after the step, success,
+    failure); the held-out split is the world model's (envs.datamodule: a seeded permutation per file)."""
+    attrs, agent, cls, present, succ, fail = [], [], [], [], [], []
+    M = spec.max_objects
+    rng = np.random.default_rng(seed)  # one stream over the files, as the datamodule draws its split
+    for path in paths:
+        with h5py.File(path, "r") as f:
+            if "successes" not in f:
+                raise DatasetError(
+                    f"{path} has no per-step successes and failures (collected before they were stored); "
+                    "collect it again to train a reward and termination head"
+                )
+            E = len(f["length"])
+            order = rng.permutation(E)
+            n_val = round(E * val_fraction) if E > 1 else 0
+            pick = {"train": order[n_val:], "val": order[:n_val], "all": order}[episodes]
+            length = f["length"][:]
+            a, g, c, p = f["attrs"][:], f["agent"][:], f["cls"][:], f["present"][:]
+            s, fl = f["successes"][:], f["failures"][:]
+            for e in sorted(pick.tolist()):
+                L = int(length[e])
+                pad = M - a.shape[2]
+                attrs.append(np.pad(a[e, 1 : L + 1], ((0, 0), (0, pad), (0, 0))))
+                agent.append(g[e, 1 : L + 1])
+                cls.append(np.repeat(np.pad(c[e], (0, pad))[None], L, 0))
+                present.append(np.repeat(np.pad(p[e], (0, pad))[None], L, 0))
+                succ.append(s[e, :L])
+                fail.append(fl[e, :L])
+    if not attrs and episodes == "val":  # too few episodes to hold any out: score the training ones
+        return transitions(paths, spec, "train", val_fraction, seed)
+    if not attrs:
+        raise DatasetError(f"no {episodes} episodes in {[str(p) for p in paths]}")
+    t = lambda xs, dt: torch.from_numpy(np.concatenate(xs)).to(dt)  # noqa: E731
+    state = State(t(attrs, torch.float32), t(cls, torch.long), t(present, torch.bool), t(agent, torch.float32))
+    labels = torch.stack([t(succ, torch.float32), t(fail, torch.float32)], -1)
+    return state, labels
+
+
+def _index(state: State, idx: Tensor) -> State:
+    return State(state.attrs[idx], state.cls[idx], state.present[idx], state.agent[idx])
+
+
+def scores(model: OutcomeModel, state: State, labels: Tensor, batch: int = 4096) -> dict[str, Any]:
+    """Precision and recall of success and of failure steps at P > 0.5, and their base rates."""
+    model.eval()
+    preds = []
+    with torch.no_grad():
+        for k in range(0, labels.shape[0], batch):
+            idx = torch.arange(k, min(k + batch, labels.shape[0]))
+            preds.append(model.logits(_index(state, idx)) > 0)
+    pred = torch.cat(preds)
+    out: dict[str, Any] = {"steps": int(labels.shape[0])}
+    for j, name in enumerate(("success", "failure")):
+        y, p = labels[:, j].bool(), pred[:, j]
+        tp = int((y & p).sum())
+        out[name] = {
+            "precision": tp / max(int(p.sum()), 1) if int(p.sum()) else None,
+            "recall": tp / max(int(y.sum()), 1) if int(y.sum()) else None,
+            "positives": int(y.sum()),
+            "predicted": int(p.sum()),
+        }
+    return out
+
+
+def train_outcome(
+    paths: list[Path],
+    spec: EnvSpec,
+    steps: int,
+    lr: float = 1e-3,
+    batch_size: int = 256,
+    hidden: int = 128,
+    val_fraction: float = 0.1,
+    seed: int = 0,
+) -> tuple[OutcomeModel, dict[str, Any]]:
+    """Fit the head on the training episodes of ``paths``; returns it and its held-out scores.
+
+    Batches draw success and failure steps as often as the rest together (half the batch), since
+    they are a few in a hundred steps: without it the head learned to say "nothing happens"."""
+    torch.manual_seed(seed)
+    state, labels = transitions(paths, spec, "train", val_fraction, seed)
+    model = OutcomeModel(spec, hidden)
+    model.norm.fit(sample_windows(paths, spec, seed), model.tensors)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    g = torch.Generator().manual_seed(seed)
+    events = torch.nonzero(labels.any(-1)).squeeze(-1)
+    rest = torch.nonzero(~labels.any(-1)).squeeze(-1)
+    t0 = time.perf_counter()
+    model.train()
+    for _ in range(steps):
+        parts = []
+        for pool, n in ((events, batch_size // 2), (rest, batch_size - batch_size // 2)):
+            if len(pool):
+                parts.append(pool[torch.randint(len(pool), (n,), generator=g)])
+        idx = torch.cat(parts)
+        loss = F.binary_cross_entropy_with_logits(model.logits(_index(state, idx)), labels[idx])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    seconds = time.perf_counter() - t0
+    val_state, val_labels = transitions(paths, spec, "val" if val_fraction > 0 else "all", val_fraction, seed)
+    metrics = {"held_out": scores(model, val_state, val_labels), "train": scores(model, state, labels)}
+    metrics.update({"seconds": seconds, "steps": steps, "event_share": float(labels.any(-1).float().mean())})
+    return model.eval(), metrics
+
+
+def save_outcome(model: OutcomeModel, path: Path, metrics: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    blob = {"spec": model.spec.to_json(), "hidden": model.hidden, "state": model.state_dict(), "metrics": metrics}
+    torch.save(blob, tmp)
+    tmp.replace(path)
+    (path.parent / (path.stem + ".json")).write_text(json.dumps(metrics, indent=2))
+
+
+def load_outcome(path: Path) -> OutcomeModel:
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"no reward and termination head at {path}; run `daft-rl model` (or `daft-rl run`) first")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+        model = OutcomeModel(EnvSpec.from_json(blob["spec"]), blob["hidden"])
+        model.load_state_dict(blob["state"])
+    except Exception as e:
+        raise CheckpointError(f"{path} is not a readable reward and termination head: {e}") from e
+    return model.eval()

@@ -20,7 +20,8 @@ defaults:
       multi_random: {env: "daft/Spriteworld-{task}-Train-v0", episodes: 150, max_steps: 50, policy: random,
                      seed: 200000, env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
       # where imagined episodes start: the training split's first states
-      starts: {env: "daft/Spriteworld-{task}-Train-v0", episodes: 1000, max_steps: 2, policy: random, seed: 300000}
+      starts: {env: "daft/Spriteworld-{task}-Train-v0", episodes: 1000, max_steps: 2, policy: random, seed: 300000,
+               env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
       # D.2.3: 200 trajectories × 50 steps of the training split (green/red/yellow circles and boxes, 3/5/7 sprites)
       frames: {env: daft/Spriteworld-ObjectGoal-Train-v0, episodes: 200, max_steps: 50, policy: random,
                obs_mode: pixels, image_size: 64, seed: 0,
@@ -54,10 +55,12 @@ defaults:
   model:
     single: single
     multi: [multi_expert, multi_random]
-    # D.2.3: Step 1 only (no object-object interaction), sparsity 0.3, batch 64, lr 0.002, on every
-    # transition but those that reach the goal; the same data and exclusion for the baselines
-    daft_steps: ["1"]
+    # D.2.3: Step 1 (sparsity 0.3, batch 64, lr 0.002) on every transition but those that reach the goal, and
+    # no Step 2.2 (no object-object interaction); Step 2.1 binds the action among many sprites (D_multi, the
+    # same settings), which D_single's lone sprite cannot teach; the same data and exclusion for the baselines
+    daft_steps: ["1", "2.1"]
     step1: {steps: 20000, lr: 0.002, batch_size: 64, window: 10, gamma_sparse: 0.3, skip_success: true}
+    step2_1: {steps: 10000, lr: 0.002, batch_size: 64, window: 10, skip_success: true}
     baseline: {steps: 20000, lr: 0.002, batch_size: 64, window: 10, skip_success: true}
     # the learned reward and termination imagination reads (worldmodel/outcome.py), one per task
     outcome: {steps: 4000, lr: 1.0e-3, batch_size: 256, hidden: 128}
@@ -107,6 +110,7 @@ profiles:
       eval_episodes: 1
     model:
       step1: {steps: 4, batch_size: 8, window: 6}
+      step2_1: {steps: 3, batch_size: 8, window: 6}
       baseline: {steps: 3, batch_size: 8, window: 6}
       baseline_hidden: 32
       eval_batches: 2
@@ -121,8 +125,20 @@ profiles:
       ppo: {hidden: [16, 16], embed: 16, minibatch: 16, epochs: 2}
       model_free: {iterations: 2, envs: 2, horizon: 4}
     evaluate: {episodes: 1}
-  # cpu: a 2-core CPU; SA with attention-map masks, a locality prior and colour augmentation, ~20 minutes
+  # cpu: a 2-core CPU. The world models and policies: shorter training, one policy seed; the encoders (pretrain):
+  # SA with attention-map masks, a locality prior and colour augmentation, ~20 minutes
   cpu:
+    workers: 2
+    model:
+      step1: {steps: 1500}
+      step2_1: {steps: 300}
+      baseline: {steps: 800}
+      outcome: {steps: 1500}
+    policy:
+      seeds: [0]
+      iterations: 60
+      envs: 128
+      model_free: {iterations: 60, envs: 16, horizon: 64}
     collect:
       datasets:
         frames: {episodes: 100, max_steps: 50, image_size: 64}

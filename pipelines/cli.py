@@ -188,20 +188,15 @@ def _collect(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         from pipelines.collect import run_collect
         from pipelines.config import save_config
 
-        from pipelines.config import ConfigError, for_task, without_tasks
+        from pipelines.config import for_task
 
         cfg, run_dir = _load(args)
-        save_config(cfg, run_dir / "config.yaml")  # what the data in the run directory was made with
         summaries = []
         if cfg.tasks:  # each task's datasets in RUN_DIR/TASK/data, the task-free frames in RUN_DIR/data
             for t in cfg.tasks:
                 summaries += run_collect(for_task(cfg, t), run_dir / t, args.overwrite, not args.no_progress)
-            try:
-                cfg = without_tasks(cfg)
-            except ConfigError:
-                cfg = None
-        if cfg is not None:
-            summaries += run_collect(cfg, run_dir, overwrite=args.overwrite, progress=not args.no_progress)
+        summaries += run_collect(cfg, run_dir, overwrite=args.overwrite, progress=not args.no_progress)
+        save_config(cfg, run_dir / "config.yaml")  # what the data in the run directory was made with
         print_summaries(summaries, title=f"datasets in {run_dir / 'data'}")
         return
     missing = [o for o in ("--env", "--episodes", "--out") if getattr(args, o[2:]) is None]

@@ -67,7 +67,8 @@ def run_collect(
     from pipelines.parallel import run_jobs
 
     workers = cfg.workers if workers is None else workers
-    names = list(cfg.collect.datasets)
+    # a config of several tasks: its task-free datasets here (each task's come with its sub-run, RUN_DIR/TASK/)
+    names = [n for n, d in cfg.collect.datasets.items() if not (cfg.tasks and "{task}" in d.env)]
     missing = [n for n in names if overwrite or not dataset_path(run_dir, n).exists()]
     done: list[str] = []
     if workers > 1 and len(missing) > 1:

@@ -247,7 +247,8 @@ def evaluate(
         metrics["daft_model"] = final.name
         metrics["one_step_error"]["daft"] = one_step_error(model, held_out)
         metrics["rollout_error"]["daft"] = rollout_error(model, held_out)
-        metrics["graphs"] = {k: {"nshd": v[0], "wrong": v[1], "edges": v[2]} for k, v in graph_scores(model).items()}
+        scores = graph_scores(model, reward=not mc.step1.skip_success)  # no goal step: no reward edges to learn
+        metrics["graphs"] = {k: {"nshd": v[0], "wrong": v[1], "edges": v[2]} for k, v in scores.items()}
         if radii := model.reach_radii():
             metrics["action_reach"] = radii
         if model.stage != "1":

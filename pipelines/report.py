@@ -242,6 +242,9 @@ def run_tasks_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
             cells = [fmt(h[k][q]) for k in ("success", "failure") for q in ("precision", "recall")]
             lines.append(f"| {task} | " + " | ".join(cells) + " |")
     lines += ["", "## Class template graph against the true one (DAFT)", ""]
+    if cfg.model is not None and cfg.model.step1.skip_success:
+        lines += ["The edges between states and actions (G_ss, G_as): Step 1 sees no goal step, so the reward's", ""]
+        lines[-2] += " parents are the reward head's to learn (D.2.3)."
     lines += ["| task | wrong edges | of | figure |", "|---|---|---|---|"]
     for task in cfg.tasks:
         mm = extras[task].get("model", {})

@@ -48,7 +48,7 @@ class StartPool:
         with torch.no_grad():
             for ep in episodes:
                 theta = model.context_latents(ep)  # [E, M, K] or None
-                for t in range(0, ep.attrs.shape[1] - 1, stride):
+                for t in range(0, max(ep.attrs.shape[1] - 1, 1), stride):  # a one-step window: its start
                     s = State.at(ep, t)
                     parts.append(Observation(s.attrs, s.cls, s.present, s.agent, theta))
         self.obs = Observation.cat(parts)

@@ -11,7 +11,7 @@ import yaml
 from envs.datasets import summarize
 from pipelines.cli import main
 from pipelines.collect import run_collect
-from pipelines.config import ConfigError, load_config
+from pipelines.config import ConfigError, for_task, load_config
 
 CONFIGS = sorted(Path(__file__).resolve().parents[1].joinpath("configs").glob("*.yaml"))
 
@@ -86,11 +86,15 @@ def test_every_shipped_config_collects_in_its_tiny_profile(config, tmp_path):
     cfg = load_config(config, "tiny")
     for profile in ("cpu", "paper"):
         load_config(config, profile)  # every profile validates
-    summaries = run_collect(cfg, tmp_path, progress=False)
-    assert [s.path.stem for s in summaries] == list(cfg.collect.datasets)
-    # a second run finds every dataset complete and skips it
-    again = run_collect(cfg, tmp_path, progress=False)
-    assert [s.seconds for s in again] == [0.0] * len(again)
+    # a config of several tasks collects its task-free datasets here and each task's in RUN_DIR/TASK/
+    runs = [(cfg, tmp_path)] + [(for_task(cfg, t), tmp_path / t) for t in cfg.tasks]
+    for sub, where in runs:
+        summaries = run_collect(sub, where, progress=False)
+        names = [n for n, d in sub.collect.datasets.items() if not (sub.tasks and "{task}" in d.env)]
+        assert [s.path.stem for s in summaries] == names and names
+        # a second run finds every dataset complete and skips it
+        again = run_collect(sub, where, progress=False)
+        assert [s.seconds for s in again] == [0.0] * len(again)
 
 
 def test_run_dir_collect_skips_complete_and_refuses_changed_settings(tmp_path, capsys):

@@ -161,9 +161,12 @@ def test_every_shipped_config_with_a_policy_runs_its_tiny_profile(modelled, tmp_
         if cfg.policy is None:
             continue
         run = _copy(modelled, tmp_path / path.stem) if path == CONFIG else tmp_path / path.stem
-        table = run_all(cfg, run, progress=False)["evaluate"]["table"]
-        assert list(table) == cfg.policy.methods, path
-        assert all(len(row) == len(cfg.evaluate.splits) for row in table.values()), path
+        out = run_all(cfg, run, progress=False)
+        # a config of several tasks runs one sub-run per task (its tables: tests/test_spriteworld_pipeline.py)
+        for task_out in out["tasks"].values() if cfg.tasks else [out]:
+            table = task_out["evaluate"]["table"]
+            assert list(table) == cfg.policy.methods, path
+            assert all(len(row) == len(cfg.evaluate.splits) for row in table.values()), path
         assert (run / "report.md").read_text().count("\n| ") >= len(cfg.evaluate.splits), path
 
 
@@ -184,7 +187,7 @@ def test_a_stage_runs_no_other_stage_and_names_the_one_missing(modelled, tmp_pat
         run_evaluate(cfg, run, progress=False)
     assert not (run / "policies").exists() and not (run / "adapt").exists()
     assert not empty.exists()
-    assert plan("evaluate") == ["collect", "model", "policy", "adapt", "evaluate"]
+    assert plan("evaluate") == ["collect", "outcome", "model", "policy", "adapt", "evaluate"]
     assert plan("adapt") == ["collect", "model", "adapt"] and plan("pretrain") == ["collect", "pretrain"]
     # a stage command runs what its stage needs first: adapt on the modelled run trains no policy
     code = main(["adapt", "--config", str(CONFIG), "--profile", "tiny", "--run-dir", str(run), "--no-progress"])

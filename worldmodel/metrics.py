@@ -23,8 +23,10 @@ def learned_graphs(model: DAFTWorldModel) -> dict[str, np.ndarray]:
     return out
 
 
-def graph_scores(model: DAFTWorldModel) -> dict[str, tuple[float, int, int]]:
-    """nSHD of each class's template graph (all five groups together) and of each interaction pattern."""
+def graph_scores(model: DAFTWorldModel, reward: bool = True) -> dict[str, tuple[float, int, int]]:
+    """nSHD of each class's template graph (all five groups together) and, once Step 2 has learned
+    them, of each interaction pattern. ``reward=False`` leaves out the reward edges G_sr, G_ar: a
+    Step 1 that never sees a goal step (D.2.3, Spriteworld) cannot learn them."""
     spec, L = model.spec, model.L
     if model.config.single_class:  # one class for all: not comparable edge by edge
         return {}
@@ -35,9 +37,13 @@ def graph_scores(model: DAFTWorldModel) -> dict[str, tuple[float, int, int]]:
     for c, oc in enumerate(spec.classes):
         wrong = total = 0
         for name, g in groups.items():
+            if not reward and name in ("G_sr", "G_ar"):
+                continue
             _, w, n = nshd(learned[name][c], true_t[name][c], g.free[c].cpu().numpy())
             wrong, total = wrong + w, total + n
         scores[f"template {oc.name}"] = (wrong / max(total, 1), wrong, total)
+    if model.stage == "1":  # Step 1 learns no interaction pattern
+        return scores
     free = model.patterns.G.free.cpu().numpy()
     for ct, target in enumerate(spec.classes):
         for cs, source in enumerate(spec.classes):

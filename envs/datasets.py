@@ -639,8 +639,8 @@ class TrajectoryWindows:
     ``skip_success`` leaves out the windows with a step that reaches the goal (a sparse task's
     Step 1, D.2.3). Item ``k`` is a dict with ``attrs [T, M, D]``, ``agent [T, G]``, ``actions [T, A]``,
     ``rewards [T, M]``, ``cls [M]``, ``present [M]``, ``latents [M, K]``, ``contacts_gripper [T, M]``,
-    ``contacts_objects [T, M, M]`` and, for pixel files, ``frames [T, H, W, 3]`` and ``masks [T, H, W]``. Every state in a
-    window has its action, so the model pairs (s^t, a^t) → s^{t+1} inside a window of T states.
+    ``contacts_objects [T, M, M]`` and, for pixel files, ``frames [T, H, W, 3]`` and ``masks [T, H, W]``.
+    Every state in a window has its action, so the model pairs (s^t, a^t) → s^{t+1} inside a window of T states.
     The symbolic arrays are read into memory on first use (each process its own copy); frames and
     masks are read from the file per window.
     """

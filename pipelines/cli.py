@@ -186,9 +186,7 @@ def _collect(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         if direct:
             parser.error(f"{', '.join(direct)} cannot be combined with --config")
         from pipelines.collect import run_collect
-        from pipelines.config import save_config
-
-        from pipelines.config import for_task
+        from pipelines.config import for_task, save_config
 
         cfg, run_dir = _load(args)
         summaries = []

@@ -75,8 +75,9 @@ defaults:
     start_stride: 1
     starts: [starts]
     real_envs: ["daft/Spriteworld-{task}-Train-v0"]
-    curve_episodes: 0
-    ppo: {lr: 0.003, entropy: 0.05, hidden: [256, 128], set_context: true, gamma: 0.97}
+    curve_episodes: 10
+    # relative: each sprite's offset from the agent per 0.05 (one move); set_context: its difference from the rest
+    ppo: {lr: 0.003, entropy: 0.05, hidden: [256, 128], relative: 0.05, set_context: true, gamma: 0.97}
     model_free: {iterations: 200, envs: 16, horizon: 64}
   # every task on its three splits: training, unseen counts (2, 4, 6, 8; the comparisons 4, 6, 8) and
   # unseen colours and shapes (blue, triangles)

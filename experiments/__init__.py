@@ -32,5 +32,11 @@ them from the repository root as modules::
     the true latents: an upper bound on the model stage's θ R².
     ``python -m experiments.latents [--episodes 20] [--run-dir DIR --steps 600 --set KEY=VALUE ...]``
 
+``sparse_outcomes``
+    Why does a policy learned in imagination fail a sparse task (Spriteworld)? How its real episodes
+    end, the agent's one-step error, and the reward and termination head's calls on the world
+    model's predictions against the env's. ``python -m experiments.sparse_outcomes --run-dir RUN/TASK
+    --task TASK --config configs/spriteworld.yaml [--method daft] [--policy METHOD] [--episodes 20]``
+
 Speed and memory benchmarks, and the reference tables quoted beside them, are in ``bench/``.
 """

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / "configs" / "push_switch.yaml")
 TINY = ["--config", CONFIG, "--profile", "tiny"]
 
-EXPERIMENTS = ("oracle_mpc", "ppo_probe", "imagined_expert", "lever_map", "latents")
+EXPERIMENTS = ("oracle_mpc", "ppo_probe", "imagined_expert", "lever_map", "latents", "sparse_outcomes")
 BENCHMARKS = ("envs", "worldmodel", "mpc", "scripted")
 
 
@@ -58,6 +58,19 @@ def test_oracle_mpc_plans_through_the_simulator(capsys):
     )
     out = capsys.readouterr().out
     assert "CEM-MPC through the true simulator" in out and "2-S" in out
+
+
+def test_sparse_outcomes_reads_a_spriteworld_run(tmp_path, capsys):
+    from experiments import sparse_outcomes
+    from pipelines.run import run_all
+
+    config = str(ROOT / "configs" / "spriteworld.yaml")
+    cfg = load_config(config, "tiny", ["tasks=[ObjectGoal]", "policy.methods=[daft]"])
+    run_all(cfg, tmp_path, "policy", progress=False)
+    args = ["--run-dir", str(tmp_path / "ObjectGoal"), "--config", config, "--profile", "tiny", "--episodes", "1"]
+    sparse_outcomes.main([*args, "--set", "tasks=[ObjectGoal]", "--set", "policy.methods=[daft]"])
+    out = capsys.readouterr().out
+    assert "wrong touch" in out and "predictions read by the head" in out
 
 
 def test_ppo_probe_trains_and_probes(run_dir, capsys):

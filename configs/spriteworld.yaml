@@ -8,6 +8,13 @@ defaults:
   benchmark: spriteworld
   seed: 0
   tasks: [ObjectGoal, ObjectInteraction, ObjectComparison, PropertyComparison]
+  task_settings:
+    # a random agent touches the lone sprite in 1.3 % of steps, too few for Step 1 to keep the action's and
+    # the shape's edges to a push (5 of 36 edges wrong); the scripted pusher, with 5 % random moves, pushes it
+    ObjectInteraction:
+      collect:
+        datasets:
+          single: {policy: noisy}
   collect:
     datasets:
       # D_single (D.2.3): 300 single-sprite trajectories × 50 steps, random moves, for Step 1
@@ -167,6 +174,10 @@ profiles:
             mlp_hidden: 256, prior_anneal_steps: 2000, steps: 8000, batch_size: 32, lr: 4.0e-4,
             warmup_steps: 500, decay_steps: 8000, trainer: {threads: 1},
             frames: [air_frames], test: air_test_frames}
-  # paper: the defaults are D.2.3's data and the encoders' published settings but AIR's σ; the appendix gives
-  # no further perception hyperparameters ("the same pre-trained procedures" as OCRL)
-  paper: {}
+  # paper: the defaults are D.2.3's data and settings and the encoders' published ones but AIR's σ (the appendix
+  # gives no further perception hyperparameters: "the same pre-trained procedures" as OCRL); this reverts
+  # Step 2.1 (D.2.3: no Step 2) and the policy's offsets (D.2.4: an MLP over the objects' states)
+  paper:
+    model: {daft_steps: ["1"]}
+    policy:
+      ppo: {relative: 0.0, set_context: false}

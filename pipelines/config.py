@@ -406,6 +406,9 @@ class Config:
     tasks: list[str] = field(default_factory=list)
     """one sub-run per task in RUN_DIR/TASK/, each with ``{task}`` in its env ids replaced by the task's
     name (Spriteworld: ObjectGoal, …); empty: one run of the config as written"""
+    task_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """per task, overrides of its sub-run's config (the same keys as the config, nested), applied after
+    ``{task}`` is filled in: e.g. ``{ObjectInteraction: {collect: {datasets: {single: {policy: noisy}}}}}``"""
     model: ModelConfig | None = None
     policy: PolicyConfig | None = None
     evaluate: EvaluateConfig | None = None
@@ -455,7 +458,10 @@ def load_config(path: str | Path, profile: str | None = None, overrides: list[st
         except yaml.YAMLError as e:
             raise ConfigError(f"override {item!r}: value is not valid YAML: {e}") from e
         merged = _overlay(merged, _nest(key.split("."), parsed))
-    return build(Config, merged, "")
+    cfg = build(Config, merged, "")
+    for task in cfg.tasks:  # each task's sub-run is checked now too, so a bad override fails before any work
+        for_task(cfg, task)
+    return cfg
 
 
 def _overlay(base: Any, top: Any) -> Any:
@@ -570,6 +576,11 @@ def for_task(cfg: Config, task: str) -> Config:
         return v
 
     data = fill(data)
+    unknown = set(cfg.task_settings) - set(cfg.tasks)
+    if unknown:
+        raise ConfigError(f"task_settings: {sorted(unknown)} not among the tasks {cfg.tasks}")
+    data = _overlay(data, fill(copy.deepcopy(cfg.task_settings.get(task, {}))))
+    data["task_settings"] = {}
     used = set()
     if cfg.model is not None:
         used |= {cfg.model.single, *cfg.model.multi}

@@ -482,3 +482,50 @@ def test_discrete_cem_finds_the_best_sequence():
     assert bool((probs >= settings.min_std / 2).all()), "no move is ruled out for good"
     assert probs.argmax(-1).tolist() == targets.tolist()
     assert bool((probs.max(-1).values > 0.5).all())
+
+
+class LatticeModel(torch.nn.Module):
+    """A world model of the agent alone: each one-hot move shifts it by 0.05, objects stay put."""
+
+    def __init__(self, spec: EnvSpec):
+        super().__init__()
+        self.spec = spec
+
+    def start_context(self, latents):
+        from worldmodel.base import Context
+
+        return Context(latents=latents)
+
+    def rollout(self, state: State, actions: torch.Tensor, ctx):
+        moves = torch.tensor([[0.0, 0.05], [0.0, -0.05], [-0.05, 0.0], [0.05, 0.0]])
+        agent = state.agent[:, None] + (actions @ moves).cumsum(1)  # [B, H, 2]
+        H = actions.shape[1]
+        attrs = state.attrs[:, None].expand(-1, H, -1, -1)
+        return attrs, torch.zeros(attrs.shape[:3]), agent
+
+
+class RightWallOutcome:
+    """Success once the agent is past x = 0.62, failure once it is below y = 0.38."""
+
+    def __call__(self, state: State):
+        x, y = state.agent[:, 0], state.agent[:, 1]
+        return (x > 0.62).float(), (y < 0.38).float()
+
+
+def test_discrete_mpc_plans_to_the_heads_success_and_around_its_failure():
+    """CEM over discrete moves through the model with the reward and termination head: from (0.5, 0.4)
+    the plan goes right (success in three moves) and never down (a failure in one)."""
+    from policy.mpc import MPCAgent
+
+    spec = _step_spec()
+    agent = MPCAgent(
+        LatticeModel(spec), CEMSettings(horizon=4, samples=64, iterations=3, memory=0), outcome=RightWallOutcome()
+    )
+    state = State(
+        torch.zeros(2, 1, spec.D),
+        torch.zeros(2, 1, dtype=torch.long),
+        torch.ones(2, 1, dtype=torch.bool),
+        torch.tensor([[0.5, 0.4], [0.5, 0.4]]),
+    )
+    moves = [agent.act_batch(state).argmax(-1) for _ in range(3)]
+    assert all(bool((m == 3).all()) for m in moves), moves

@@ -24,7 +24,7 @@ def learned_graphs(model: DAFTWorldModel) -> dict[str, np.ndarray]:
 
 
 def graph_scores(model: DAFTWorldModel, reward: bool = True) -> dict[str, tuple[float, int, int]]:
-    """nSHD of each class's template graph (all five groups together) and, once Step 2 has learned
+    """nSHD of each class's template graph (all five groups together) and, once Step 2.2 has learned
     them, of each interaction pattern. ``reward=False`` leaves out the reward edges G_sr, G_ar: a
     Step 1 that never sees a goal step (D.2.3, Spriteworld) cannot learn them."""
     spec, L = model.spec, model.L
@@ -42,7 +42,7 @@ def graph_scores(model: DAFTWorldModel, reward: bool = True) -> dict[str, tuple[
             _, w, n = nshd(learned[name][c], true_t[name][c], g.free[c].cpu().numpy())
             wrong, total = wrong + w, total + n
         scores[f"template {oc.name}"] = (wrong / max(total, 1), wrong, total)
-    if model.stage == "1":  # Step 1 learns no interaction pattern
+    if not model.uses_step2:  # interaction patterns are Step 2.2's to learn
         return scores
     free = model.patterns.G.free.cpu().numpy()
     for ct, target in enumerate(spec.classes):

@@ -408,7 +408,8 @@ class Config:
     name (Spriteworld: ObjectGoal, …); empty: one run of the config as written"""
     task_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
     """per task, overrides of its sub-run's config (the same keys as the config, nested), applied after
-    ``{task}`` is filled in: e.g. ``{ObjectInteraction: {collect: {datasets: {single: {policy: noisy}}}}}``"""
+    ``{task}`` is filled in: e.g. ``{ObjectInteraction: {collect: {datasets: {single: {policy: noisy}}}}}``;
+    those of tasks not in ``tasks`` are unused (so ``--set 'tasks=[A]'`` runs one task of a config)"""
     model: ModelConfig | None = None
     policy: PolicyConfig | None = None
     evaluate: EvaluateConfig | None = None
@@ -576,9 +577,6 @@ def for_task(cfg: Config, task: str) -> Config:
         return v
 
     data = fill(data)
-    unknown = set(cfg.task_settings) - set(cfg.tasks)
-    if unknown:
-        raise ConfigError(f"task_settings: {sorted(unknown)} not among the tasks {cfg.tasks}")
     data = _overlay(data, fill(copy.deepcopy(cfg.task_settings.get(task, {}))))
     data["task_settings"] = {}
     used = set()

@@ -529,3 +529,14 @@ def test_discrete_mpc_plans_to_the_heads_success_and_around_its_failure():
     )
     moves = [agent.act_batch(state).argmax(-1) for _ in range(3)]
     assert all(bool((m == 3).all()) for m in moves), moves
+
+
+def test_task_settings_overlay_one_task_and_are_checked_at_load():
+    """A task's own overrides reach its sub-run only, and a wrong key in them fails before any work."""
+    from pipelines.config import ConfigError
+
+    cfg = load_config(SPRITEWORLD, "tiny", ["task_settings={ObjectGoal: {policy: {iterations: 7}}}"])
+    assert for_task(cfg, "ObjectGoal").policy.iterations == 7
+    assert for_task(cfg, "ObjectComparison").policy.iterations == cfg.policy.iterations != 7
+    with pytest.raises(ConfigError, match="policy.bogus"):
+        load_config(SPRITEWORLD, "tiny", ["task_settings={ObjectGoal: {policy: {bogus: 1}}}"])

@@ -153,24 +153,26 @@ def train_outcome(
 ) -> tuple[OutcomeModel, dict[str, Any]]:
     """Fit the head on the training episodes of ``paths``; returns it and its held-out scores.
 
-    Batches draw success and failure steps as often as the rest together (half the batch), since
-    they are a few in a hundred steps: without it the head learned to say "nothing happens"."""
+    Batches draw success steps, failure steps and the rest a third each, since the events are a few
+    in a hundred steps (without it the head learned to say "nothing happens") and failures a few in a
+    hundred of the events (with success and failure pooled, the comparisons' failure precision was
+    0.35: a head that saw few wrong touches called most touches wrong)."""
     torch.manual_seed(seed)
     state, labels = transitions(paths, spec, "train", val_fraction, seed)
     model = OutcomeModel(spec, hidden)
     model.norm.fit(sample_windows(paths, spec, seed), model.tensors)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     g = torch.Generator().manual_seed(seed)
-    events = torch.nonzero(labels.any(-1)).squeeze(-1)
+    success = torch.nonzero(labels[:, 0] > 0).squeeze(-1)
+    failure = torch.nonzero((labels[:, 1] > 0) & (labels[:, 0] == 0)).squeeze(-1)
     rest = torch.nonzero(~labels.any(-1)).squeeze(-1)
+    pools = [p for p in (success, failure, rest) if len(p)]
     t0 = time.perf_counter()
     model.train()
     for _ in range(steps):
-        parts = []
-        for pool, n in ((events, batch_size // 2), (rest, batch_size - batch_size // 2)):
-            if len(pool):
-                parts.append(pool[torch.randint(len(pool), (n,), generator=g)])
-        idx = torch.cat(parts)
+        sizes = [batch_size // len(pools)] * len(pools)
+        sizes[-1] += batch_size - sum(sizes)
+        idx = torch.cat([p[torch.randint(len(p), (n,), generator=g)] for p, n in zip(pools, sizes)])
         loss = F.binary_cross_entropy_with_logits(model.logits(_index(state, idx)), labels[idx])
         opt.zero_grad()
         loss.backward()

@@ -83,8 +83,8 @@ defaults:
     starts: [starts]
     real_envs: ["daft/Spriteworld-{task}-Train-v0"]
     curve_episodes: 10
-    # relative: each sprite's offset from the agent per 0.05 (one move); set_context: its difference from the rest
-    ppo: {lr: 0.003, entropy: 0.05, hidden: [256, 128], relative: 0.05, set_context: true, gamma: 0.97}
+    # relative: each sprite's offset from the agent per 0.05 (one move)
+    ppo: {lr: 0.003, entropy: 0.05, hidden: [256, 128], relative: 0.05, gamma: 0.97}
     model_free: {iterations: 200, envs: 16, horizon: 64}
   # every task on its three splits: training, unseen counts (2, 4, 6, 8; the comparisons 4, 6, 8) and
   # unseen colours and shapes (blue, triangles)
@@ -180,4 +180,4 @@ profiles:
   paper:
     model: {daft_steps: ["1"]}
     policy:
-      ppo: {relative: 0.0, set_context: false}
+      ppo: {relative: 0.0}

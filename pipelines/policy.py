@@ -223,7 +223,6 @@ def make_net(model: WorldModel, pc: PolicyConfig, n_latents: int) -> SetActorCri
         agent_std=n.agent_std,
         relative=pc.ppo.relative,
         separate_critic=pc.ppo.separate_critic,
-        set_context=pc.ppo.set_context,
     )
 
 
@@ -421,13 +420,15 @@ def _net_config(pc: PolicyConfig, n_latents: int) -> dict[str, Any]:
         "embed": pc.ppo.embed,
         "relative": pc.ppo.relative,
         "separate_critic": pc.ppo.separate_critic,
-        "set_context": pc.ppo.set_context,
     }
 
 
 #: net options of earlier policy checkpoints, since retired, and their off values: a checkpoint with
 #: one of these off loads as the net it is; one with an option on is an error naming it
 RETIRED_NET_OPTIONS: dict[str, Any] = {"goal_offset": 0.0, "value_norm": False, "actor_init": 1.0}
+#: … and ``set_context`` (each row's difference from the mean row), which measured no gain on the
+#: comparisons (docs/experiments.md, 2026-12-20); commit db558c0 still has it
+RETIRED_SET_CONTEXT: dict[str, Any] = {"set_context": False}
 
 
 def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
@@ -437,6 +438,7 @@ def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
     try:
         d = torch.load(path, weights_only=False)
         c = drop_retired(path, d["config"], RETIRED_NET_OPTIONS, "policy.ppo.", "d87a75b")
+        c = drop_retired(path, c, RETIRED_SET_CONTEXT, "policy.ppo.", "db558c0")
         net = SetActorCritic(
             model.spec,
             c["n_latents"],
@@ -444,7 +446,6 @@ def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
             embed=c["embed"],
             relative=c.get("relative", 0.0),
             separate_critic=c.get("separate_critic", False),  # checkpoints from before the option shared it
-            set_context=c.get("set_context", False),
         )
         net.load_state_dict(d["net"])
     except (KeyError, RuntimeError, EOFError) as e:

@@ -39,9 +39,6 @@ class PPOSettings:
     relative: float = 0.0
     """each object's position relative to the agent's as an extra input, divided by this length (env
     units; not in the paper; 0: off)"""
-    set_context: bool = False
-    """each object's row also holds its difference from the mean row of the present objects, so "the
-    one that differs" (Spriteworld's comparisons) is one layer away (not in the paper)"""
 
 
 @dataclass

@@ -7,8 +7,7 @@ through a shared encoder; an attention readout queried by the agent state, plus 
 pools the set (:class:`SetReadout`; the critic has one of its own unless ``separate_critic`` is
 off); MLP heads (256-128 in the paper, D.2.4) give the value and a Gaussian over a continuous
 action, or, for a spec of discrete actions (Spriteworld's four moves), a categorical over them whose
-actions reach the env as one-hot vectors, as the datasets store them. With ``set_context`` each row
-also holds its difference from the mean row, for tasks about the object that differs.
+actions reach the env as one-hot vectors, as the datasets store them.
 """
 
 from __future__ import annotations
@@ -101,12 +100,11 @@ class SetActorCritic(nn.Module):
         agent_std: Tensor | None = None,
         relative: float = 0.0,
         separate_critic: bool = True,
-        set_context: bool = False,
     ):
         super().__init__()
         C, D, G, A = spec.n_classes, spec.D, spec.agent_size, spec.action_size
         self.n_classes, self.n_latents = C, n_latents
-        self.discrete, self.set_context = not spec.continuous_actions, bool(set_context)
+        self.discrete = not spec.continuous_actions
         if relative < 0:
             raise ValueError(f"relative: a length scale must be ≥ 0 (0: off), got {relative}")
         self.relative = float(relative)
@@ -119,7 +117,7 @@ class SetActorCritic(nn.Module):
         self.register_buffer("std", torch.ones(C, D) if std is None else std.clone())
         self.register_buffer("agent_mean", torch.zeros(G) if agent_mean is None else agent_mean.clone())
         self.register_buffer("agent_std", torch.ones(G) if agent_std is None else agent_std.clone())
-        d_obj = D + C + n_latents + G + n_rel + (D if self.set_context else 0)
+        d_obj = D + C + n_latents + G + n_rel
         self.readout = SetReadout(d_obj, G, embed)
         # the critic's own readout: with one shared between the two heads, the value loss (returns of
         # tens against normalised advantages of one) sent it gradients 130-660 times the policy
@@ -137,10 +135,6 @@ class SetActorCritic(nn.Module):
         g = (obs.agent - self.agent_mean) / self.agent_std
         M = x.shape[1]
         parts = [x, F.one_hot(cls, self.n_classes).to(x.dtype)]
-        if self.set_context:
-            present = obs.present[..., None].to(x.dtype)
-            mean = (x * present).sum(1, keepdim=True) / present.sum(1, keepdim=True).clamp(min=1)
-            parts.append((x - mean) * present)
         if self.n_latents:
             if obs.latents is None:
                 raise ValueError("this policy reads θ: the observation needs latents [B, M, K]")

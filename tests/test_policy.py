@@ -581,7 +581,6 @@ PPO_CHANGES = [
     ("init_log_std", -1.0),
     ("separate_critic", False),
     ("relative", 0.1),
-    ("set_context", True),
 ]
 CEM_CHANGES = [
     ("horizon", 3),

@@ -346,7 +346,7 @@ def test_a_split_with_more_sprites_than_training_works():
     p_success, p_failure = OutcomeModel(spec, hidden=16)(state)
     assert p_success.shape == p_failure.shape == (2,)
     assert bool(((p_success >= 0) & (p_success <= 1) & (p_failure >= 0) & (p_failure <= 1)).all())
-    net = SetActorCritic(spec, 0, hidden=(16, 16), embed=16, set_context=True)
+    net = SetActorCritic(spec, 0, hidden=(16, 16), embed=16)
     move = net.act(obs)
     assert move.shape == (2, 4) and bool((move.sum(-1) == 1).all())
     dist, value = net(obs)
@@ -538,5 +538,5 @@ def test_task_settings_overlay_one_task_and_are_checked_at_load():
     cfg = load_config(SPRITEWORLD, "tiny", ["task_settings={ObjectGoal: {policy: {iterations: 7}}}"])
     assert for_task(cfg, "ObjectGoal").policy.iterations == 7
     assert for_task(cfg, "ObjectComparison").policy.iterations == cfg.policy.iterations != 7
-    with pytest.raises(ConfigError, match="policy.bogus"):
+    with pytest.raises(ConfigError, match=r"policy\.bogus"):
         load_config(SPRITEWORLD, "tiny", ["task_settings={ObjectGoal: {policy: {bogus: 1}}}"])

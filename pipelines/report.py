@@ -42,7 +42,9 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     # the return shows what success hides: whether a policy moves objects toward their goals at all
     # (evaluations written before returns were aggregated have none: the table is then left out)
     if all("return_mean" in table[m][s] for m in methods for s in splits):
-        lines += ["", "Mean episode return (dense reward: minus the goal distances summed over steps)", ""]
+        sparse = cfg.model is not None and cfg.model.outcome is not None  # a sparse task: 1 on success
+        what = "sparse reward: 1 on success" if sparse else "dense reward: minus the goal distances summed over steps"
+        lines += ["", f"Mean episode return ({what})", ""]
         lines += ["| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
         for s in splits:
             cells = (_cell(table[m][s], "return_", 1) for m in methods)

@@ -62,9 +62,8 @@ class OutcomeModel(nn.Module):
         onehot = F.one_hot(cls, self.spec.n_classes).to(x.dtype)
         h = self.encoder(torch.cat([x, onehot, rel, (x - mean) * present[..., None]], -1))
         padding = ~present & present.any(1, keepdim=True)
-        a, _ = self.attention(
-            self.norm_h(h), self.norm_h(h), self.norm_h(h), key_padding_mask=padding, need_weights=False
-        )
+        q = self.norm_h(h)  # queries, keys and values alike: normalised once
+        a, _ = self.attention(q, q, q, key_padding_mask=padding, need_weights=False)
         per_object = self.head(h + a).masked_fill(~present[..., None], float("-inf"))  # [B, M, 2]
         return per_object.logsumexp(1)
 

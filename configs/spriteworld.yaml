@@ -86,6 +86,10 @@ defaults:
     # relative: each sprite's offset from the agent per 0.05 (one move)
     ppo: {lr: 0.003, entropy: 0.05, hidden: [256, 128], relative: 0.05, gamma: 0.97}
     model_free: {iterations: 200, envs: 16, horizon: 64}
+  # pixels (`daft-rl run --obs pixels`): each task's datasets collected as frames at the encoder's resolution and
+  # encoded by SA and by AIR into object tracks (perception/tracks.py): appearance (8 principal components of
+  # the encoder's object vector), position (a read-out fitted on the pretraining frames' true positions), velocity
+  encode: {encoders: [sa, air], appearance: 8, merge_radius: 0.04, readout_episodes: 40}
   # every task on its three splits: training, unseen counts (2, 4, 6, 8; the comparisons 4, 6, 8) and
   # unseen colours and shapes (blue, triangles)
   evaluate:
@@ -114,8 +118,9 @@ profiles:
            mask_posterior_std: 0.05}
       attribute_groups: {a: 8, b: 8}
       air: {resolution: 16, max_objects: 3, z_what: 4, glimpse: 4, lstm_hidden: 16, encoder_channels: 8,
-            mlp_hidden: 16, prior_anneal_steps: 2, steps: 3, batch_size: 4, warmup_steps: 2}
+            mlp_hidden: 16, prior_anneal_steps: 2, steps: 40, batch_size: 4, warmup_steps: 2}
       eval_episodes: 1
+    encode: {appearance: 4}
     model:
       step1: {steps: 4, batch_size: 8, window: 6}
       step2_1: {steps: 3, batch_size: 8, window: 6}
@@ -147,6 +152,9 @@ profiles:
       iterations: 60
       envs: 128
       model_free: {iterations: 60, envs: 16, horizon: 64}
+    # pixels: DAFT and its ablation (A7) and model-free PPO on SA's tracks; DAFT and the baselines on AIR's (C.1.2)
+    encode:
+      methods: {sa: [daft, daft-unfactored_template, model_free, random], air: [daft, gnn, self_attention, deep_sets, random]}
     collect:
       datasets:
         frames: {episodes: 100, max_steps: 50, image_size: 64}

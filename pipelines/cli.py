@@ -142,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
         "adapt": "Step 4: in every test split, infer θ and the interaction graph from a few trajectories",
         "evaluate": "success rates of every method in every split, after adaptation",
         "report": "the results table (markdown, CSV) and figures from the evaluation",
+        "encode": "pixels: each task's datasets as frames, encoded into object tracks by the encoders (SA, AIR)",
         "run": "the whole pipeline: collect → model → policy → adapt → evaluate → report",
     }
     from pipelines.run import RUN_STAGES
@@ -152,13 +153,22 @@ def build_parser() -> argparse.ArgumentParser:
         _add_run_options(p)
         p.add_argument("--no-progress", action="store_true", help="no progress bars")
         if name == "run":
-            p.add_argument("--until", choices=RUN_STAGES, default="report", help="stop after this stage")
             p.add_argument(
-                "--obs",
-                choices=("symbolic",),
-                default="symbolic",
-                help="what the world models and policies read: the envs' object batches (symbolic)",
+                "--until",
+                choices=(*RUN_STAGES, "pretrain", "encode"),
+                default="report",
+                help="stop after this stage (pretrain and encode: pixel runs)",
             )
+        p.add_argument(
+            "--obs",
+            choices=("symbolic", "pixels"),
+            default=None,
+            help="what the world models and policies read: the envs' object batches (symbolic, the default), or "
+            "object tracks that SA / AIR encode from frames (pixels: RUN_DIR/TASK/ENC/)",
+        )
+        p.add_argument(
+            "--encoder", choices=("sa", "air"), default=None, help="pixels: this encoder only (else encode.encoders)"
+        )
 
     SUBPARSERS["envs"] = sub.add_parser("envs", help="list the registered env ids and their splits")
 
@@ -230,7 +240,12 @@ def _load(args: argparse.Namespace):
 
     from pipelines.config import load_config
 
-    cfg = load_config(args.config, args.profile, args.set)
+    overrides = list(args.set or [])
+    if getattr(args, "obs", None) or getattr(args, "command", None) == "encode":
+        overrides.append(f"obs={getattr(args, 'obs', None) or 'pixels'}")
+    if getattr(args, "encoder", None) and getattr(args, "command", None) != "pretrain":
+        overrides.append(f"encode.encoders=[{args.encoder}]")
+    cfg = load_config(args.config, args.profile, overrides)
     profile = (args.profile or "defaults").replace(",", "+")
     run_dir = Path(args.run_dir or f"runs/{cfg.benchmark}-{profile}")
     return cfg, run_dir
@@ -414,7 +429,7 @@ def _stage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
 
     # the stage and whatever it needs that is not complete yet (pipelines/run.py orders them)
     result = run_stages(cfg, run_dir, args.command, progress)
-    if cfg.tasks:  # one sub-run per task (pipelines/run.py: run_tasks)
+    if cfg.tasks or cfg.obs == "pixels":  # sub-runs per task (and encoder): pipelines/run.py
         if "report" in result:
             from pipelines.report import print_tasks_report
 
@@ -466,7 +481,7 @@ COMMANDS = {
     "model": _model,
     "pretrain": _pretrain,
     "envs": _envs,
-    **dict.fromkeys(("policy", "adapt", "evaluate", "report", "run"), _stage),
+    **dict.fromkeys(("policy", "adapt", "evaluate", "report", "run", "encode"), _stage),
 }
 
 

@@ -393,6 +393,33 @@ class EvaluateConfig:
 
 
 @dataclass
+class EncodeConfig:
+    """The encode stage (pixels): each task's pixel datasets → object tracks of a learned spec
+    (perception/tracks.py), which the model and policy stages read as they read symbolic data."""
+
+    encoders: list[Literal["sa", "air"]] = field(default_factory=lambda: ["sa", "air"])
+    """one pixel sub-run per encoder, RUN_DIR/TASK/ENC/ (``--encoder`` picks one)"""
+    checkpoints: dict[str, str] = field(default_factory=dict)
+    """encoder → a pretrained checkpoint to use in place of the pretrain stage's (``--set encode.checkpoints.sa=F``)"""
+    methods: dict[str, list[str]] = field(default_factory=dict)
+    """encoder → the policy methods of its sub-run (absent: ``policy.methods``)"""
+    appearance: int = 8
+    """principal components of the encoder's object vector kept as the appearance attribute"""
+    merge_radius: float = 0.04
+    """a sprite track read out this close to a larger one is taken for that one's second slot"""
+    readout_episodes: int = 40
+    """pretraining episodes the position read-out and the components are fitted on"""
+    ridge: float = 1.0e-3
+    """the position read-out's ridge penalty (per example)"""
+    batch: int = 64
+    """episodes encoded side by side"""
+    encoder: Literal["sa", "air"] | None = None
+    """set by the runner in an encoded sub-run: the encoder its data and envs go through"""
+    models: str | None = None
+    """set by the runner in an encoded sub-run: the directory of that encoder and its read-out"""
+
+
+@dataclass
 class Config:
     """A whole run; each stage reads its own section."""
 
@@ -414,6 +441,10 @@ class Config:
     policy: PolicyConfig | None = None
     evaluate: EvaluateConfig | None = None
     pretrain: PretrainConfig | None = None
+    obs: Literal["symbolic", "pixels"] = "symbolic"
+    """what the world models and policies read: the envs' object batches, or tracks encoded from frames
+    (``encode``; ``daft-rl run --obs pixels``)"""
+    encode: EncodeConfig = field(default_factory=EncodeConfig)
 
 
 # ------------------------------------------------------------------------------ loading
@@ -588,6 +619,21 @@ def for_task(cfg: Config, task: str) -> Config:
         used |= set(cfg.policy.starts)
     if used:
         data["collect"]["datasets"] = {k: v for k, v in data["collect"]["datasets"].items() if k in used}
+    return build(Config, data, "")
+
+
+def encoded_config(cfg: Config, encoder: str, models: Path) -> Config:
+    """The sub-run of one encoder (pixels): its datasets collected as frames at the encoder's resolution,
+    read through that encoder (``encode.encoder``, ``encode.models``) by every later stage."""
+    if cfg.pretrain is None:
+        raise ConfigError("a pixel run needs the config's 'pretrain' section (the encoders)")
+    data = to_dict(cfg)
+    res = cfg.pretrain.air.resolution if encoder == "air" else cfg.pretrain.sa.resolution
+    for d in data["collect"]["datasets"].values():
+        d.update(obs_mode="pixels", image_size=res)
+    data["encode"].update(encoder=encoder, models=str(Path(models).resolve()))
+    if encoder in cfg.encode.methods:
+        data["policy"]["methods"] = list(cfg.encode.methods[encoder])
     return build(Config, data, "")
 
 

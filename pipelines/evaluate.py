@@ -21,8 +21,8 @@ import numpy as np
 import torch
 
 from envs.errors import CheckpointError
-from envs.registry import make
 from pipelines.config import Config
+from pipelines.encode import make_env
 from pipelines.parallel import run_jobs, start_job
 from pipelines.policy import (
     REFERENCES,
@@ -68,7 +68,7 @@ def _adapt_method(cfg: Config, run_dir: Path, method: str) -> dict[str, Any]:
         for seed in pc.seeds:
             path = adapt_path(run_dir, method, env_id, seed)
             if not path.exists():
-                env = make(env_id)
+                env = make_env(cfg, env_id)
                 t0 = time.perf_counter()
                 latents = new_env_latents(env, seed)
                 if method in REFERENCES or not latents.shape[-1]:  # nothing to adapt: no model, or no θ
@@ -139,7 +139,7 @@ def _evaluate_method(
                 a = adapted[f"{method}/{slug(env_id)}/seed{seed}"]
                 theta = None if a["theta"] is None else torch.tensor(a["theta"], dtype=torch.float32)[None]
                 latents = np.asarray(a["true_latents"])
-                env = make(env_id)
+                env = make_env(cfg, env_id)
                 t0 = time.perf_counter()
                 if method == "random":  # the floor: uniform actions
                     r = run_episodes(env, random_actor(env, seed), ev.episodes, seed, latents, None)
@@ -153,7 +153,7 @@ def _evaluate_method(
                         reach_threshold=pc.reach_threshold,
                         outcome=load_run_outcome(cfg, run_dir),
                     )
-                    envs = [env] + [make(env_id) for _ in range(ev.episodes - 1)]
+                    envs = [env] + [make_env(cfg, env_id) for _ in range(ev.episodes - 1)]
                     r = run_episodes_together(envs, agent, seed, latents, theta)
                     for other in envs[1:]:
                         other.close()

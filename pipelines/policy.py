@@ -25,10 +25,10 @@ import torch
 
 from envs.datasets import TrajectoryWindows, collate, open_dataset
 from envs.errors import CheckpointError, drop_retired
-from envs.registry import make
 from envs.spec import ObjectBatch
 from pipelines.collect import dataset_path
 from pipelines.config import VARIANTS, Config, ConfigError, EvaluateConfig, PolicyConfig
+from pipelines.encode import make_env
 from pipelines.parallel import Job, run_after, run_jobs, start_job
 from policy.deploy import adapt, context_trajectories, run_episodes
 from policy.imagination import ImaginedEnv, RealEnv, StartPool
@@ -247,7 +247,7 @@ class CurveProbe:
         ev, pc = cfg.evaluate, cfg.policy
         self.items = []
         for env_id in pc.real_envs:
-            env = make(env_id)
+            env = make_env(cfg, env_id)
             latents = new_env_latents(env, seed)
             theta = None
             if ev is not None and n_latents and not isinstance(model, DataStats):
@@ -352,7 +352,7 @@ def _train_one(
         n_envs = mf.envs if model_free else pc.envs
         ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(n_envs)]
         potential = ReachPotential(model.spec, pc.reach_threshold) if pc.reach else None
-        source = RealEnv([lambda i=i: make(i) for i in ids], seed, potential, pc.reach)
+        source = RealEnv([lambda i=i: make_env(cfg, i) for i in ids], seed, potential, pc.reach)
         n_latents = 0  # no model in the loop, no θ
         horizon, iterations = (mf.horizon, mf.iterations) if model_free else (pc.horizon, pc.iterations)
     net = make_net(model, pc, n_latents)

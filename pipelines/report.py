@@ -181,25 +181,39 @@ def _env_steps(task_dir: Path) -> dict[str, Any]:
     return {"data": data, "learning": learned, "evaluation": evaluation}
 
 
+def subruns(cfg: Config, run_dir: Path, task: str) -> list[tuple[str, Path]]:
+    """A task's sub-runs and the suffix of their methods: ``RUN_DIR/TASK/`` (symbolic), or one per encoder,
+    ``RUN_DIR/TASK/ENC/``, whose methods read ``daft (sa)`` and so on (pixels)."""
+    if cfg.obs == "pixels" and cfg.encode.encoder is None:
+        return [(f" ({enc})", run_dir / task / enc) for enc in cfg.encode.encoders]
+    return [("", run_dir / task)]
+
+
 def run_tasks_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     """Tables A4–A7 over a config's tasks (rows) and methods (columns), in markdown, CSV and a figure,
-    with each method's real env steps and each task's reward-head and graph scores."""
+    with each method's real env steps and each task's reward-head and graph scores; a pixel run's
+    methods once per encoder."""
     run_dir = Path(run_dir)
     tables: dict[str, dict[str, dict[str, Any]]] = {}  # task → method → split → cell
     steps: dict[str, Any] = {}
-    extras: dict[str, Any] = {}
+    extras: dict[str, Any] = {}  # "TASK" or "TASK (ENC)" → its outcome and model metrics
     for task in cfg.tasks:
-        src = run_dir / task / "metrics" / "evaluate.json"
-        if not src.exists():
-            raise DaftError(f"no evaluation results at {src}; run `daft-rl evaluate` (or `daft-rl run`) first")
-        tables[task] = json.loads(src.read_text())["table"]
-        steps[task] = _env_steps(run_dir / task)
-        extra: dict[str, Any] = {}
-        for name in ("outcome", "model"):
-            p = run_dir / task / "metrics" / f"{name}.json"
-            if p.exists():
-                extra[name] = json.loads(p.read_text())
-        extras[task] = extra
+        tables[task], steps[task] = {}, {"data": 0, "learning": {}, "evaluation": {}}
+        for suffix, sub in subruns(cfg, run_dir, task):
+            src = sub / "metrics" / "evaluate.json"
+            if not src.exists():
+                raise DaftError(f"no evaluation results at {src}; run `daft-rl evaluate` (or `daft-rl run`) first")
+            tables[task].update({m + suffix: v for m, v in json.loads(src.read_text())["table"].items()})
+            s = _env_steps(sub)
+            steps[task]["data"] = s["data"]
+            for k in ("learning", "evaluation"):
+                steps[task][k].update({m + suffix: v for m, v in s[k].items()})
+            extra: dict[str, Any] = {"dir": str(sub.relative_to(run_dir))}
+            for name in ("outcome", "model"):
+                p = sub / "metrics" / f"{name}.json"
+                if p.exists():
+                    extra[name] = json.loads(p.read_text())
+            extras[task + suffix] = extra
     methods = list(next(iter(tables.values())))
     seeds = next(iter(next(iter(next(iter(tables.values())).values())).values()))["seeds"]
     over = "one policy seed" if seeds < 2 else f"mean ± std over {seeds} policy seeds"
@@ -216,13 +230,15 @@ def run_tasks_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
                     v = tables[task][m][split]
                     rows_csv.append([name, task, m, split, f"{v['mean']:.4f}", f"{v['std']:.4f}", v["seeds"]])
         lines.append("")
-    if ABLATION in methods and "daft" in methods:
-        lines += ["## Table A7: DAFT without class template graphs (training split)", ""]
-        lines += ["| task | daft | daft w/o class template graphs |", "|---|---|---|"]
-        for task in cfg.tasks:
-            t = tables[task]
-            lines.append(f"| {task} | {_cell(t['daft']['train'])} | {_cell(t[ABLATION]['train'])} |")
-        lines.append("")
+    for suffix, _ in subruns(cfg, run_dir, cfg.tasks[0]):
+        if ABLATION + suffix in methods and "daft" + suffix in methods:
+            lines += [f"## Table A7: DAFT{suffix} without class template graphs (training split)", ""]
+            lines += [f"| task | daft{suffix} | daft{suffix} w/o class template graphs |", "|---|---|---|"]
+            for task in cfg.tasks:
+                t = tables[task]
+                cells = _cell(t["daft" + suffix]["train"]), _cell(t[ABLATION + suffix]["train"])
+                lines.append(f"| {task} | {cells[0]} | {cells[1]} |")
+            lines.append("")
     lines += ["## Real env steps", "", "Data: the task's datasets (every world model learns from them); learning: PPO"]
     lines += ["on the real env (model_free); evaluation: the episodes of this table, per method.", ""]
     lines += ["| task | data | " + " | ".join(f"{m} (learning + evaluation)" for m in methods) + " |"]
@@ -237,22 +253,22 @@ def run_tasks_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
         "|---|---|---|---|---|",
     ]
     fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
-    for task in cfg.tasks:
-        o = extras[task].get("outcome")
+    for label, extra in extras.items():
+        o = extra.get("outcome")
         if o:
             h = o["held_out"]
             cells = [fmt(h[k][q]) for k in ("success", "failure") for q in ("precision", "recall")]
-            lines.append(f"| {task} | " + " | ".join(cells) + " |")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines += ["", "## Class template graph against the true one (DAFT)", ""]
     if cfg.model is not None and cfg.model.step1.skip_success:
         lines += ["The edges between states and actions (G_ss, G_as): Step 1 sees no goal step, so the reward's", ""]
         lines[-2] += " parents are the reward head's to learn (D.2.3)."
     lines += ["| task | wrong edges | of | figure |", "|---|---|---|---|"]
-    for task in cfg.tasks:
-        mm = extras[task].get("model", {})
+    for label, extra in extras.items():
+        mm = extra.get("model", {})
         for key, g in (mm.get("graphs") or {}).items():
             if key.startswith("template"):
-                lines.append(f"| {task} ({key}) | {g['wrong']} | {g['edges']} | {task}/figures/graphs.png |")
+                lines.append(f"| {label} ({key}) | {g['wrong']} | {g['edges']} | {extra['dir']}/figures/graphs.png |")
     (run_dir / "report.md").write_text("\n".join(lines) + "\n")
     with open(run_dir / "report.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -308,12 +324,25 @@ def print_tasks_report(report: dict[str, Any]) -> None:
 
     console = Console()
     methods = report["methods"]
+    tasks = list(report["tables"])
     for name, split, what in TASK_TABLES:
         t = Table(title=f"Table {name}: {what} — {report['title']}")
-        t.add_column("task")
-        for m in methods:
-            t.add_column(m, justify="right")
-        for task, row in report["tables"].items():
-            t.add_row(task, *(_cell(row[m][split]) if split in row[m] else "–" for m in methods))
+
+        def cell(task: str, m: str, split: str = split) -> str:
+            row = report["tables"][task]
+            return _cell(row[m][split]) if m in row and split in row[m] else "–"
+
+        if len(methods) > 8:  # a pixel run's methods, once per encoder: down, so the table fits a terminal
+            t.add_column("method")
+            for task in tasks:
+                t.add_column(task, justify="right")
+            for m in methods:
+                t.add_row(m, *(cell(task, m) for task in tasks))
+        else:
+            t.add_column("task")
+            for m in methods:
+                t.add_column(m, justify="right")
+            for task in tasks:
+                t.add_row(task, *(cell(task, m) for m in methods))
         console.print(t)
     console.print(f"tables: {report['markdown']} (and .csv); figures: {', '.join(report['figures'])}")

@@ -193,6 +193,8 @@ def run_stages(cfg: Config, run_dir: Path, target: str = "report", progress: boo
     The resolved config is written to ``RUN_DIR/config.yaml`` first, so a run directory says how it was
     made. Returns what each stage produced and the wall time of each.
     """
+    if cfg.obs == "pixels" and cfg.encode.encoder is None:  # frames → encoders → tracks → the same stages
+        return run_pixels(cfg, Path(run_dir), target, progress)
     if cfg.tasks and target == "pretrain":  # the encoders learn from the task-free frames
         from pipelines.config import without_tasks
 
@@ -243,8 +245,59 @@ def run_tasks(cfg: Config, run_dir: Path, target: str = "report", progress: bool
     return out
 
 
+def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: bool = True) -> dict[str, Any]:
+    """A pixel run: the task-free frames, each encoder (``pretrain``, or ``encode.checkpoints``) and its
+    read-out in ``RUN_DIR``; then per task and encoder the task's datasets as frames
+    (``RUN_DIR/TASK/pixels-ENC/``), encoded into ``RUN_DIR/TASK/ENC/data/``, where the symbolic stages run
+    up to ``target`` on the learned spec with the policy acting through the encoder (``encode.make_env``)."""
+    from pipelines.collect import dataset_path, run_collect
+    from pipelines.config import encoded_config, for_task, without_tasks
+    from pipelines.encode import encode_file, ensure_readout, load_tracker
+    from pipelines.pretrain import run_pretrain
+
+    if target not in ("pretrain", "encode") and target not in STAGES:
+        raise ConfigError(f"unknown stage {target!r}")
+    save_config(cfg, run_dir / "config.yaml")
+    base = without_tasks(cfg) if cfg.tasks else cfg
+    out: dict[str, Any] = {"seconds": {}, "encoders": {}, "tasks": {}}
+    t0 = time.perf_counter()
+    run_collect(base, run_dir, progress=progress)
+    for enc in cfg.encode.encoders:
+        if enc not in cfg.encode.checkpoints:
+            out["encoders"][enc] = run_pretrain(base, run_dir, enc, progress)
+        if target != "pretrain":
+            out["encoders"][enc] = {"readout": ensure_readout(base, run_dir, enc, progress)}
+    out["seconds"]["pretrain"] = time.perf_counter() - t0
+    if target == "pretrain":
+        return out
+    for task in cfg.tasks or [""]:
+        tcfg, tdir = (for_task(cfg, task), run_dir / task) if task else (cfg, run_dir)
+        for enc in cfg.encode.encoders:
+            t0 = time.perf_counter()
+            sub = encoded_config(tcfg, enc, run_dir / "models")
+            pixels = tdir / f"pixels-{enc}"
+            run_collect(sub, pixels, progress=progress)
+            tracker = load_tracker(sub, enc, run_dir / "models")
+            for name in sub.collect.datasets:
+                encode_file(
+                    tracker, dataset_path(pixels, name), dataset_path(tdir / enc, name), cfg.encode.batch, progress
+                )
+            key = f"{task}/{enc}" if task else enc
+            out["seconds"][f"{key} encode"] = time.perf_counter() - t0
+            if target != "encode":
+                t0 = time.perf_counter()
+                out["tasks"][key] = run_stages(sub, tdir / enc, target, progress)
+                out["seconds"][key] = time.perf_counter() - t0
+    if target == "report":
+        from pipelines.report import run_tasks_report
+
+        out["report"] = run_tasks_report(cfg, run_dir)
+    return out
+
+
 def run_all(cfg: Config, run_dir: Path, until: str = "report", progress: bool = True) -> dict[str, Any]:
     """``daft-rl run``: every stage of the pipeline up to ``until``."""
-    if until not in RUN_STAGES:
-        raise ConfigError(f"unknown stage {until!r}; stages are {RUN_STAGES}")
+    pixel_stages = ("pretrain", "encode") if cfg.obs == "pixels" else ()
+    if until not in RUN_STAGES + pixel_stages:
+        raise ConfigError(f"unknown stage {until!r}; stages are {RUN_STAGES + pixel_stages}")
     return run_stages(cfg, run_dir, until, progress)

@@ -96,7 +96,8 @@ class ActionBinding(nn.Module):
         q = self.f_q(u)
         scores = torch.einsum("bmh,bh->bm", self.f_k(obj), q) * self.scale
         scores = scores.masked_fill(~present, float("-inf"))
-        alpha = scores.softmax(-1)
+        # no object present (an encoder that saw none): nothing to bind, rather than softmax's NaN
+        alpha = torch.where(present.any(-1, keepdim=True), scores.softmax(-1), torch.zeros_like(scores))
         if self.hard:
             hot = F.one_hot(alpha.argmax(-1), alpha.shape[-1]).to(alpha.dtype)
             alpha = hot + alpha - alpha.detach()

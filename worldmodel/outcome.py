@@ -64,7 +64,8 @@ class OutcomeModel(nn.Module):
         padding = ~present & present.any(1, keepdim=True)
         q = self.norm_h(h)  # queries, keys and values alike: normalised once
         a, _ = self.attention(q, q, q, key_padding_mask=padding, need_weights=False)
-        per_object = self.head(h + a).masked_fill(~present[..., None], float("-inf"))  # [B, M, 2]
+        # absent rows count for nothing, unless none is present (an encoder that saw no sprite): then all alike
+        per_object = self.head(h + a).masked_fill(padding[..., None], float("-inf"))  # [B, M, 2]
         return per_object.logsumexp(1)
 
     @torch.no_grad()

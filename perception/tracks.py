@@ -1,0 +1,407 @@
+"""Frames → object tracks with a learned spec: the one path the encode stage and the online env share.
+
+A :class:`Tracker` runs a trained SA or AIR over a batch of episodes in lockstep, one frame of each
+per :meth:`Tracker.step`, carrying each episode's state (SA: its slots and where they attended; AIR:
+each track's last position, to match its steps to), so track k is one object through an episode
+whether the frames come from a dataset (``daft-rl encode``) or a live env (:class:`EncodedEnv`).
+
+Each sprite track becomes an object row of the **learned spec** (:func:`encoded_spec`):
+
+* ``appearance``: the leading principal components of the encoder's object vector (SA's slot, AIR's
+  z_where and z_what), whitened — unsupervised, so an unseen colour is an unseen point of it;
+* ``position``: a ridge read-out of the object vector and where the encoder looked (SA's attention
+  centroid, AIR's glimpse centre), fitted on the true positions the pretraining frames carry, so the
+  world model's position attribute means position; ``velocity``: its difference between frames.
+
+Presence, per step: the track covers enough of the frame (SA) or AIR took the step (z_pres); the one
+present track with the most agent votes of the class head (summed over the frames so far) is the agent,
+whose position read-out is the agent state; every other present track is a sprite, but for SA one the
+class head calls background or agent, and any sprite read out within ``merge_radius`` of a larger one
+(SA splits a sprite over two slots now and then; counting both would invent an object).
+Rows are handed out causally (a track gets the next free row the first time it is a sprite), so the
+online env, which cannot see the future, gives the very rows the offline encode does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from envs.errors import CheckpointError
+from envs.spec import Attribute, EnvSpec, ObjectClass, template
+from perception import air
+from perception.air import AIR
+from perception.metrics import hard_masks, match_slots
+from perception.slot_attention import SlotAttentionAE
+
+#: the learned spec's attribute groups, in layout order (appearance's width is the read-out's)
+GROUPS = ("appearance", "position", "velocity")
+#: which learned group stands for each named attribute of a symbolic spec (for the true graphs)
+GROUP_OF = {"position": "position", "velocity": "velocity"}  # every other attribute: appearance
+READOUT_VERSION = 1
+
+
+@dataclass
+class Step:
+    """What an encoder saw of one frame of each episode of the batch, per track ``k`` (index = track)."""
+
+    vec: np.ndarray  # [B, K, F] the object vector
+    centre: np.ndarray  # [B, K, 2] where the encoder looked, in [0, 1] of the frame
+    area: np.ndarray  # [B, K] how much of the frame the track covers (SA) / its z_pres (AIR)
+    present: np.ndarray  # [B, K] bool, the encoder's own presence
+    probs: np.ndarray  # [B, K, C] class-head probabilities
+    masks: np.ndarray | None = None  # [B, K, H, W] bool, when asked for (fitting, metrics): SA's argmax
+    # masks, AIR's glimpse boxes
+
+
+class _SA:
+    """Slot Attention with slots carried from frame to frame (SAVi's propagation without its predictor)."""
+
+    def __init__(self, module: SlotAttentionAE, threshold: float):
+        self.m, self.threshold = module, threshold
+        self.slots: torch.Tensor | None = None
+        self.centres: torch.Tensor | None = None
+
+    def reset(self, seeds: list[int]) -> None:
+        sa = self.m.slot_attention
+        # each episode's first slots from its own seed, so a row's tracks do not depend on the batch
+        self.slots = torch.cat([sa.initial_slots(1, torch.Generator().manual_seed(int(s))) for s in seeds])
+        self.centres = None
+
+    @torch.no_grad()
+    def step(self, frames: np.ndarray, masks: bool) -> Step:
+        o = self.m(torch.from_numpy(np.ascontiguousarray(frames)), slots=self.slots, centres=self.centres)
+        self.slots, self.centres = o["slots"], o["centres"]
+        m = o["masks"].numpy()  # [B, K, H, W] soft
+        area = m.reshape(*m.shape[:2], -1).mean(-1)
+        return Step(
+            vec=o["slots"].numpy(),
+            centre=o["centres"].numpy(),
+            area=area,
+            present=area > self.threshold,
+            probs=o["class_logits"].softmax(-1).numpy(),
+            masks=np.stack([hard_masks(x) for x in m]) if masks else None,
+        )
+
+
+class _AIR:
+    """AIR's steps, matched per episode to the tracks of the frame before (Hungarian on z_where)."""
+
+    def __init__(self, module: AIR):
+        self.m = module
+        self.pos = self.alive = None
+
+    def reset(self, seeds: list[int]) -> None:
+        N = self.m.max_objects
+        self.pos, self.alive = np.zeros((len(seeds), N, 2)), np.zeros((len(seeds), N), bool)
+
+    @torch.no_grad()
+    def step(self, frames: np.ndarray, masks: bool) -> Step:
+        o = self.m(torch.from_numpy(np.ascontiguousarray(frames)))
+        pres = o["z_pres"].numpy() > 0.5
+        where, what = o["z_where"].numpy(), o["z_what"].numpy()
+        probs = o["class_logits"].softmax(-1).numpy()
+        B, N = pres.shape
+        order = np.zeros((B, N), np.int64)
+        for b in range(B):
+            order[b] = air.match_tracks(self.pos[b], self.alive[b], where[b, :, 1:], pres[b], self.m.hparams.track_gate)
+            on = pres[b, order[b]]
+            self.pos[b][on] = where[b, order[b], 1:][on]
+            self.alive[b] |= on
+
+        def take(x: np.ndarray) -> np.ndarray:
+            return np.take_along_axis(x, order.reshape(B, N, *[1] * (x.ndim - 2)), 1)
+
+        where, pres = take(where), take(pres)
+        hard = None
+        if masks:  # each taken step's glimpse box: what it attends, even before its decoder draws anything
+            H = frames.shape[1]
+            grid = (np.arange(H) + 0.5) / H * 2 - 1  # pixel centres in grid_sample's [-1, 1]
+            s, x, y = (where[..., i, None, None] for i in range(3))
+            hard = (np.abs(grid[None, None, None, :] - x) <= s) & (np.abs(grid[None, None, :, None] - y) <= s)
+            hard &= pres[..., None, None]
+        return Step(
+            vec=np.concatenate([where, take(what)], -1),
+            centre=np.clip((where[..., 1:] + 1) / 2, 0, 1),
+            area=take(o["pres_prob"].numpy()),
+            present=pres,
+            probs=take(probs),
+            masks=hard,
+        )
+
+
+@dataclass
+class ReadOut:
+    """The learned spec's attributes from an encoder's tracks: whitened principal components (appearance)
+    and a ridge read-out of position, fitted once per encoder (:func:`fit_readout`)."""
+
+    encoder: str
+    mean: np.ndarray  # [F] of the sprite tracks' object vectors
+    components: np.ndarray  # [A, F], each divided by its component's standard deviation
+    scale: np.ndarray  # [F] the object vectors' standard deviations (the ridge's inputs are standardised)
+    weights: np.ndarray  # [F + 3, 2] ridge weights on (standardised vector, centre, 1)
+    merge_radius: float = 0.04
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def appearance_size(self) -> int:
+        return len(self.components)
+
+    def appearance(self, vec: np.ndarray) -> np.ndarray:
+        return ((vec - self.mean) @ self.components.T).astype(np.float32)
+
+    def position(self, vec: np.ndarray, centre: np.ndarray) -> np.ndarray:
+        return (_design(vec, centre, self.mean, self.scale) @ self.weights).astype(np.float32)
+
+    def save(self, path: Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        blob = {k: getattr(self, k) for k in ("encoder", "mean", "components", "scale", "weights", "merge_radius")}
+        torch.save({"version": READOUT_VERSION, **blob, "meta": self.meta}, tmp)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: Path, encoder: str | None = None) -> ReadOut:
+        path = Path(path)
+        if not path.exists():
+            raise CheckpointError(f"no read-out at {path}; run `daft-rl encode` first")
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=False)
+            version = blob.get("version")
+        except Exception as e:
+            raise CheckpointError(f"{path} is not a readable read-out: {e}") from e
+        if version != READOUT_VERSION:
+            raise CheckpointError(f"{path} is read-out version {version}, this daft-rl reads {READOUT_VERSION}")
+        if encoder is not None and blob["encoder"] != encoder:
+            raise CheckpointError(f"{path} reads out the {blob['encoder']!r} encoder, not {encoder!r}")
+        return cls(**{k: v for k, v in blob.items() if k != "version"})
+
+
+def _design(vec: np.ndarray, centre: np.ndarray, mean: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    z = (vec - mean) / scale
+    return np.concatenate([z, centre, np.ones((*vec.shape[:-1], 1), vec.dtype)], -1)
+
+
+class Tracker:
+    """A trained encoder and (once fitted) its read-out, over ``B`` episodes at once.
+
+    ``reset(seeds)`` starts a batch; ``step(frames [B, H, W, 3])`` returns the encoder's
+    :class:`Step`; with a read-out, :meth:`objects` turns it into object rows (see the module doc).
+    """
+
+    def __init__(self, module: SlotAttentionAE | AIR, readout: ReadOut | None = None, threshold: float = 0.002):
+        self.module = module.eval()
+        self.kind = "air" if isinstance(module, AIR) else "sa"
+        self.backend = _AIR(module) if self.kind == "air" else _SA(module, threshold)
+        self.readout = readout
+        self.resolution = int(module.hparams.resolution)
+        names = list(module.hparams.class_names or [])
+        if "agent" not in names or "background" not in names:
+            raise CheckpointError(f"the encoder's class head has classes {names}: it needs background and agent")
+        self.agent_class, self.background = names.index("agent"), names.index("background")
+
+    def reset(self, seeds: list[int], rows: int) -> None:
+        """A new batch of ``len(seeds)`` episodes, each with ``rows`` object rows (the env's capacity)."""
+        B, K = len(seeds), self._tracks()
+        self.backend.reset(seeds)
+        self.M = rows
+        self.votes = np.zeros((B, K, len(self.module.hparams.class_names)))
+        self.row_of = np.full((B, K), -1, np.int64)
+        self.free = np.zeros(B, np.int64)
+        self.last = np.zeros((B, rows, 2), np.float32)  # each row's position at its last present step
+        self.seen = np.zeros((B, rows), bool)
+        self.agent = np.zeros((B, 2), np.float32)
+
+    def _tracks(self) -> int:
+        return self.module.max_objects if self.kind == "air" else self.module.num_slots
+
+    def step(self, frames: np.ndarray, masks: bool = False) -> Step:
+        if frames.shape[1:3] != (self.resolution, self.resolution):
+            raise ValueError(f"frames are {frames.shape[1:3]}, the {self.kind} encoder takes {self.resolution}²")
+        return self.backend.step(frames, masks)
+
+    def objects(self, s: Step) -> dict[str, np.ndarray]:
+        """Object rows of one step: ``objects [B, M, D]``, ``present [B, M]``, ``agent [B, 2]``, and
+        ``track [B, M]`` (the track behind each row, −1 none)."""
+        ro = self.readout
+        assert ro is not None, "fit or load a read-out first"
+        self.votes += s.probs
+        cls = self.votes.argmax(-1)  # the running vote: a track keeps its class through a flicker
+        pos = ro.position(s.vec, s.centre)  # [B, K, 2]
+        B = len(pos)
+        # one agent: the present track with the most agent votes (AIR reads some unseen sprites as agents,
+        # and the agent's is the strongest vote); every other present track is a sprite, but for SA those
+        # the class head calls background or agent (SA's background slot, a second slot on the agent)
+        agent_votes = np.where(s.present, self.votes[..., self.agent_class], -np.inf)
+        has_agent = s.present.any(1)
+        agent_k = agent_votes.argmax(1)
+        sprite = s.present.copy()
+        sprite[np.arange(B)[has_agent], agent_k[has_agent]] = False
+        if self.kind == "sa":
+            sprite &= (cls != self.background) & (cls != self.agent_class)
+        for b in range(B):  # a sprite read out within merge_radius of a larger one is that one's second slot
+            idx = np.flatnonzero(sprite[b])
+            for i in idx[np.argsort(-s.area[b, idx])]:
+                if not sprite[b, i]:
+                    continue
+                near = np.linalg.norm(pos[b, idx] - pos[b, i], axis=-1) < ro.merge_radius
+                for j in idx[near]:
+                    if j != i and s.area[b, j] <= s.area[b, i]:
+                        sprite[b, j] = False
+        A = ro.appearance_size
+        out = np.zeros((B, self.M, A + 4), np.float32)
+        present = np.zeros((B, self.M), bool)
+        track = np.full((B, self.M), -1, np.int64)
+        app = ro.appearance(s.vec)
+        for b in range(B):
+            for k in np.flatnonzero(sprite[b]):
+                if self.row_of[b, k] < 0 and self.free[b] < self.M:
+                    self.row_of[b, k], self.free[b] = self.free[b], self.free[b] + 1
+                r = self.row_of[b, k]
+                if r < 0 or present[b, r]:
+                    continue
+                vel = pos[b, k] - self.last[b, r] if self.seen[b, r] else np.zeros(2, np.float32)
+                out[b, r] = np.concatenate([app[b, k], pos[b, k], vel])
+                present[b, r], track[b, r] = True, k
+                self.last[b, r], self.seen[b, r] = pos[b, k], True
+            if has_agent[b]:
+                self.agent[b] = pos[b, agent_k[b]]
+        return {"objects": out, "present": present, "agent": self.agent.copy(), "track": track}
+
+
+def encoded_spec(source: EnvSpec, readout: ReadOut, rows: int) -> EnvSpec:
+    """The learned spec: one object class (the class head's sprite) with appearance, position and velocity,
+    the source's action, an agent of 2 (its read-out position), and true graphs grouped from the source's
+    (an edge between groups where any of their named attributes has one)."""
+    if len(source.classes) != 1:
+        raise CheckpointError(f"encoding needs a spec of one object class; {source.name!r} has {len(source.classes)}")
+    c = source.classes[0]
+    names = c.attribute_names()
+    group = {n: GROUP_OF.get(n, "appearance") for n in names}
+    t = c.template
+
+    def parents(row: np.ndarray) -> list[str]:
+        return sorted({group[names[j]] for j in np.flatnonzero(row)})
+
+    ss: dict[str, list[str]] = {g: [] for g in GROUPS}
+    for i, n in enumerate(names):
+        ss[group[n]] = sorted(set(ss[group[n]]) | set(parents(t.G_ss[i])))
+    graph = template(
+        list(GROUPS),
+        (),
+        ss=ss,
+        action=sorted({group[names[i]] for i in np.flatnonzero(t.G_as)}),
+        latent={},
+        reward=parents(t.G_sr),
+        action_reward=bool(t.G_ar),
+    )
+    attrs = (Attribute("appearance", readout.appearance_size), Attribute("position", 2), Attribute("velocity", 2))
+    sprite = ObjectClass(c.name, attrs, (), graph)
+    return EnvSpec(
+        f"{source.name}-{readout.encoder}",
+        (sprite,),
+        action_size=source.action_size,
+        agent_size=2,
+        max_objects=rows,
+        interactions=(),
+        continuous_actions=source.continuous_actions,
+    )
+
+
+def fit_readout(
+    tracker: Tracker,
+    frames: np.ndarray,
+    masks: np.ndarray,
+    positions: np.ndarray,
+    agent: np.ndarray,
+    appearance: int,
+    merge_radius: float,
+    ridge: float = 1e-3,
+    batch: int = 32,
+) -> ReadOut:
+    """Fit appearance (PCA) and the position read-out on episodes ``frames [E, T, H, W, 3]`` with their
+    instance masks ``[E, T, H, W]``, sprite positions ``[E, T, M, 2]`` and agent positions ``[E, T, 2]``.
+
+    Tracks are Hungarian-matched to the true objects by mask IoU; each matched (track, object) pair is
+    one example of the read-out, each matched sprite one of the appearance's components.
+    """
+    X: list[np.ndarray] = []
+    C: list[np.ndarray] = []
+    Y: list[np.ndarray] = []
+    sprites: list[np.ndarray] = []
+    E, T = frames.shape[:2]
+    for e0 in range(0, E, batch):
+        rows = list(range(e0, min(E, e0 + batch)))
+        tracker.reset(rows, 1)
+        for t in range(T):
+            s = tracker.step(frames[rows, t], masks=True)
+            assert s.masks is not None
+            for i, e in enumerate(rows):
+                for obj, k in match_slots(s.masks[i], masks[e, t]).items():
+                    X.append(s.vec[i, k])
+                    C.append(s.centre[i, k])
+                    Y.append(agent[e, t] if obj < 0 else positions[e, t, obj])
+                    if obj >= 0:
+                        sprites.append(s.vec[i, k])
+    if len(sprites) < max(appearance, 2) or len(X) < 10:
+        raise CheckpointError(f"the encoder matched {len(sprites)} sprites in {E} episodes: too few to read out")
+    Xv, Cv, Yv, S = np.asarray(X), np.asarray(C), np.asarray(Y), np.asarray(sprites)
+    mean, scale = S.mean(0), S.std(0) + 1e-6
+    # principal components of the sprite vectors, each scaled to unit variance (whitened)
+    _, sv, vt = np.linalg.svd(S - mean, full_matrices=False)
+    A = min(appearance, len(sv))
+    comps = vt[:A] / (sv[:A, None] / np.sqrt(len(S)) + 1e-6)
+    Z = _design(Xv, Cv, mean, scale)
+    reg = ridge * len(Z) * np.eye(Z.shape[1])
+    reg[-1, -1] = 0  # no penalty on the intercept
+    W = np.linalg.solve(Z.T @ Z + reg, Z.T @ Yv)
+    err = np.linalg.norm(Z @ W - Yv, axis=-1)
+    meta = {"pairs": len(Z), "sprites": len(S), "fit_error_mean": float(err.mean()), "episodes": E}
+    return ReadOut(tracker.kind, mean, comps.astype(np.float64), scale, W, merge_radius, meta)
+
+
+class EncodedEnv(gym.Wrapper):
+    """A pixel env seen through a tracker: observations are the learned spec's object batch, as a symbolic
+    env's (``objects [M, D]``, ``cls``, ``present``, ``agent``), success still the env's own ground truth."""
+
+    def __init__(self, env: gym.Env, tracker: Tracker, spec: EnvSpec):
+        super().__init__(env)
+        if getattr(env.unwrapped, "obs_mode", None) != "pixels":
+            raise ValueError("EncodedEnv wraps an env with obs_mode='pixels'")
+        self.tracker, self.encoded = tracker, spec
+        M, D = spec.max_objects, spec.D
+        self.observation_space = spaces.Dict(
+            {
+                "objects": spaces.Box(-np.inf, np.inf, (M, D), np.float32),
+                "cls": spaces.Box(0, len(spec.classes), (M,), np.int64),
+                "present": spaces.Box(0, 1, (M,), np.int8),
+                "agent": spaces.Box(-np.inf, np.inf, (2,), np.float32),
+            }
+        )
+
+    def _obs(self, frame: np.ndarray) -> dict[str, np.ndarray]:
+        o = self.tracker.objects(self.tracker.step(frame[None]))
+        M = self.encoded.max_objects
+        return {
+            "objects": o["objects"][0],
+            "cls": np.zeros(M, np.int64),
+            "present": o["present"][0].astype(np.int8),
+            "agent": o["agent"][0],
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        frame, info = self.env.reset(seed=seed, options=options)
+        self.tracker.reset([0 if seed is None else int(seed)], self.encoded.max_objects)
+        return self._obs(frame), info
+
+    def step(self, action):
+        frame, r, te, tr, info = self.env.step(action)
+        return self._obs(frame), r, te, tr, info

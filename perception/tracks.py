@@ -13,10 +13,11 @@ Each sprite track becomes an object row of the **learned spec** (:func:`encoded_
   centroid, AIR's glimpse centre), fitted on the true positions the pretraining frames carry, so the
   world model's position attribute means position; ``velocity``: its difference between frames.
 
-Presence, per step: the track covers enough of the frame (SA) or AIR took the step (z_pres); the one
-present track with the most agent votes of the class head (summed over the frames so far) is the agent,
-whose position read-out is the agent state; every other present track is a sprite, but for SA one the
-class head calls background or agent, and any sprite read out within ``merge_radius`` of a larger one
+Presence, per step: the track covers enough of the frame (SA) or AIR took the step (z_pres). The
+present track the class head most calls agent is the agent (if it says so with P > 0.5, or none has
+been yet; else the agent keeps its last position), and its position read-out is the agent state.
+Every other present track is a sprite, but for SA one the class head calls background or agent (its
+vote summed over the frames so far), and any sprite read out within ``merge_radius`` of a larger one
 (SA splits a sprite over two slots now and then; counting both would invent an object).
 Rows are handed out causally (a track gets the next free row the first time it is a sprite), so the
 online env, which cannot see the future, gives the very rows the offline encode does.
@@ -31,13 +32,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+import torch.nn.functional as F
 from gymnasium import spaces
 
 from envs.errors import CheckpointError
 from envs.spec import Attribute, EnvSpec, ObjectClass, template
 from perception import air
 from perception.air import AIR
-from perception.metrics import hard_masks, match_slots
+from perception.metrics import match_slots
 from perception.slot_attention import SlotAttentionAE
 
 #: the learned spec's attribute groups, in layout order (appearance's width is the read-out's)
@@ -78,15 +80,23 @@ class _SA:
     def step(self, frames: np.ndarray, masks: bool) -> Step:
         o = self.m(torch.from_numpy(np.ascontiguousarray(frames)), slots=self.slots, centres=self.centres)
         self.slots, self.centres = o["slots"], o["centres"]
-        m = o["masks"].numpy()  # [B, K, H, W] soft
-        area = m.reshape(*m.shape[:2], -1).mean(-1)
+        m = o["masks"]  # [B, K, H, W] soft
+        B, K, H, W = m.shape
+        hard = F.one_hot(m.argmax(1), K).permute(0, 3, 1, 2).float()  # [B, K, H, W]: each pixel's slot
+        n = hard.sum((2, 3))
+        # where the slot's pixels are: the attention centroid drifts toward the frame's centre, since every
+        # slot keeps a little attention everywhere; the centroid of the pixels it wins does not
+        ys, xs = (torch.arange(H) + 0.5) / H, (torch.arange(W) + 0.5) / W
+        centre = torch.stack([(hard.sum(2) * xs).sum(-1), (hard.sum(3) * ys).sum(-1)], -1) / n.clamp(min=1)[..., None]
+        centre = torch.where(n[..., None] > 0, centre, o["centres"])
+        area = m.reshape(B, K, -1).mean(-1).numpy()
         return Step(
             vec=o["slots"].numpy(),
-            centre=o["centres"].numpy(),
+            centre=centre.numpy(),
             area=area,
             present=area > self.threshold,
             probs=o["class_logits"].softmax(-1).numpy(),
-            masks=np.stack([hard_masks(x) for x in m]) if masks else None,
+            masks=hard.bool().numpy() if masks else None,
         )
 
 
@@ -219,6 +229,7 @@ class Tracker:
         self.last = np.zeros((B, rows, 2), np.float32)  # each row's position at its last present step
         self.seen = np.zeros((B, rows), bool)
         self.agent = np.zeros((B, 2), np.float32)
+        self.agent_seen = np.zeros(B, bool)
 
     def _tracks(self) -> int:
         return self.module.max_objects if self.kind == "air" else self.module.num_slots
@@ -237,16 +248,18 @@ class Tracker:
         cls = self.votes.argmax(-1)  # the running vote: a track keeps its class through a flicker
         pos = ro.position(s.vec, s.centre)  # [B, K, 2]
         B = len(pos)
-        # one agent: the present track with the most agent votes (AIR reads some unseen sprites as agents,
-        # and the agent's is the strongest vote); every other present track is a sprite, but for SA those
-        # the class head calls background or agent (SA's background slot, a second slot on the agent)
-        agent_votes = np.where(s.present, self.votes[..., self.agent_class], -np.inf)
-        has_agent = s.present.any(1)
-        agent_k = agent_votes.argmax(1)
+        # one agent: the present track the class head is surest of, if it is more sure than not (else the
+        # agent holds its last position: SA's background slot swallows the agent now and then); every other
+        # present track is a sprite, but for SA those the class head calls background or agent (the
+        # background slot; a second slot on the agent's cross)
+        p_agent = np.where(s.present, s.probs[..., self.agent_class], 0.0)
+        agent_k = p_agent.argmax(1)
+        has_agent = (p_agent.max(1) > 0.5) | (~self.agent_seen & (p_agent.max(1) > 0))
+        self.agent_seen |= has_agent
         sprite = s.present.copy()
         sprite[np.arange(B)[has_agent], agent_k[has_agent]] = False
         if self.kind == "sa":
-            sprite &= (cls != self.background) & (cls != self.agent_class)
+            sprite &= (cls != self.background) & (cls != self.agent_class) & (p_agent <= 0.5)
         for b in range(B):  # a sprite read out within merge_radius of a larger one is that one's second slot
             idx = np.flatnonzero(sprite[b])
             for i in idx[np.argsort(-s.area[b, idx])]:
@@ -326,17 +339,21 @@ def fit_readout(
     merge_radius: float,
     ridge: float = 1e-3,
     batch: int = 32,
+    min_iou: float = 0.5,
 ) -> ReadOut:
     """Fit appearance (PCA) and the position read-out on episodes ``frames [E, T, H, W, 3]`` with their
     instance masks ``[E, T, H, W]``, sprite positions ``[E, T, M, 2]`` and agent positions ``[E, T, 2]``.
 
-    Tracks are Hungarian-matched to the true objects by mask IoU; each matched (track, object) pair is
-    one example of the read-out, each matched sprite one of the appearance's components.
+    Tracks are Hungarian-matched to the true objects by mask IoU; each pair with IoU above ``min_iou`` is
+    one example of the read-out and each such sprite one of the appearance's components (a slot that
+    holds two sprites, or half of one, would teach the read-out a place between them); with too few of
+    those, every matched pair.
     """
     X: list[np.ndarray] = []
     C: list[np.ndarray] = []
     Y: list[np.ndarray] = []
-    sprites: list[np.ndarray] = []
+    iou: list[float] = []
+    is_sprite: list[bool] = []
     E, T = frames.shape[:2]
     for e0 in range(0, E, batch):
         rows = list(range(e0, min(E, e0 + batch)))
@@ -346,14 +363,21 @@ def fit_readout(
             assert s.masks is not None
             for i, e in enumerate(rows):
                 for obj, k in match_slots(s.masks[i], masks[e, t]).items():
+                    m, g = s.masks[i, k], masks[e, t] == obj
+                    iou.append((m & g).sum() / max((m | g).sum(), 1))
                     X.append(s.vec[i, k])
                     C.append(s.centre[i, k])
                     Y.append(agent[e, t] if obj < 0 else positions[e, t, obj])
-                    if obj >= 0:
-                        sprites.append(s.vec[i, k])
-    if len(sprites) < max(appearance, 2) or len(X) < 10:
-        raise CheckpointError(f"the encoder matched {len(sprites)} sprites in {E} episodes: too few to read out")
-    Xv, Cv, Yv, S = np.asarray(X), np.asarray(C), np.asarray(Y), np.asarray(sprites)
+                    is_sprite.append(obj >= 0)
+    good = np.asarray(iou) > min_iou
+    if (good & np.asarray(is_sprite)).sum() < max(appearance, 2) or good.sum() < 10:
+        good[:] = True  # an encoder that segments poorly (the tiny profile's): every matched pair
+    sel = np.flatnonzero(good)
+    if np.asarray(is_sprite)[sel].sum() < max(appearance, 2) or len(sel) < 10:
+        n = int(np.sum(is_sprite))
+        raise CheckpointError(f"the encoder matched {n} sprites in {E} episodes: too few to read out")
+    Xv, Cv, Yv = np.asarray(X)[sel], np.asarray(C)[sel], np.asarray(Y)[sel]
+    S = Xv[np.asarray(is_sprite)[sel]]
     mean, scale = S.mean(0), S.std(0) + 1e-6
     # principal components of the sprite vectors, each scaled to unit variance (whitened)
     _, sv, vt = np.linalg.svd(S - mean, full_matrices=False)
@@ -364,7 +388,13 @@ def fit_readout(
     reg[-1, -1] = 0  # no penalty on the intercept
     W = np.linalg.solve(Z.T @ Z + reg, Z.T @ Yv)
     err = np.linalg.norm(Z @ W - Yv, axis=-1)
-    meta = {"pairs": len(Z), "sprites": len(S), "fit_error_mean": float(err.mean()), "episodes": E}
+    meta = {
+        "pairs": len(Z),
+        "sprites": len(S),
+        "min_iou": min_iou if len(sel) < len(iou) else 0.0,
+        "fit_error_mean": float(err.mean()),
+        "episodes": E,
+    }
     return ReadOut(tracker.kind, mean, comps.astype(np.float64), scale, W, merge_radius, meta)
 
 

@@ -19,8 +19,9 @@ been yet; else the agent keeps its last position), and its position read-out is 
 Every other present track is a sprite, but for SA one the class head calls background or agent (its
 vote summed over the frames so far), and any sprite read out within ``merge_radius`` of a larger one
 (SA splits a sprite over two slots now and then; counting both would invent an object).
-Rows are handed out causally (a track gets the next free row the first time it is a sprite), so the
-online env, which cannot see the future, gives the very rows the offline encode does.
+Rows are handed out causally (a track gets the next free row the first time it is a sprite; with none
+left, the row of a track that is no sprite now), so the online env, which cannot see the future,
+gives the very rows the offline encode does.
 """
 
 from __future__ import annotations
@@ -275,9 +276,18 @@ class Tracker:
         track = np.full((B, self.M), -1, np.int64)
         app = ro.appearance(s.vec)
         for b in range(B):
+            held = {int(self.row_of[b, k]) for k in np.flatnonzero(sprite[b]) if self.row_of[b, k] >= 0}
             for k in np.flatnonzero(sprite[b]):
-                if self.row_of[b, k] < 0 and self.free[b] < self.M:
-                    self.row_of[b, k], self.free[b] = self.free[b], self.free[b] + 1
+                if self.row_of[b, k] < 0:
+                    if self.free[b] < self.M:
+                        self.row_of[b, k], self.free[b] = self.free[b], self.free[b] + 1
+                    else:  # every row handed out: take one whose track is no sprite now (a spurious one's)
+                        idle = [r for r in range(self.M) if r not in held]
+                        if idle:
+                            r = idle[0]
+                            self.row_of[b][self.row_of[b] == r] = -1
+                            self.row_of[b, k], self.seen[b, r] = r, False
+                            held.add(r)
                 r = self.row_of[b, k]
                 if r < 0 or present[b, r]:
                     continue

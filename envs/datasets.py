@@ -312,11 +312,11 @@ def collect(
     tmp = out.with_name(out.name + ".partial")
     t0 = time.perf_counter()
     try:
-        f = _open_partial(tmp, request)
+        f = open_partial(tmp, request)
         with f:
             E = episodes
             if "attrs" not in f:
-                _create_arrays(f, E, S, M, D, spec, base.image_size if pixels else 0)
+                create_arrays(f, E, S, M, D, spec, base.image_size if pixels else 0)
                 f.attrs.update({"request": request, "episodes_done": 0})
             start = int(f.attrs["episodes_done"])
             bar = _progress(progress, E, f"collect {env_id}", start)
@@ -364,7 +364,7 @@ def collect(
     return summary
 
 
-def _open_partial(tmp: Path, request: str) -> h5py.File:
+def open_partial(tmp: Path, request: str) -> h5py.File:
     """The partial file of this very request, to resume; anything else there is started afresh."""
     if tmp.exists():
         try:
@@ -378,7 +378,19 @@ def _open_partial(tmp: Path, request: str) -> h5py.File:
     return h5py.File(tmp, "w")
 
 
-def _create_arrays(f: h5py.File, E: int, S: int, M: int, D: int, spec: EnvSpec, image_size: int) -> None:
+def create_arrays(
+    f: h5py.File,
+    E: int,
+    S: int,
+    M: int,
+    D: int,
+    spec: EnvSpec,
+    image_size: int,
+    extra: dict[str, tuple[tuple[int, ...], Any]] | None = None,
+) -> None:
+    """The arrays of a dataset file (the module doc), one episode a chunk; ``extra``: name → (shape, dtype)
+    of arrays a writer adds (the encode stage's per-step presence)."""
+
     def ds(name: str, shape: tuple[int, ...], dtype: Any) -> None:
         if 0 in shape:  # e.g. latents of an env without any: HDF5 cannot chunk (or compress) an empty dim
             f.create_dataset(name, shape=shape, dtype=dtype)
@@ -405,6 +417,8 @@ def _create_arrays(f: h5py.File, E: int, S: int, M: int, D: int, spec: EnvSpec, 
     if image_size:
         ds("frames", (E, S, image_size, image_size, 3), np.uint8)
         ds("masks", (E, S, image_size, image_size), np.int16)
+    for name, (shape, dtype) in (extra or {}).items():
+        ds(name, shape, dtype)
 
 
 def _write_episode(

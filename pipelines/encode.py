@@ -24,7 +24,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from envs.datasets import FORMAT_VERSION, open_dataset
+from envs.datasets import FORMAT_VERSION, create_arrays, open_dataset, open_partial
 from envs.errors import CheckpointError, DatasetError
 from envs.registry import make
 from envs.spec import EnvSpec
@@ -297,43 +297,12 @@ def encode_file(tracker: Tracker, src: Path, out: Path, batch: int = 64, progres
 
 
 def _open(tmp: Path, request: str, E: int, S: int, M: int, spec: EnvSpec) -> h5py.File:
-    if tmp.exists():
-        try:
-            f = h5py.File(tmp, "a")
-            if f.attrs.get("request") == request:
-                return f
-            f.close()
-        except OSError:
-            pass
-        tmp.unlink()
-    f = h5py.File(tmp, "w")
-    D = spec.D
-
-    def ds(name: str, shape: tuple[int, ...], dtype: Any) -> None:
-        if 0 in shape:
-            f.create_dataset(name, shape=shape, dtype=dtype)
-        else:
-            chunks = (1, *shape[1:]) if len(shape) > 1 else None
-            f.create_dataset(name, shape=shape, dtype=dtype, chunks=chunks, compression="gzip", compression_opts=4)
-
-    ds("attrs", (E, S, M, D), np.float32)
-    ds("agent", (E, S, 2), np.float32)
-    ds("actions", (E, S - 1, spec.action_size), np.float32)
-    ds("rewards", (E, S - 1, M), np.float32)
-    ds("contacts_gripper", (E, S - 1, M), bool)
-    ds("contacts_objects", (E, S - 1, M, M), bool)
-    ds("successes", (E, S - 1), bool)
-    ds("failures", (E, S - 1), bool)
-    ds("cls", (E, M), np.int64)
-    ds("present", (E, M), np.int8)
-    ds("present_t", (E, S, M), bool)
-    ds("true_index", (E, S, M), np.int64)
-    ds("count_ok", (E, S), bool)
-    ds("latents", (E, M, 0), np.float32)
-    ds("length", (E,), np.int64)
-    ds("success", (E,), bool)
-    ds("returns", (E,), np.float32)
-    f.attrs.update({"request": request, "episodes_done": 0})
+    """The partial file of this very request, to resume; else a new one with a collected file's arrays."""
+    f = open_partial(tmp, request)
+    if "attrs" not in f:
+        extra = {"present_t": ((E, S, M), bool), "true_index": ((E, S, M), np.int64), "count_ok": ((E, S), bool)}
+        create_arrays(f, E, S, M, spec.D, spec, 0, extra)
+        f.attrs.update({"request": request, "episodes_done": 0})
     return f
 
 

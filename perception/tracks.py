@@ -13,7 +13,7 @@ Each sprite track becomes an object row of the **learned spec** (:func:`encoded_
   centroid, AIR's glimpse centre), fitted on the true positions the pretraining frames carry, so the
   world model's position attribute means position; ``velocity``: its difference between frames.
 
-Presence, per step: the track covers enough of the frame (SA) or AIR took the step (z_pres). The
+Presence, per step: the track wins enough of the frame's pixels (SA) or AIR took the step (z_pres). The
 present track the class head most calls agent is the agent (if it says so with P > 0.5, or none has
 been yet; else the agent keeps its last position), and its position read-out is the agent state.
 Every other present track is a sprite, but for SA one the class head calls background or agent (its
@@ -56,7 +56,7 @@ class Step:
 
     vec: np.ndarray  # [B, K, F] the object vector
     centre: np.ndarray  # [B, K, 2] where the encoder looked, in [0, 1] of the frame
-    area: np.ndarray  # [B, K] how much of the frame the track covers (SA) / its z_pres (AIR)
+    area: np.ndarray  # [B, K] the share of the frame the track's soft mask covers (SA) / its z_pres (AIR)
     present: np.ndarray  # [B, K] bool, the encoder's own presence
     probs: np.ndarray  # [B, K, C] class-head probabilities
     masks: np.ndarray | None = None  # [B, K, H, W] bool, when asked for (fitting, metrics): SA's argmax
@@ -91,11 +91,12 @@ class _SA:
         centre = torch.stack([(hard.sum(2) * xs).sum(-1), (hard.sum(3) * ys).sum(-1)], -1) / n.clamp(min=1)[..., None]
         centre = torch.where(n[..., None] > 0, centre, o["centres"])
         area = m.reshape(B, K, -1).mean(-1).numpy()
+        won = (n / (H * W)).numpy()
         return Step(
             vec=o["slots"].numpy(),
             centre=centre.numpy(),
             area=area,
-            present=area > self.threshold,
+            present=won > self.threshold,  # the soft masks' mean misses the agent's thin cross at times
             probs=o["class_logits"].softmax(-1).numpy(),
             masks=hard.bool().numpy() if masks else None,
         )

@@ -165,6 +165,17 @@ class ReadOut:
     def appearance_size(self) -> int:
         return len(self.components)
 
+    @property
+    def fingerprint(self) -> str:
+        """What an encoded file records of the read-out it was made with (a refit one differs)."""
+        import hashlib
+
+        h = hashlib.sha1(self.encoder.encode())
+        for a in (self.mean, self.components, self.scale, self.weights):
+            h.update(np.ascontiguousarray(a, np.float64).tobytes())
+        h.update(str(self.merge_radius).encode())
+        return h.hexdigest()[:16]
+
     def appearance(self, vec: np.ndarray) -> np.ndarray:
         return ((vec - self.mean) @ self.components.T).astype(np.float32)
 

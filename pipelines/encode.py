@@ -112,12 +112,13 @@ def ensure_readout(cfg: Config, run_dir: Path, enc: str, progress: bool = True) 
     enc_path = encoder_path(models, enc, cfg)
     res = resolution(cfg, enc)
     module = load_module(enc_path, enc, res)
+    stamp = _stamp(enc_path)
     if ro_path.exists() and metrics_path.exists():
         ro = ReadOut.load(ro_path, enc)
-        if ro.appearance_size != ec.appearance or ro.meta.get("encoder_path") != str(enc_path.resolve()):
+        if ro.appearance_size != ec.appearance or ro.meta.get("encoder") != stamp:
             raise CheckpointError(
-                f"{ro_path} was fitted for another encoder or appearance size "
-                f"({ro.meta.get('encoder_path')}, {ro.appearance_size}); delete it to refit"
+                f"{ro_path} was fitted for another encoder or appearance size ({ro.meta.get('encoder')}, "
+                f"{ro.appearance_size}; now {stamp}, {ec.appearance}); delete it to refit"
             )
         return json.loads(metrics_path.read_text())
     train, test = datasets(pc, enc)
@@ -127,7 +128,7 @@ def ensure_readout(cfg: Config, run_dir: Path, enc: str, progress: bool = True) 
     ro = fit_readout(
         tracker, d["frames"], d["masks"], d["positions"], d["agent"], ec.appearance, ec.merge_radius, ec.ridge
     )
-    ro.meta.update(encoder_path=str(enc_path.resolve()), frames=train[0])
+    ro.meta.update(encoder=stamp, frames=train[0])
     ro.save(ro_path)
     tracker.readout = ro
     t = _episodes(dataset_path(run_dir, test), res, pc.eval_episodes)
@@ -141,6 +142,12 @@ def ensure_readout(cfg: Config, run_dir: Path, enc: str, progress: bool = True) 
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     metrics_path.write_text(json.dumps(metrics, indent=2, default=float))
     return metrics
+
+
+def _stamp(path: Path) -> str:
+    """Which encoder file a read-out was fitted on: its path, size and modification time."""
+    st = Path(path).stat()
+    return f"{Path(path).resolve()} ({st.st_size} B, {st.st_mtime:.0f})"
 
 
 def _episodes(path: Path, res: int, episodes: int | None) -> dict[str, np.ndarray]:
@@ -247,6 +254,12 @@ def encode_file(tracker: Tracker, src: Path, out: Path, batch: int = 64, progres
     src, out = Path(src), Path(out)
     if out.exists():
         with open_dataset(out) as f:
+            made_with = f.attrs.get("readout")
+            if made_with != tracker.readout.fingerprint:
+                raise DatasetError(
+                    f"{out} was encoded through another encoder or read-out ({made_with}, this one is "
+                    f"{tracker.readout.fingerprint}); delete it (and its TASK/ENC/ sub-run) to encode afresh"
+                )
             return json.loads(f.attrs["encode_metrics"])
     with open_dataset(src) as f:
         a = dict(f.attrs)
@@ -260,7 +273,7 @@ def encode_file(tracker: Tracker, src: Path, out: Path, batch: int = 64, progres
         E, S, M = f["attrs"].shape[:3]
         length = f["length"][:]
     spec = encoded_spec(EnvSpec.from_json(a["spec"]), tracker.readout, M)
-    request = json.dumps({"source": str(src.resolve()), "encoder": tracker.kind, "spec": spec.to_json()})
+    request = json.dumps({"source": str(src.resolve()), "readout": tracker.readout.fingerprint, "spec": spec.to_json()})
     tmp = out.with_name(out.name + ".partial")
     out.parent.mkdir(parents=True, exist_ok=True)
     f = _open(tmp, request, E, S, M, spec)
@@ -288,6 +301,7 @@ def encode_file(tracker: Tracker, src: Path, out: Path, batch: int = 64, progres
                 "n_steps": int(length.sum()),
                 "obs_mode": f"encoded-{tracker.kind}",
                 "source": str(src),
+                "readout": tracker.readout.fingerprint,
                 "encode_metrics": json.dumps(metrics),
                 "complete": True,
             }

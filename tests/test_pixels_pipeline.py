@@ -196,6 +196,15 @@ def test_a_wrong_checkpoint_is_a_clear_error(encoded_run, tmp_path):
         encode_stage.encode_file(tracker, other, tmp_path / "x.h5", progress=False)
     with pytest.raises(CheckpointError, match="read-out"):
         ReadOut.load(tmp_path / "missing.pt")
+    # an encoded file made through another read-out (a refit one) is refused, not silently reused
+    refit = Tracker(tracker.module, ReadOut(**{**tracker.readout.__dict__, "weights": tracker.readout.weights * 2}))
+    with pytest.raises(DatasetError, match="another encoder or read-out"):
+        encode_stage.encode_file(
+            refit,
+            dataset_path(run_dir / "ObjectGoal" / "pixels-sa", "single"),
+            dataset_path(run_dir / "ObjectGoal" / "sa", "single"),
+            progress=False,
+        )
 
 
 # ------------------------------------------------------------------------------ end to end

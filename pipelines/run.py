@@ -250,6 +250,7 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
     read-out in ``RUN_DIR``; then per task and encoder the task's datasets as frames
     (``RUN_DIR/TASK/pixels-ENC/``), encoded into ``RUN_DIR/TASK/ENC/data/``, where the symbolic stages run
     up to ``target`` on the learned spec with the policy acting through the encoder (``encode.make_env``)."""
+    from envs.registry import make
     from pipelines.collect import dataset_path, run_collect
     from pipelines.config import encoded_config, for_task, without_tasks
     from pipelines.encode import encode_file, ensure_readout, load_tracker
@@ -257,6 +258,18 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
 
     if target not in ("pretrain", "encode") and target not in STAGES:
         raise ConfigError(f"unknown stage {target!r}")
+    if cfg.pretrain is None:
+        raise ConfigError("a pixel run needs the config's 'pretrain' section (the encoders)")
+    for task in cfg.tasks or [""]:  # before any work: the learned spec has one object class
+        for name, d in (for_task(cfg, task) if task else cfg).collect.datasets.items():
+            env = make(d.env)
+            n = len(env.unwrapped.object_spec.classes)
+            env.close()
+            if n != 1:
+                raise ConfigError(
+                    f"collect.datasets.{name}: {d.env} has {n} object classes; the pixel pipeline's tracks "
+                    "have one (the class head's object), so --obs pixels runs Spriteworld"
+                )
     save_config(cfg, run_dir / "config.yaml")
     base = without_tasks(cfg) if cfg.tasks else cfg
     out: dict[str, Any] = {"seconds": {}, "encoders": {}, "tasks": {}}

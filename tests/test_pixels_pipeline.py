@@ -234,3 +234,17 @@ def test_encoded_env_refuses_a_symbolic_env(encoded_run):
     env = make("daft/Spriteworld-ObjectGoal-Train-v0")
     with pytest.raises(ValueError, match="pixels"):
         EncodedEnv(env, tracker, encoded_spec(env.unwrapped.object_spec, tracker.readout, 7))
+
+
+def test_pixels_on_a_benchmark_of_two_classes_is_one_clear_line(tmp_path):
+    """Push & Switch has boxes and switches; the tracks have one class: refused before any work."""
+    import subprocess
+    import sys
+
+    config = ROOT / "configs" / "push_switch.yaml"
+    cmd = [sys.executable, "-m", "pipelines.cli", "run", "--config", str(config), "--profile", "tiny"]
+    cmd += ["--obs", "pixels", "--run-dir", str(tmp_path / "run"), "--set", "pretrain={steps: 3, batch_size: 2}"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, res.stderr
+    assert "object classes" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "run" / "data").exists()

@@ -18,7 +18,9 @@ present track the class head most calls agent is the agent (if it says so with P
 been yet; else the agent keeps its last position), and its position read-out is the agent state.
 Every other present track is a sprite, but for SA one the class head calls background or agent (its
 vote summed over the frames so far), and any sprite read out within ``merge_radius`` of a larger one
-(SA splits a sprite over two slots now and then; counting both would invent an object).
+(SA splits a sprite over two slots now and then; counting both would invent an object). A row whose
+track vanishes keeps its last attributes, at rest, for ``hold`` steps (the agent over a sprite hides
+it from the encoder, not from the world).
 Rows are handed out causally (a track gets the next free row the first time it is a sprite; with none
 left, the row of a track that is no sprite now), so the online env, which cannot see the future,
 gives the very rows the offline encode does.
@@ -220,11 +222,13 @@ class Tracker:
     :class:`Step`; with a read-out, :meth:`objects` turns it into object rows (see the module doc).
     """
 
-    def __init__(self, module: SlotAttentionAE | AIR, readout: ReadOut | None = None, threshold: float = 0.002):
+    def __init__(
+        self, module: SlotAttentionAE | AIR, readout: ReadOut | None = None, threshold: float = 0.002, hold: int = 0
+    ):
         self.module = module.eval()
         self.kind = "air" if isinstance(module, AIR) else "sa"
         self.backend = _AIR(module) if self.kind == "air" else _SA(module, threshold)
-        self.readout = readout
+        self.readout, self.hold = readout, hold
         self.resolution = int(module.hparams.resolution)
         names = list(module.hparams.class_names or [])
         if "agent" not in names or "background" not in names:
@@ -241,6 +245,8 @@ class Tracker:
         self.free = np.zeros(B, np.int64)
         self.last = np.zeros((B, rows, 2), np.float32)  # each row's position at its last present step
         self.seen = np.zeros((B, rows), bool)
+        self.row_attrs: np.ndarray | None = None  # each row's attributes at its last present step
+        self.missing = np.zeros((B, rows), np.int64)  # steps since then
         self.agent = np.zeros((B, 2), np.float32)
         self.agent_seen = np.zeros(B, bool)
 
@@ -309,6 +315,15 @@ class Tracker:
                 self.last[b, r], self.seen[b, r] = pos[b, k], True
             if has_agent[b]:
                 self.agent[b] = pos[b, agent_k[b]]
+        if self.hold:  # a row hidden for a few steps (the agent over its sprite) stays where it was, still
+            if self.row_attrs is None:
+                self.row_attrs = np.zeros_like(out)
+            self.missing = np.where(present, 0, self.missing + 1)
+            keep = ~present & self.seen & (self.missing <= self.hold)
+            out[keep] = self.row_attrs[keep]
+            out[keep, -2:] = 0.0
+            present |= keep
+            self.row_attrs = np.where(present[..., None], out, self.row_attrs)
         return {"objects": out, "present": present, "agent": self.agent.copy(), "track": track}
 
 

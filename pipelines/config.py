@@ -407,6 +407,9 @@ class EncodeConfig:
     """principal components of the encoder's object vector kept as the appearance attribute"""
     merge_radius: float = 0.04
     """a sprite track read out this close to a larger one is taken for that one's second slot"""
+    hold: int = 50
+    """steps a row whose track vanished keeps its last attributes (velocity 0): the agent over a sprite hides
+    it from the encoder, not from the world"""
     readout_episodes: int = 40
     """pretraining episodes the position read-out and the components are fitted on"""
     ridge: float = 1.0e-3

@@ -66,9 +66,9 @@ def load_module(path: Path, enc: str, res: int | None):
 
 
 @lru_cache(maxsize=4)
-def _tracker(encoder: str, readout: str, enc: str, threshold: float, mtime: float) -> Tracker:
+def _tracker(encoder: str, readout: str, enc: str, threshold: float, hold: int, mtime: float) -> Tracker:
     module = load_module(Path(encoder), enc, None)
-    return Tracker(module, ReadOut.load(Path(readout), enc), threshold)
+    return Tracker(module, ReadOut.load(Path(readout), enc), threshold, hold)
 
 
 def load_tracker(cfg: Config, enc: str, models: Path) -> Tracker:
@@ -77,7 +77,7 @@ def load_tracker(cfg: Config, enc: str, models: Path) -> Tracker:
     enc_path, ro = encoder_path(models, enc, cfg), readout_path(models, enc)
     if not ro.exists():
         raise CheckpointError(f"no read-out at {ro}; run `daft-rl encode` first")
-    return _tracker(str(enc_path), str(ro), enc, cfg.pretrain.presence_threshold, ro.stat().st_mtime)
+    return _tracker(str(enc_path), str(ro), enc, cfg.pretrain.presence_threshold, cfg.encode.hold, ro.stat().st_mtime)
 
 
 def make_env(cfg: Config, env_id: str, **kwargs: Any):
@@ -94,7 +94,7 @@ def make_env(cfg: Config, env_id: str, **kwargs: Any):
 
 def _fresh(t: Tracker) -> Tracker:
     """A tracker of its own per env (the module and read-out shared, the per-episode state not)."""
-    return Tracker(t.module, t.readout, getattr(t.backend, "threshold", 0.002))
+    return Tracker(t.module, t.readout, getattr(t.backend, "threshold", 0.002), t.hold)
 
 
 # --------------------------------------------------------------------------- the read-out
@@ -124,7 +124,7 @@ def ensure_readout(cfg: Config, run_dir: Path, enc: str, progress: bool = True) 
     train, test = datasets(pc, enc)
     t0 = time.perf_counter()
     d = _episodes(dataset_path(run_dir, train[0]), res, ec.readout_episodes)
-    tracker = Tracker(module, None, pc.presence_threshold)
+    tracker = Tracker(module, None, pc.presence_threshold, ec.hold)
     ro = fit_readout(
         tracker, d["frames"], d["masks"], d["positions"], d["agent"], ec.appearance, ec.merge_radius, ec.ridge
     )

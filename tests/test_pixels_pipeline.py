@@ -42,7 +42,7 @@ def encoded_run(tmp_path_factory) -> tuple[Path, object]:
 def _tracker(kind: str = "sa", K: int = 4, A: int = 2) -> Tracker:
     t = Tracker.__new__(Tracker)
     t.kind, t.readout = kind, ReadOut(kind, np.zeros(A + 2), np.eye(A, A + 2), np.ones(A + 2), _identity(A), 0.04)
-    t.agent_class, t.background = 2, 0
+    t.agent_class, t.background, t.hold = 2, 0, 0
     t.module = type("M", (), {"hparams": type("H", (), {"class_names": ["background", "sprite", "agent"]})()})()
     t.backend = SimpleNamespace(reset=lambda seeds: None)  # the bookkeeping alone, fed Steps by hand
     t._tracks = lambda: K
@@ -85,6 +85,22 @@ def test_tracks_hand_out_rows_once_and_keep_them():
     np.testing.assert_allclose(o["objects"][0, 0, -2:], [0.05, 0.0], atol=1e-6)
     o = t.objects(_step([[0.5, 0.5], [0.2, 0.1], [0.35, 0.3], [0.7, 0.7]], [1, 1, 1, 1], [0, 2, 1, 1]))
     assert o["track"][0].tolist() == [2, 3, -1]
+
+
+def test_a_hidden_sprite_keeps_its_row_for_hold_steps():
+    """A row whose track vanishes (the agent over its sprite) stays where it was, at rest, for ``hold`` steps."""
+    t = _tracker()
+    t.hold = 2
+    t.reset([0], rows=2)
+    frames = [[[0.5, 0.5], [0.1, 0.1], [0.3, 0.3], [0.7, 0.7]], [[0.5, 0.5], [0.1, 0.1], [0.32, 0.3], [0.7, 0.7]]]
+    for c in frames:
+        o = t.objects(_step(c, [1, 1, 1, 1], [0, 2, 1, 1]))
+    for step in range(3):  # slot 2 hidden: held twice, then gone
+        o = t.objects(_step(frames[-1], [1, 1, 0, 1], [0, 2, 1, 1]))
+        assert o["present"][0].tolist() == ([True, True] if step < 2 else [False, True]), step
+        if step < 2:
+            np.testing.assert_allclose(o["objects"][0, 0, -4:], [0.32, 0.3, 0.0, 0.0], atol=1e-6)
+            assert o["track"][0, 0] == -1
 
 
 def test_a_sprite_split_over_two_slots_counts_once():

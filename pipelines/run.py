@@ -42,6 +42,7 @@ def _collect(cfg: Config, run_dir: Path, progress: bool) -> Any:
 
 
 def _pretrain(cfg: Config, run_dir: Path, progress: bool) -> Any:
+
     from pipelines.pretrain import run_pretrain
 
     return run_pretrain(cfg, run_dir, progress=progress)
@@ -250,11 +251,13 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
     read-out in ``RUN_DIR``; then per task and encoder the task's datasets as frames
     (``RUN_DIR/TASK/pixels-ENC/``), encoded into ``RUN_DIR/TASK/ENC/data/``, where the symbolic stages run
     up to ``target`` on the learned spec with the policy acting through the encoder (``encode.make_env``)."""
+    import torch
+
     from envs.registry import make
     from pipelines.collect import dataset_path, run_collect
     from pipelines.config import encoded_config, for_task, without_tasks
     from pipelines.encode import encode_file, ensure_readout, load_tracker
-    from pipelines.pretrain import run_pretrain
+    from pipelines.pretrain import _trainer, run_pretrain
 
     if target not in ("pretrain", "encode") and target not in STAGES:
         raise ConfigError(f"unknown stage {target!r}")
@@ -279,6 +282,7 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
         if enc not in cfg.encode.checkpoints:
             out["encoders"][enc] = run_pretrain(base, run_dir, enc, progress)
         if target != "pretrain":
+            torch.set_num_threads(_trainer(cfg.pretrain, enc).threads)
             out["encoders"][enc] = {"readout": ensure_readout(base, run_dir, enc, progress)}
     out["seconds"]["pretrain"] = time.perf_counter() - t0
     if target == "pretrain":
@@ -286,6 +290,7 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
     for task in cfg.tasks or [""]:
         tcfg, tdir = (for_task(cfg, task), run_dir / task) if task else (cfg, run_dir)
         for enc in cfg.encode.encoders:
+            torch.set_num_threads(_trainer(cfg.pretrain, enc).threads)  # as the encoder trained: the cpu's one
             t0 = time.perf_counter()
             sub = encoded_config(tcfg, enc, run_dir / "models")
             pixels = tdir / f"pixels-{enc}"

@@ -5,7 +5,7 @@
 The encoders are built as the config's ``pretrain`` section builds them, untrained (a frame costs the
 same whatever the weights), with a read-out of the config's appearance size; a step is
 ``Tracker.step`` and ``Tracker.objects`` on a frame of each episode of the batch (what ``EncodedEnv``
-does per env step at batch 1, and the encode stage per time step at its ``encode.batch``), with and
+does per env step at batch 1, and the encode stage per time step at its batch of 64), with and
 without the masks the encode stage matches to the true objects. The env's own pixel step is beside it.
 """
 

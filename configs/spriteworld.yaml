@@ -89,7 +89,7 @@ defaults:
   # pixels (`daft-rl run --obs pixels`): each task's datasets collected as frames at the encoder's resolution and
   # encoded by SA and by AIR into object tracks (perception/tracks.py): appearance (8 principal components of
   # the encoder's object vector), position (a read-out fitted on the pretraining frames' true positions), velocity
-  encode: {encoders: [sa, air], appearance: 8, merge_radius: 0.04, hold: 50, readout_episodes: 40}
+  encode: {encoders: [sa, air], appearance: 8, merge_radius: 0.04, hold: 50}
   # every task on its three splits: training, unseen counts (2, 4, 6, 8; the comparisons 4, 6, 8) and
   # unseen colours and shapes (blue, triangles)
   evaluate:

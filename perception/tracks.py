@@ -228,7 +228,7 @@ class Tracker:
         self.module = module.eval()
         self.kind = "air" if isinstance(module, AIR) else "sa"
         self.backend = _AIR(module) if self.kind == "air" else _SA(module, threshold)
-        self.readout, self.hold = readout, hold
+        self.readout, self.hold, self.threshold = readout, hold, threshold
         self.resolution = int(module.hparams.resolution)
         names = list(module.hparams.class_names or [])
         if "agent" not in names or "background" not in names:

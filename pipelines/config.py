@@ -410,12 +410,6 @@ class EncodeConfig:
     hold: int = 50
     """steps a row whose track vanished keeps its last attributes (velocity 0): the agent over a sprite hides
     it from the encoder, not from the world"""
-    readout_episodes: int = 40
-    """pretraining episodes the position read-out and the components are fitted on"""
-    ridge: float = 1.0e-3
-    """the position read-out's ridge penalty (per example)"""
-    batch: int = 64
-    """episodes encoded side by side"""
     encoder: Literal["sa", "air"] | None = None
     """set by the runner in an encoded sub-run: the encoder its data and envs go through"""
     models: str | None = None

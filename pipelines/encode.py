@@ -33,7 +33,8 @@ from perception.metrics import match_slots
 from perception.tracks import EncodedEnv, ReadOut, Tracker, encoded_spec, fit_readout
 from pipelines.config import Config, ConfigError
 
-ENCODER_KINDS = {"sa": "slot_attention", "air": "air"}
+#: pretraining episodes the read-out is fitted on, and episodes encoded side by side (batch)
+READOUT_EPISODES, BATCH = 40, 64
 
 
 def encoder_path(models: Path, enc: str, cfg: Config | None = None) -> Path:
@@ -94,7 +95,7 @@ def make_env(cfg: Config, env_id: str, **kwargs: Any):
 
 def _fresh(t: Tracker) -> Tracker:
     """A tracker of its own per env (the module and read-out shared, the per-episode state not)."""
-    return Tracker(t.module, t.readout, getattr(t.backend, "threshold", 0.002), t.hold)
+    return Tracker(t.module, t.readout, t.threshold, t.hold)
 
 
 # --------------------------------------------------------------------------- the read-out
@@ -123,11 +124,9 @@ def ensure_readout(cfg: Config, run_dir: Path, enc: str, progress: bool = True) 
         return json.loads(metrics_path.read_text())
     train, test = datasets(pc, enc)
     t0 = time.perf_counter()
-    d = _episodes(dataset_path(run_dir, train[0]), res, ec.readout_episodes)
+    d = _episodes(dataset_path(run_dir, train[0]), res, READOUT_EPISODES)
     tracker = Tracker(module, None, pc.presence_threshold, ec.hold)
-    ro = fit_readout(
-        tracker, d["frames"], d["masks"], d["positions"], d["agent"], ec.appearance, ec.merge_radius, ec.ridge
-    )
+    ro = fit_readout(tracker, d["frames"], d["masks"], d["positions"], d["agent"], ec.appearance, ec.merge_radius)
     ro.meta.update(encoder=stamp, frames=train[0])
     ro.save(ro_path)
     tracker.readout = ro
@@ -135,7 +134,7 @@ def ensure_readout(cfg: Config, run_dir: Path, enc: str, progress: bool = True) 
     metrics = {
         "encoder": enc,
         "fit": ro.meta,
-        "test": track_metrics(tracker, t, ec.batch),
+        "test": track_metrics(tracker, t, BATCH),
         "seconds": time.perf_counter() - t0,
         "figure": tracks_figure(tracker, t, run_dir / "figures" / f"encode-{enc}-tracks.png"),
     }
@@ -350,15 +349,9 @@ def _encode_batch(
     # rewards and contacts follow the rows: row r's at step t are those of the object it covers at t + 1
     src_r, src_cg, src_co = g["rewards"][sl], g["contacts_gripper"][sl], g["contacts_objects"][sl]
     nxt = index[:, 1:]
-    rew = np.zeros((B, S - 1, M), np.float32)
-    cg = np.zeros((B, S - 1, M), bool)
-    co = np.zeros((B, S - 1, M, M), bool)
-    for i in range(B):
-        for t in range(S - 1):
-            ok = nxt[i, t] >= 0
-            rew[i, t, ok] = src_r[i, t, nxt[i, t, ok]]
-            cg[i, t, ok] = src_cg[i, t, nxt[i, t, ok]]
-            both = ok[:, None] & ok[None, :]
-            j = np.clip(nxt[i, t], 0, None)
-            co[i, t] = src_co[i, t][j][:, j] & both
+    ok, j = nxt >= 0, np.clip(nxt, 0, None)  # [B, S - 1, M]
+    rew = np.take_along_axis(src_r, j, 2) * ok
+    cg = np.take_along_axis(src_cg, j, 2) & ok
+    co = np.take_along_axis(src_co, np.broadcast_to(j[..., None], (*j.shape, M)), 2)
+    co = np.take_along_axis(co, np.broadcast_to(j[..., None, :], (*j.shape, M)), 3) & ok[..., None] & ok[..., None, :]
     f["rewards"][sl], f["contacts_gripper"][sl], f["contacts_objects"][sl] = rew, cg, co

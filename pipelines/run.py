@@ -256,7 +256,7 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
     from envs.registry import make
     from pipelines.collect import dataset_path, run_collect
     from pipelines.config import encoded_config, for_task, without_tasks
-    from pipelines.encode import encode_file, ensure_readout, load_tracker
+    from pipelines.encode import BATCH, encode_file, ensure_readout, load_tracker
     from pipelines.pretrain import _trainer, run_pretrain
 
     if target not in ("pretrain", "encode") and target not in STAGES:
@@ -297,9 +297,7 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
             run_collect(sub, pixels, progress=progress)
             tracker = load_tracker(sub, enc, run_dir / "models")
             for name in sub.collect.datasets:
-                encode_file(
-                    tracker, dataset_path(pixels, name), dataset_path(tdir / enc, name), cfg.encode.batch, progress
-                )
+                encode_file(tracker, dataset_path(pixels, name), dataset_path(tdir / enc, name), BATCH, progress)
             key = f"{task}/{enc}" if task else enc
             out["seconds"][f"{key} encode"] = time.perf_counter() - t0
             if target != "encode":

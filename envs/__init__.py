@@ -8,6 +8,7 @@ Importing this package registers the env grid with gymnasium::
     gymnasium.make("daft/PushSwitch-v2", n_boxes=4, n_switches=1, obs_mode="pixels")
     gymnasium.make("daft/Spriteworld-ObjectGoal-Train-v0")         # OCRL Spriteworld: task × split
     gymnasium.make("daft/Spriteworld-Single-v0", obs_mode="pixels") # one sprite, for D_single
+    gymnasium.make("daft/Stacking-8B-UnseenMass-v0")               # 8 blocks to stack, unseen masses
 """
 
 from envs.registry import ENV_IDS, make, register_all

@@ -10,6 +10,7 @@ from envs.errors import DaftError, LayoutError
 
 PUSH_SWITCH = "envs.push_switch.env:PushSwitchEnv"
 SPRITEWORLD = "envs.spriteworld.env:SpriteworldEnv"
+STACKING = "envs.stacking.env:StackingEnv"
 
 #: Push & Switch tasks of the appendix's tables: name → (boxes, switches)
 PUSH_SWITCH_TASKS: dict[str, tuple[int, int]] = {
@@ -48,6 +49,20 @@ def _spriteworld_grid() -> dict[str, dict[str, Any]]:
     return grid
 
 
+#: Stacking block counts (D.2.1: stacks of m blocks); the tables report 2, 4 and 8
+STACKING_BLOCKS = tuple(range(2, 9))
+
+
+def _stacking_grid() -> dict[str, dict[str, Any]]:
+    grid: dict[str, dict[str, Any]] = {"daft/Stacking-v0": {}}
+    for n in STACKING_BLOCKS:
+        grid[f"daft/Stacking-{n}B-v0"] = {"n_blocks": n}
+        grid[f"daft/Stacking-{n}B-UnseenMass-v0"] = {"n_blocks": n, "masses": "test"}
+    # D_single (D.2.3): one block a trajectory, training masses
+    grid["daft/Stacking-Single-v0"] = {"single_object": True}
+    return grid
+
+
 def _grid(version: int, extra: dict[str, Any]) -> dict[str, dict[str, Any]]:
     v = f"v{version}"
     grid: dict[str, dict[str, Any]] = {f"daft/PushSwitch-{v}": {**extra}}
@@ -60,8 +75,9 @@ def _grid(version: int, extra: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 
 _SPRITEWORLD_IDS = _spriteworld_grid()
-#: the current ids: Push & Switch v2 (switch goals at the lever's stops, held exactly) and Spriteworld
-ENV_IDS: dict[str, dict[str, Any]] = {**_grid(2, {}), **_SPRITEWORLD_IDS}
+_STACKING_IDS = _stacking_grid()
+#: the current ids: Push & Switch v2 (switch goals at the lever's stops, held exactly), Spriteworld, Stacking
+ENV_IDS: dict[str, dict[str, Any]] = {**_grid(2, {}), **_SPRITEWORLD_IDS, **_STACKING_IDS}
 #: earlier versions, made on request but not listed, whose datasets and results are not comparable
 #: with v2's: v1 drew switch goals anywhere in ±(0.2–0.6) rad and let a hard push overrun a lever's
 #: stop; v0 also accumulated the servo target, which the observation does not show
@@ -69,7 +85,9 @@ _V1 = {"switch_goals": "range", "lever_stops": "soft"}
 LEGACY_IDS: dict[str, dict[str, Any]] = {**_grid(1, _V1), **_grid(0, {"servo": "accumulate", **_V1})}
 _ALL_IDS = {**ENV_IDS, **LEGACY_IDS}
 #: env id → the gymnasium entry point of its env class
-ENTRY_POINTS: dict[str, str] = {i: SPRITEWORLD if i in _SPRITEWORLD_IDS else PUSH_SWITCH for i in _ALL_IDS}
+ENTRY_POINTS: dict[str, str] = {
+    i: SPRITEWORLD if i in _SPRITEWORLD_IDS else STACKING if i in _STACKING_IDS else PUSH_SWITCH for i in _ALL_IDS
+}
 
 
 def register_all() -> None:

@@ -54,7 +54,7 @@ class DatasetConfig:
     """gymnasium id; ``daft-rl envs`` lists them"""
     episodes: int
     """number of episodes (trajectories)"""
-    policy: Literal["random", "scripted", "noisy", "decoy", "sweep"] = "noisy"
+    policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "explore"] = "noisy"
     """behaviour policy; noisy = the scripted expert with random actions and noise mixed in"""
     seed: int = 0
     """episode e is reset with seed + e"""
@@ -351,6 +351,9 @@ class PolicyConfig:
     """the budget of the ``model_free`` method (PPO on real env steps)"""
     cem: CEMSettings = field(default_factory=CEMSettings)
     """CEM-MPC's settings (learner: mpc)"""
+    simulator_cem: CEMSettings | None = None
+    """the ``simulator`` method's CEM settings (absent: ``cem``): each of its candidates is a real
+    simulation, hundreds of times dearer than an imagined one"""
 
     def __post_init__(self) -> None:
         if self.reach < 0:
@@ -388,7 +391,7 @@ class EvaluateConfig:
     """context trajectories collected in the new env"""
     adapt_steps: int = 40
     """steps of each context trajectory"""
-    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "sweep"] = "noisy"
+    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "explore"] = "noisy"
     """behaviour policy of the context trajectories (envs/datasets.py)"""
 
 

@@ -35,7 +35,7 @@ from pipelines.policy import (
     require_models,
 )
 from policy.deploy import adapt, run_episodes, run_episodes_together
-from policy.mpc import MPCAgent
+from policy.mpc import MPCAgent, SimulatorPlanner
 
 
 def slug(env_id: str) -> str:
@@ -143,6 +143,9 @@ def _evaluate_method(
                 t0 = time.perf_counter()
                 if method == "random":  # the floor: uniform actions
                     r = run_episodes(env, random_actor(env, seed), ev.episodes, seed, latents, None)
+                elif method == "simulator":  # the ceiling: CEM through the true simulator
+                    planner = SimulatorPlanner(env, pc.simulator_cem or pc.cem, seed=seed)
+                    r = run_episodes(env, planner.act, ev.episodes, seed, latents, None, on_reset=planner.reset)
                 elif pc.learner == "mpc":  # every episode's search in one batch (policy/mpc.py)
                     model = model or load_method(run_dir, method, cfg)
                     agent = MPCAgent(

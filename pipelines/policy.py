@@ -39,8 +39,9 @@ from worldmodel.base import WorldModel
 from worldmodel.training import load_model
 
 # ------------------------------------------------------------------------------ methods
-#: methods without a world model: PPO on real env steps, and uniform random actions
-REFERENCES = ("model_free", "random")
+#: methods without a world model: PPO on real env steps, uniform random actions, and (learner: mpc) CEM
+#: through the true simulator, the planner's ceiling
+REFERENCES = ("model_free", "random", "simulator")
 
 
 class DataStats:
@@ -82,8 +83,10 @@ def check_methods(cfg: Config, methods: list[str]) -> None:
         if not ok:
             raise ConfigError(
                 f"unknown method {m!r}; methods are daft, daft-e2e, daft-VARIANT ({', '.join(sorted(VARIANTS))}), "
-                f"a baseline of model.baselines ({', '.join(baselines)}), model_free or random"
+                f"a baseline of model.baselines ({', '.join(baselines)}), model_free, random or simulator"
             )
+        if m == "simulator" and (cfg.policy is None or cfg.policy.learner != "mpc"):
+            raise ConfigError("method 'simulator' plans through the true simulator: it needs policy.learner: mpc")
 
 
 def _model_jobs(cfg: Config, run_dir: Path, missing: list[str], progress: bool) -> list[Job]:
@@ -283,7 +286,7 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     summary: dict[str, Any] = {}
     if pc.learner == "mpc":
         return {"learner": "mpc", "note": "MPC plans at evaluation time; nothing to train"}
-    todo = [(m, s) for m in pc.methods for s in pc.seeds if m != "random"]
+    todo = [(m, s) for m in pc.methods for s in pc.seeds if m not in ("random", "simulator")]
     out = {(m, s): policy_dir(run_dir, m, s) for m, s in todo}
     jobs: list[Job] = [
         (_train_one, (cfg, run_dir, m, s, out[m, s], progress and cfg.workers <= 1, stop_after))

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from envs.datasets import behaviour_policy
+from envs.datasets import env_behaviour
 from envs.spec import ObjectBatch
 from policy.imagination import observation
 from policy.networks import Observation
@@ -46,11 +46,10 @@ def context_trajectories(
     env, latents: np.ndarray, episodes: int, steps: int, seed: int, policy: str = "noisy"
 ) -> ObjectBatch:
     """``episodes`` real trajectories of ``steps`` steps in ``env`` with the objects' θ fixed to ``latents``."""
-    A = env.unwrapped.object_spec.action_size
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("attrs", "agent", "actions", "rewards")}
     cls = present = None
     for e in range(episodes):
-        act = behaviour_policy(policy, A, np.random.default_rng([seed, e]))
+        act = env_behaviour(env.unwrapped, policy, np.random.default_rng([seed, e]))
         obs, info = env.reset(seed=seed * 1_000 + e, options={"latents": latents})
         ep: dict[str, list[np.ndarray]] = {k: [] for k in cols}
         for _ in range(steps):

@@ -192,3 +192,36 @@ class MPCAgent:
 
 def _rows(state: State, rows: Tensor) -> State:
     return State(state.attrs[rows], state.cls[rows], state.present[rows], state.agent[rows])
+
+
+class SimulatorPlanner:
+    """CEM through the true simulator: every candidate is played out in the env itself from a snapshot
+    (``env.snapshot`` / ``restore``). What this solves, MPC through a perfect world model would: it is
+    the planner's ceiling beside the learned models'. ``act`` plans from the env's current state."""
+
+    def __init__(self, env, settings: CEMSettings, seed: int = 0):
+        self.base, self.s = env.unwrapped, settings
+        self.generator = torch.Generator().manual_seed(seed)
+        self.plan: Tensor | None = None
+
+    def reset(self) -> None:
+        self.plan = None
+
+    def act(self, _obs=None) -> Tensor:
+        base, s = self.base, self.s
+        snap = base.snapshot()
+
+        def score(actions: Tensor) -> Tensor:
+            values = []
+            for sequence in actions.numpy():
+                base.restore(snap)
+                values.append(sum(base.step(a)[1] for a in sequence))
+            return torch.tensor(values)
+
+        A = base.object_spec.action_size
+        self.plan = cem(score, s.horizon, A, s, self.generator, self.plan)
+        base.restore(snap)
+        base.release(snap)
+        first = self.plan[0].clone()
+        self.plan = torch.cat([self.plan[1:], torch.zeros(1, A)])  # shifted: the next search's start
+        return first[None]

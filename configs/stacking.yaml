@@ -1,0 +1,91 @@
+# Stacking (OP3's block stacking, Appendix D.2.1–D.2.3, D.5–D.7): DAFT-RL and three baseline world models, each
+# planned through by CEM-MPC one pick-and-place at a time, beside CEM through the true simulator (the ceiling):
+#   daft-rl run --config configs/stacking.yaml --profile cpu
+# `defaults` holds D.2.3's data and settings; profiles overlay it and stack; departures are listed in
+# docs/deviations.md. Any field can be overridden: --set evaluate.episodes=20
+defaults:
+  benchmark: stacking
+  seed: 0
+  collect:
+    datasets:
+      # D.2.3: Step 1 on 200 single-block trajectories × 30 steps; each step moves the block somewhere (explore:
+      # uniform random pick-and-places would grasp it in about 1 % of steps)
+      single: {env: daft/Stacking-Single-v0, episodes: 200, max_steps: 30, seed: 0, policy: explore,
+               env_kwargs: {terminate_on_success: false}}
+      # D.2.3: Step 2 on 300 multi-block trajectories × 30 steps; half the places land on another block
+      multi: {env: daft/Stacking-8B-v0, episodes: 300, max_steps: 30, seed: 100000, policy: explore,
+              env_kwargs: {terminate_on_success: false}}
+  model:
+    single: single
+    multi: [multi]
+    # D.2.3: Step 1 sparsity 0.05; Step 2.2 KL 0.2 and sparsity 0.1; lr 2.5e-5 (halved every 100 epochs)
+    step1: {steps: 20000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 64, window: 10, gamma_sparse: 0.05, sparse_warmup: 0.3}
+    step2_1: {steps: 10000, lr: 2.5e-5, batch_size: 100, window: 10}
+    step2_2: {steps: 10000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.2, gamma_sparse: 0.1,
+              gamma_uniform: 1.0, gamma_edge: 0.1, sparse_warmup: 0.3}
+    baseline: {steps: 20000, lr: 2.5e-5, batch_size: 100, window: 10}
+    # the action is where to pick and where to place, not a move of an agent: no agent-relative input
+    relative_action: false
+  # D.2.4: "we follow all the MPC hyper-parameter settings in [17]" (OP3): CEM, 5 iterations × 200 samples, top
+  # 10 %, one pick-and-place planned at a time, scored by the model's predicted reward (minus the blocks' goal
+  # distances after the step)
+  policy:
+    methods: [daft, gnn, self_attention, deep_sets, simulator, random]
+    learner: mpc
+    seeds: [0, 1, 2]
+    cem: {horizon: 1, iterations: 5, samples: 200, elite_fraction: 0.1, init_std: 0.6, min_std: 0.05, memory: 4}
+    # the true simulator plays out every candidate for real (10-30 ms each): fewer of them
+    simulator_cem: {horizon: 1, iterations: 3, samples: 64, elite_fraction: 0.1, init_std: 0.6, min_std: 0.05, memory: 0}
+    starts: [multi]
+    real_envs: [daft/Stacking-2B-v0]
+    curve_episodes: 0
+  # Step 4 in every new env (θ from two exploration trajectories), then success on 2, 4 and 8 blocks with
+  # training masses {1, 1.5, 2, 2.5} and unseen ones {0.5, 1.25, 2.25, 3} (D.2.2)
+  evaluate:
+    splits: [daft/Stacking-2B-v0, daft/Stacking-2B-UnseenMass-v0, daft/Stacking-4B-v0, daft/Stacking-4B-UnseenMass-v0,
+             daft/Stacking-8B-v0, daft/Stacking-8B-UnseenMass-v0]
+    episodes: 20
+    adapt_episodes: 2
+    adapt_steps: 10
+    adapt_policy: explore
+
+profiles:
+  # tiny: seconds, for the tests
+  tiny:
+    collect:
+      datasets:
+        single: {episodes: 4, max_steps: 8}
+        multi: {env: daft/Stacking-3B-v0, episodes: 3, max_steps: 8}
+    model:
+      step1: {steps: 4, batch_size: 8, window: 6}
+      step2_1: {steps: 3, batch_size: 8, window: 6}
+      step2_2: {steps: 3, batch_size: 8, window: 6}
+      baseline: {steps: 3, batch_size: 8, window: 6}
+      baseline_hidden: 32
+      eval_batches: 2
+      daft: {mlp: 16, gru: 16, binding_hidden: 16, latent_hidden: 16, interaction_hidden: 16}
+    policy:
+      methods: [daft, gnn, simulator, random]
+      seeds: [0]
+      cem: {iterations: 2, samples: 16}
+      simulator_cem: {iterations: 1, samples: 4}
+    evaluate:
+      splits: [daft/Stacking-2B-v0, daft/Stacking-2B-UnseenMass-v0]
+      episodes: 1
+      adapt_episodes: 1
+      adapt_steps: 4
+  # cpu: a 2-core CPU: half the data, shorter training at larger learning rates, one seed, 10 episodes a split
+  cpu:
+    workers: 2
+    collect:
+      datasets:
+        single: {episodes: 100}
+        multi: {episodes: 150}
+    model:
+      step1: {steps: 1500, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.01}
+      step2_1: {steps: 400, lr: 1.0e-3}
+      step2_2: {steps: 300, lr: 1.0e-3, graph_lr: 1.0e-2}
+      baseline: {steps: 1000, lr: 1.0e-3}
+    policy:
+      seeds: [0]
+    evaluate: {episodes: 10}

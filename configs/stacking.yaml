@@ -33,9 +33,10 @@ defaults:
     methods: [daft, gnn, self_attention, deep_sets, simulator, random]
     learner: mpc
     seeds: [0, 1, 2]
-    cem: {horizon: 1, iterations: 5, samples: 200, elite_fraction: 0.1, init_std: 0.6, min_std: 0.05, memory: 4}
+    cem: {horizon: 1, iterations: 5, samples: 200, elite_fraction: 0.1, init_std: 0.6, min_std: 0.05, memory: 4, pick_scale: 0.2}
     # the true simulator plays out every candidate for real (10-30 ms each): fewer of them
-    simulator_cem: {horizon: 1, iterations: 3, samples: 64, elite_fraction: 0.1, init_std: 0.6, min_std: 0.05, memory: 0}
+    simulator_cem: {horizon: 1, iterations: 3, samples: 64, elite_fraction: 0.1, init_std: 0.6, min_std: 0.05, memory: 0,
+                    pick_scale: 0.2}
     starts: [multi]
     real_envs: [daft/Stacking-2B-v0]
     curve_episodes: 0

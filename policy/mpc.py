@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -86,6 +87,61 @@ def cem_discrete(
         p = elite.mean(1).clamp(min=floor)
         p = p / p.sum(-1, keepdim=True)
     return p
+
+
+def cem_pick_place(
+    score: Callable[[Tensor], Tensor],
+    picks: Tensor,
+    present: Tensor,
+    settings: CEMSettings,
+    generator: torch.Generator,
+    noise: float = 0.01,
+) -> Tensor:
+    """CEM over one pick-and-place whose pick is one of the objects: ``[E, 4]`` (pick x, y, place x, y).
+
+    Uniform picks on a table mostly grasp nothing (a 5 cm block covers ~1.5 % of a 40 cm table), so
+    a few hundred samples left few candidates that moved anything and CEM's elites were mostly
+    no-ops. Here each candidate picks an object (``picks [E, M, 2]``, action units, ``present [E, M]``)
+    from a categorical, with ``noise`` jitter, and places it from that object's own Gaussian; both are
+    refitted to the elites (the categorical to their counts, floored at ``settings.min_std``, each
+    Gaussian to its object's elites). ``score(actions [E, N, 1, 4]) -> [E, N]``; the best candidate
+    seen is returned.
+    """
+    E, M, _ = picks.shape
+    N, n_elite = settings.samples, max(1, round(settings.samples * settings.elite_fraction))
+    live = present.float()
+    p = live / live.sum(1, keepdim=True).clamp(min=1)
+    mu, std = torch.zeros(E, M, 2), torch.full((E, M, 2), settings.init_std)
+    best, best_score = torch.zeros(E, 4), torch.full((E,), -torch.inf)
+    rows = torch.arange(E)[:, None]
+    for _ in range(settings.iterations):
+        idx = torch.multinomial(p.clamp(min=1e-12), N, replacement=True, generator=generator)  # [E, N]
+        pick = picks[rows, idx] + noise * torch.randn(E, N, 2, generator=generator)
+        place = mu[rows, idx] + std[rows, idx] * torch.randn(E, N, 2, generator=generator)
+        cand = torch.cat([pick, place], -1).clamp(-1.0, 1.0)
+        s = score(cand[:, :, None])
+        top = s.topk(n_elite, dim=1)
+        better = top.values[:, 0] > best_score
+        best[better] = cand[rows[:, 0], top.indices[:, 0]][better]
+        best_score = torch.maximum(best_score, top.values[:, 0])
+        w = torch.nn.functional.one_hot(idx.gather(1, top.indices), M).float()  # [E, n_elite, M]
+        elite = cand.gather(1, top.indices[..., None].expand(-1, -1, 4))[..., 2:]  # [E, n_elite, 2]
+        count = w.sum(1)  # [E, M]
+        seen = count[..., None] > 0
+        mean = torch.einsum("ekm,ekd->emd", w, elite) / count.clamp(min=1)[..., None]
+        var = torch.einsum("ekm,ekd->emd", w, elite**2) / count.clamp(min=1)[..., None] - mean**2
+        mu = torch.where(seen, mean, mu)
+        std = torch.where(count[..., None] > 1, var.clamp(min=0).sqrt().clamp(min=settings.min_std), std)
+        p = (count / n_elite).clamp(min=settings.min_std) * live
+        p = p / p.sum(1, keepdim=True).clamp(min=1e-12)
+    return best
+
+
+def object_xy(spec, attrs: Tensor, cls: Tensor, scale: float) -> Tensor:
+    """``[..., M, 2]``: each object's position (x, y) in action units (env units / ``scale``)."""
+    starts = torch.tensor([c.slices()["position"].start for c in spec.classes])[cls]  # [..., M]
+    cols = torch.stack([starts, starts + 1], -1)
+    return attrs.gather(-1, cols) / scale
 
 
 class MPCAgent:
@@ -167,7 +223,10 @@ class MPCAgent:
                 r = potential(r, phi, before, self.reach, self.gamma)
             return (r * discount).sum(-1).reshape(E, N)
 
-        if self.discrete:  # self.plan holds the categoricals; the move is the likeliest first one
+        if self.s.pick_scale > 0:  # one pick-and-place whose pick is an object (Stacking)
+            picks = object_xy(model.spec, state.attrs, state.cls, self.s.pick_scale)
+            action = cem_pick_place(score, picks, state.present.bool(), self.s, self.generator)
+        elif self.discrete:  # self.plan holds the categoricals; the move is the likeliest first one
             warm = None if self.plan is None else torch.cat([self.plan[:, 1:], torch.full((E, 1, A), 1.0 / A)], 1)
             self.plan = cem_discrete(score, H, A, self.s, self.generator, warm, batch=E)
             action = torch.nn.functional.one_hot(self.plan[:, 0].argmax(-1), A).float()
@@ -219,6 +278,14 @@ class SimulatorPlanner:
             return torch.tensor(values)
 
         A = base.object_spec.action_size
+        if s.pick_scale > 0:  # the pick is an object (Stacking): as MPCAgent plans it
+            obs = base.symbolic()
+            t = {k: torch.from_numpy(np.asarray(v)) for k, v in obs.items()}
+            picks = object_xy(base.object_spec, t["objects"][None], t["cls"][None], s.pick_scale)
+            first = cem_pick_place(lambda c: score(c[0])[None], picks, t["present"][None].bool(), s, self.generator)
+            base.restore(snap)
+            base.release(snap)
+            return first
         self.plan = cem(score, s.horizon, A, s, self.generator, self.plan)
         base.restore(snap)
         base.release(snap)

@@ -195,10 +195,10 @@ class Simulation:
 
     # ----------------------------------------------------------------- render
     def render(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-        """An oblique TinyRenderer RGB image [H, W, 3] uint8 (so heights show) and its block-index mask [H, W] (-1 else)."""
+        """An oblique RGB image [H, W, 3] uint8 (so heights show) and its block-index mask [H, W] (-1: none)."""
         c = self.client
         view = c.computeViewMatrix(
-            cameraEyePosition=[0.0, -0.48, 0.5], cameraTargetPosition=[0, 0.0, 0.05], cameraUpVector=[0, 0, 1]
+            cameraEyePosition=[0.0, -0.36, 0.42], cameraTargetPosition=[0, 0.02, 0.02], cameraUpVector=[0, 0, 1]
         )
         proj = c.computeProjectionMatrixFOV(fov=50, aspect=width / height, nearVal=0.05, farVal=2.0)
         _, _, rgba, _, seg = c.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER)

@@ -89,4 +89,5 @@ profiles:
       baseline: {steps: 1000, lr: 1.0e-3}
     policy:
       seeds: [0]
+      simulator_cem: {iterations: 2, samples: 32}
     evaluate: {episodes: 10}

@@ -27,8 +27,8 @@ defaults:
     # the action is where to pick and where to place, not a move of an agent: no agent-relative input
     relative_action: false
   # D.2.4: "we follow all the MPC hyper-parameter settings in [17]" (OP3): CEM, 5 iterations × 200 samples, top
-  # 10 %, one pick-and-place planned at a time, scored by the model's predicted reward (minus the blocks' goal
-  # distances after the step)
+  # 10 %, one pick-and-place planned at a time, scored by the model's predicted reward (minus each block's goal
+  # distance after the step, plus 1 for each block in place)
   policy:
     methods: [daft, gnn, self_attention, deep_sets, simulator, random]
     learner: mpc
@@ -89,5 +89,5 @@ profiles:
       baseline: {steps: 1000, lr: 1.0e-3}
     policy:
       seeds: [0]
-      simulator_cem: {iterations: 2, samples: 32}
+      simulator_cem: {iterations: 3, samples: 48}
     evaluate: {episodes: 10}

@@ -97,43 +97,51 @@ def cem_pick_place(
     generator: torch.Generator,
     noise: float = 0.01,
 ) -> Tensor:
-    """CEM over one pick-and-place whose pick is one of the objects: ``[E, 4]`` (pick x, y, place x, y).
+    """CEM over ``settings.horizon`` pick-and-places, each picking one of the objects: ``[E, H, 4]``.
 
     Uniform picks on a table mostly grasp nothing (a 5 cm block covers ~1.5 % of a 40 cm table), so
     a few hundred samples left few candidates that moved anything and CEM's elites were mostly
-    no-ops. Here each candidate picks an object (``picks [E, M, 2]``, action units, ``present [E, M]``)
-    from a categorical, with ``noise`` jitter, and places it from that object's own Gaussian; both are
-    refitted to the elites (the categorical to their counts, floored at ``settings.min_std``, each
-    Gaussian to its object's elites). ``score(actions [E, N, 1, 4]) -> [E, N]``; the best candidate
-    seen is returned.
+    no-ops. Here step h of a candidate picks an object from a categorical (``picks [E, M, 2]`` are
+    where the objects are, in action units; one moved earlier in the candidate is picked where it was
+    placed), with ``noise`` jitter, and places it from that step's and object's own Gaussian; all are
+    refitted to the elites (the categoricals to their counts, floored at ``settings.min_std``, each
+    Gaussian to its own elites). ``score(actions [E, N, H, 4]) -> [E, N]``; the best candidate seen
+    is returned.
     """
     E, M, _ = picks.shape
-    N, n_elite = settings.samples, max(1, round(settings.samples * settings.elite_fraction))
-    live = present.float()
-    p = live / live.sum(1, keepdim=True).clamp(min=1)
-    mu, std = torch.zeros(E, M, 2), torch.full((E, M, 2), settings.init_std)
-    best, best_score = torch.zeros(E, 4), torch.full((E,), -torch.inf)
-    rows = torch.arange(E)[:, None]
+    H, N = settings.horizon, settings.samples
+    n_elite = max(1, round(N * settings.elite_fraction))
+    live = present.float()[:, None].expand(E, H, M)
+    p = live / live.sum(-1, keepdim=True).clamp(min=1)
+    mu, std = torch.zeros(E, H, M, 2), torch.full((E, H, M, 2), settings.init_std)
+    best, best_score = torch.zeros(E, H, 4), torch.full((E,), -torch.inf)
+    e_, n_ = torch.arange(E)[:, None], torch.arange(N)[None]
     for _ in range(settings.iterations):
-        idx = torch.multinomial(p.clamp(min=1e-12), N, replacement=True, generator=generator)  # [E, N]
-        pick = picks[rows, idx] + noise * torch.randn(E, N, 2, generator=generator)
-        place = mu[rows, idx] + std[rows, idx] * torch.randn(E, N, 2, generator=generator)
-        cand = torch.cat([pick, place], -1).clamp(-1.0, 1.0)
-        s = score(cand[:, :, None])
-        top = s.topk(n_elite, dim=1)
+        idx = torch.multinomial(p.clamp(min=1e-12).reshape(E * H, M), N, replacement=True, generator=generator)
+        idx = idx.reshape(E, H, N).transpose(1, 2)  # [E, N, H]
+        where = picks[:, None].expand(E, N, M, 2).clone()  # each candidate's objects, as its steps move them
+        steps = []
+        for h in range(H):
+            i = idx[..., h]
+            pick = where[e_, n_, i] + noise * torch.randn(E, N, 2, generator=generator)
+            place = mu[e_, h, i] + std[e_, h, i] * torch.randn(E, N, 2, generator=generator)
+            step = torch.cat([pick, place], -1).clamp(-1.0, 1.0)
+            where[e_, n_, i] = step[..., 2:]
+            steps.append(step)
+        cand = torch.stack(steps, 2)  # [E, N, H, 4]
+        top = score(cand).topk(n_elite, dim=1)
         better = top.values[:, 0] > best_score
-        best[better] = cand[rows[:, 0], top.indices[:, 0]][better]
+        best[better] = cand[e_[:, 0], top.indices[:, 0]][better]
         best_score = torch.maximum(best_score, top.values[:, 0])
-        w = torch.nn.functional.one_hot(idx.gather(1, top.indices), M).float()  # [E, n_elite, M]
-        elite = cand.gather(1, top.indices[..., None].expand(-1, -1, 4))[..., 2:]  # [E, n_elite, 2]
-        count = w.sum(1)  # [E, M]
-        seen = count[..., None] > 0
-        mean = torch.einsum("ekm,ekd->emd", w, elite) / count.clamp(min=1)[..., None]
-        var = torch.einsum("ekm,ekd->emd", w, elite**2) / count.clamp(min=1)[..., None] - mean**2
-        mu = torch.where(seen, mean, mu)
+        w = torch.nn.functional.one_hot(idx.gather(1, top.indices[..., None].expand(-1, -1, H)), M).float()
+        elite = cand.gather(1, top.indices[..., None, None].expand(-1, -1, H, 4))[..., 2:]  # [E, K, H, 2]
+        count = w.sum(1)  # [E, H, M]
+        mean = torch.einsum("ekhm,ekhd->ehmd", w, elite) / count.clamp(min=1)[..., None]
+        var = torch.einsum("ekhm,ekhd->ehmd", w, elite**2) / count.clamp(min=1)[..., None] - mean**2
+        mu = torch.where(count[..., None] > 0, mean, mu)
         std = torch.where(count[..., None] > 1, var.clamp(min=0).sqrt().clamp(min=settings.min_std), std)
         p = (count / n_elite).clamp(min=settings.min_std) * live
-        p = p / p.sum(1, keepdim=True).clamp(min=1e-12)
+        p = p / p.sum(-1, keepdim=True).clamp(min=1e-12)
     return best
 
 
@@ -225,7 +233,7 @@ class MPCAgent:
 
         if self.s.pick_scale > 0:  # one pick-and-place whose pick is an object (Stacking)
             picks = object_xy(model.spec, state.attrs, state.cls, self.s.pick_scale)
-            action = cem_pick_place(score, picks, state.present.bool(), self.s, self.generator)
+            action = cem_pick_place(score, picks, state.present.bool(), self.s, self.generator)[:, 0]
         elif self.discrete:  # self.plan holds the categoricals; the move is the likeliest first one
             warm = None if self.plan is None else torch.cat([self.plan[:, 1:], torch.full((E, 1, A), 1.0 / A)], 1)
             self.plan = cem_discrete(score, H, A, self.s, self.generator, warm, batch=E)
@@ -282,7 +290,8 @@ class SimulatorPlanner:
             obs = base.symbolic()
             t = {k: torch.from_numpy(np.asarray(v)) for k, v in obs.items()}
             picks = object_xy(base.object_spec, t["objects"][None], t["cls"][None], s.pick_scale)
-            first = cem_pick_place(lambda c: score(c[0])[None], picks, t["present"][None].bool(), s, self.generator)
+            plan = cem_pick_place(lambda c: score(c[0])[None], picks, t["present"][None].bool(), s, self.generator)
+            first = plan[:, 0]
             base.restore(snap)
             base.release(snap)
             return first

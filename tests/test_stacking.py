@@ -114,7 +114,7 @@ def test_a_heavier_block_falls_faster():
         sim.set_poses(np.array([[0.0, 0.0, 0.25]]), np.array([[0.0, 0.0, 0.0, 1.0]]))
         n = 0
         while sim.poses()[0][0, 2] > BLOCK_HALF + 0.002:
-            sim._step()
+            sim._step(sim.blocks[0])
             n += 1
         sim.close()
         return n

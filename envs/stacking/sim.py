@@ -100,35 +100,37 @@ class Simulation:
         carry = np.array([start[0], start[1], CARRY_Z])
         for k in range(1, PHASES["lift"] + 1):
             servo(start + (carry - start) * k / PHASES["lift"])
-            self._step()
+            self._step(body)
             heights.append(c.getBasePositionAndOrientation(body)[0][2])
         steps += PHASES["lift"]
         above = np.array([place[0], place[1], CARRY_Z])
         for k in range(1, PHASES["carry"] + 1):
             servo(carry + (above - carry) * k / PHASES["carry"])
-            self._step()
+            self._step(body)
         steps += PHASES["carry"]
         # the landing height: the top of whatever lies under the place point (the block itself excluded)
         below = self.top_under(place, exclude=i)
         down = np.array([place[0], place[1], below + BLOCK_HALF + DROP_GAP])
         for k in range(1, PHASES["lower"] + 1):
             servo(above + (down - above) * k / PHASES["lower"])
-            self._step()
+            self._step(body)
         steps += PHASES["lower"]
         c.removeConstraint(cid)
         for _ in range(PHASES["settle"]):
-            self._step()
+            self._step(body)
         steps += PHASES["settle"]
         return Primitive(i, steps, np.asarray(heights))
 
-    def _step(self) -> None:
-        """One physics step with air drag on every block (a force against its velocity, the same for all)."""
+    def _step(self, moving: int | None = None) -> None:
+        """One physics step, with air drag (a force against the velocity, the same for every block) on the
+        block the primitive moves: lifted, carried, released and falling. Blocks it knocks over fall a few
+        centimetres, where drag is negligible, and querying every block each step doubled the step's cost."""
         c = self.client
-        for b in self.blocks:
-            v = np.asarray(c.getBaseVelocity(b)[0])
+        if moving is not None:
+            v = np.asarray(c.getBaseVelocity(moving)[0])
             if v @ v > 1e-8:
-                pos = c.getBasePositionAndOrientation(b)[0]
-                c.applyExternalForce(b, -1, (-DRAG * v).tolist(), pos, p.WORLD_FRAME)
+                pos = c.getBasePositionAndOrientation(moving)[0]
+                c.applyExternalForce(moving, -1, (-DRAG * v).tolist(), pos, p.WORLD_FRAME)
         c.stepSimulation()
 
     # ------------------------------------------------------------------- read

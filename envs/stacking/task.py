@@ -35,6 +35,10 @@ GRID = np.array([(x, y) for x in (-2, -1, 0, 1, 2) for y in (-2, -1, 0, 1, 2)], 
 JITTER = 0.01
 YAW = 0.4  # start orientations are turned by up to this much (rad)
 SUCCESS_DISTANCE = 0.03  # every block within 3 cm of its goal position
+#: a block within SUCCESS_DISTANCE of its goal earns this on top of its dense reward, so a planner that looks
+#: one pick-and-place ahead builds stacks bottom first: by distance alone, a top block put on its stack's
+#: empty spot gains more than the bottom block put in place, and greedy CEM stopped there (docs/experiments.md)
+PLACED_BONUS = 1.0
 
 
 def _build_spec(max_objects: int) -> EnvSpec:
@@ -161,8 +165,9 @@ class StackingTask:
         return np.linalg.norm(states[:, k : k + 3] - states[:, k + 7 : k + 10], axis=1)
 
     def object_rewards(self, states: np.ndarray) -> np.ndarray:
-        """Dense: each block's negative distance to its goal position."""
-        return (-self.distances(states)).astype(np.float32)
+        """Each block's negative distance to its goal position, plus ``PLACED_BONUS`` once it is in place."""
+        d = self.distances(states)
+        return (-d + PLACED_BONUS * (d < SUCCESS_DISTANCE)).astype(np.float32)
 
     def is_success(self, states: np.ndarray) -> bool:
         return bool(np.all(self.distances(states) < SUCCESS_DISTANCE))

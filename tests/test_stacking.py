@@ -158,7 +158,7 @@ def test_cem_picks_place_toward_a_known_target():
         return -(a[..., :2] - picks[0, 1]).norm(dim=-1) - (a[..., 2:] - target).norm(dim=-1)
 
     s = CEMSettings(horizon=1, iterations=5, samples=200, pick_scale=0.2)
-    best = cem_pick_place(score, picks, torch.ones(1, 3, dtype=torch.bool), s, torch.Generator().manual_seed(0))
+    best = cem_pick_place(score, picks, torch.ones(1, 3, dtype=torch.bool), s, torch.Generator().manual_seed(0))[:, 0]
     assert (best[0, :2] - picks[0, 1]).norm() < 0.05 and (best[0, 2:] - target).norm() < 0.1
 
 

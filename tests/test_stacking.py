@@ -162,13 +162,17 @@ def test_cem_picks_place_toward_a_known_target():
     assert (best[0, :2] - picks[0, 1]).norm() < 0.05 and (best[0, 2:] - target).norm() < 0.1
 
 
-def test_cem_through_the_simulator_solves_a_two_block_stack():
+def test_cem_through_the_simulator_solves_two_block_stacks():
     env = make("daft/Stacking-2B-v0")
-    planner = SimulatorPlanner(env, CEMSettings(horizon=1, iterations=3, samples=32, memory=0, pick_scale=0.2))
-    obs, info = env.reset(seed=4)
-    while True:
-        obs, _, terminated, truncated, info = env.step(planner.act()[0].numpy())
-        if terminated or truncated:
-            break
-    assert info["is_success"], env.unwrapped.task.distances(obs["objects"]) > SUCCESS_DISTANCE
+    planner = SimulatorPlanner(env, CEMSettings(horizon=1, iterations=3, samples=48, memory=0, pick_scale=0.2))
+    solved = []
+    for seed in range(3):  # measured: 9 of 10 episodes (docs/results-stacking.md)
+        planner.reset()
+        env.reset(seed=seed)
+        while True:
+            _, _, terminated, truncated, info = env.step(planner.act()[0].numpy())
+            if terminated or truncated:
+                break
+        solved.append(info["is_success"])
+    assert sum(solved) >= 2, solved
     env.close()

@@ -1,6 +1,6 @@
-"""Success rate of the scripted expert on every Push & Switch variant (the quality of `scripted` data).
+"""Success rate of the scripted expert on every Push & Switch (or Stacking) variant (the quality of `scripted` data).
 
-python -m bench.scripted [--episodes 50]
+python -m bench.scripted [--episodes 50] [--benchmark push_switch|stacking]
 """
 
 from __future__ import annotations
@@ -16,15 +16,22 @@ from rich.table import Table
 from envs.push_switch.scripted import scripted_action
 from envs.registry import ENV_IDS, make
 
+PREFIXES = {
+    "push_switch": ("daft/PushSwitch-", "daft/PushSwitch-v2"),
+    "stacking": ("daft/Stacking-", "daft/Stacking-v0"),
+}
+
 
 def success_rate(env_id: str, episodes: int) -> tuple[float, float]:
     env = make(env_id)
+    expert = getattr(env.unwrapped, "expert_action", None)  # an env with a stacker of its own (Stacking)
     wins, steps = [], []
     for seed in range(episodes):
         obs, _ = env.reset(seed=seed)
         n = 0
         while True:
-            obs, _, terminated, truncated, _ = env.step(scripted_action(obs["objects"], obs["cls"], obs["agent"]))
+            a = expert(obs) if expert is not None else scripted_action(obs["objects"], obs["cls"], obs["agent"])
+            obs, _, terminated, truncated, _ = env.step(a)
             n += 1
             if terminated or truncated:
                 break
@@ -36,11 +43,13 @@ def success_rate(env_id: str, episodes: int) -> tuple[float, float]:
 def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--benchmark", choices=sorted(PREFIXES), default="push_switch")
     args = ap.parse_args(argv)
+    prefix, plain = PREFIXES[args.benchmark]
     table = Table(title=f"scripted expert, {args.episodes} seeded episodes per variant")
     for col in ("env id", "split", "success", "mean steps", "episode length", "time"):
         table.add_column(col, justify="right")
-    for env_id in (i for i in ENV_IDS if i.startswith("daft/PushSwitch-") and i != "daft/PushSwitch-v2"):
+    for env_id in (i for i in ENV_IDS if i.startswith(prefix) and i != plain):
         t0 = time.perf_counter()
         rate, steps = success_rate(env_id, args.episodes)
         task = make(env_id).unwrapped.task

@@ -11,7 +11,7 @@ import envs  # noqa: F401  (registers the grid)
 from envs.errors import LayoutError
 from envs.registry import ENV_IDS, make
 from envs.stacking.sim import BLOCK_HALF, WORKSPACE, Simulation
-from envs.stacking.task import MASS_SETS, SPEC, SUCCESS_DISTANCE
+from envs.stacking.task import MASS_SETS, SPEC
 from policy.config import CEMSettings
 from policy.mpc import SimulatorPlanner, cem_pick_place
 

@@ -82,7 +82,7 @@ SPEC = _build_spec(max_objects=MAX_BLOCKS)
 
 def split_name(n_blocks: int, masses: str) -> str:
     """The name of a setting in the tables: ``8 blocks`` or ``8 blocks (unseen masses)``."""
-    return f"{n_blocks} blocks" + (" (unseen masses)" if masses == "test" else "")
+    return f"{n_blocks} block{'s' if n_blocks > 1 else ''}" + (" (unseen masses)" if masses == "test" else "")
 
 
 @dataclass

@@ -86,7 +86,7 @@ profiles:
       step1: {steps: 1500, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.01}
       step2_1: {steps: 400, lr: 1.0e-3}
       step2_2: {steps: 300, lr: 1.0e-3, graph_lr: 1.0e-2}
-      baseline: {steps: 1000, lr: 1.0e-3}
+      baseline: {steps: 500, lr: 1.0e-3}
     policy:
       seeds: [0]
       simulator_cem: {iterations: 3, samples: 48}

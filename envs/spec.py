@@ -121,8 +121,14 @@ class EnvSpec:
     max_objects: int
     interactions: tuple[InteractionPattern, ...] = field(default=())
     continuous_actions: bool = True
+    #: the action's first ``2 · action_points`` numbers are points (x, y) on the table, in units of
+    #: ``action_scale`` env units (Stacking: pick and place, 2 points × 0.2 m); 0: the action moves an agent
+    action_points: int = 0
+    action_scale: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.action_points < 0 or 2 * self.action_points > self.action_size:
+            raise SpecError(f"spec {self.name!r}: {self.action_points} action points do not fit in {self.action_size}")
         names = [c.name for c in self.classes]
         if len(set(names)) != len(names):
             raise SpecError(f"spec {self.name!r}: duplicate class names {names}")
@@ -190,6 +196,8 @@ class EnvSpec:
             max_objects,
             self.interactions,
             self.continuous_actions,
+            self.action_points,
+            self.action_scale,
         )
 
     def compatible(self, other: EnvSpec) -> bool:
@@ -265,6 +273,8 @@ class EnvSpec:
             "agent_size": self.agent_size,
             "max_objects": self.max_objects,
             "continuous_actions": self.continuous_actions,
+            "action_points": self.action_points,
+            "action_scale": self.action_scale,
             "classes": [
                 {
                     "name": c.name,
@@ -306,6 +316,8 @@ class EnvSpec:
                 int(d["max_objects"]),
                 inter,
                 bool(d.get("continuous_actions", True)),
+                int(d.get("action_points", 0)),
+                float(d.get("action_scale", 1.0)),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise SpecError(f"not a valid spec description: {e!r}") from e

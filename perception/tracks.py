@@ -363,6 +363,8 @@ def encoded_spec(source: EnvSpec, readout: ReadOut, rows: int) -> EnvSpec:
         max_objects=rows,
         interactions=(),
         continuous_actions=source.continuous_actions,
+        action_points=source.action_points,
+        action_scale=source.action_scale,
     )
 
 

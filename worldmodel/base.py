@@ -163,19 +163,29 @@ def sample_windows(paths: list, spec: EnvSpec, seed: int = 0, windows: int = 204
     return batches
 
 
-def position_columns(spec: EnvSpec) -> Tensor:
+def relative_width(spec: EnvSpec) -> int:
+    """How many numbers ``WorldModel.relative_agent`` gives per object: each action point's (x, y) offset,
+    or the agent's position offset."""
+    return 2 * spec.action_points if spec.action_points else position_columns(spec).shape[1]
+
+
+def position_columns(spec: EnvSpec, agent: bool = True) -> Tensor:
     """``[C, P]``: where each class keeps its position in the padded row, for what compares object
-    positions with the agent's (``relative_action``, reach shaping): the agent state starts with one."""
+    positions with the agent's (``relative_action``, reach shaping): the agent state starts with one
+    (``agent``; a spec whose action is points on the table compares them with the objects instead)."""
     cols = []
     for c in spec.classes:
         if "position" not in c.attribute_names():
             raise ValueError(f"spec {spec.name!r}: class {c.name!r} has no 'position' attribute")
         cols.append(torch.arange(c.slices()["position"].start, c.slices()["position"].stop))
-    if len({len(c) for c in cols}) != 1 or spec.agent_size < len(cols[0]):
+    if len({len(c) for c in cols}) != 1 or (agent and spec.agent_size < len(cols[0])):
         raise ValueError(
             f"spec {spec.name!r}: the classes need one position size, and the agent state must start with a position"
         )
     return torch.stack(cols)
+
+
+POINT_UNIT = 0.05  # env units an action point's offset from an object is measured in, unless relative_scale is set
 
 
 class WorldModel(nn.Module, ABC):
@@ -199,7 +209,8 @@ class WorldModel(nn.Module, ABC):
         self.norm = Normalizer(spec)
         self.relative_scale = 0.0  # relative_agent's length (env units; 0: the agent's spread): DAFT's to set
         try:  # a buffer, so it follows the model to its device; not saved, so checkpoints are unchanged
-            self.register_buffer("position_cols", position_columns(spec), persistent=False)
+            cols = position_columns(spec, agent=not spec.action_points)
+            self.register_buffer("position_cols", cols, persistent=False)
         except ValueError:
             self.position_cols = None  # a spec without positions: relative_agent will say why
 
@@ -211,6 +222,8 @@ class WorldModel(nn.Module, ABC):
         the agent's absolute position has to learn place by place (and got wrong where data was thin:
         predicted lever turns for fast moves far from any switch, which a planner then chased).
         """
+        if self.spec.action_points:
+            return self.relative_points(x, cls, u)
         if self.position_cols is None:
             position_columns(self.spec)  # raises, naming what the spec lacks
         cols = self.position_cols[cls.long()]  # [B, M, P]
@@ -220,6 +233,18 @@ class WorldModel(nn.Module, ABC):
         A = self.spec.action_size
         agent = u[:, A : A + P] * self.norm.agent_std[:P] + self.norm.agent_mean[:P]
         return (agent[:, None] - pos) / self.relative_unit(P)
+
+    def relative_points(self, x: Tensor, cls: Tensor, u: Tensor) -> Tensor:
+        """Each action point (pick, place) seen from each object: ``[B, M, 2K]``, (point − object x, y) per
+        ``relative_scale`` (env units; 0: 5 cm). "The block under the pick point moves to the place point"
+        is then a comparison and a difference, which an MLP fed absolute coordinates learned to ~5 cm."""
+        cols = self.position_cols[cls.long()][..., :2]  # [B, M, 2]
+        mean, std = self.norm.mean[cls.long()].gather(-1, cols), self.norm.std[cls.long()].gather(-1, cols)
+        xy = x.gather(-1, cols) * std + mean
+        K = self.spec.action_points
+        pts = u[:, : 2 * K].reshape(-1, 1, K, 2) * self.spec.action_scale  # the raw action: points in env units
+        unit = self.relative_scale if self.relative_scale > 0 else POINT_UNIT
+        return ((pts - xy[:, :, None]) / unit).flatten(2)
 
     def relative_unit(self, P: int) -> Tensor | float:
         """The length ``relative_agent`` measures in: ``relative_scale`` (env units) where that is set,

@@ -22,7 +22,7 @@ from einops import rearrange, repeat
 from torch import Tensor, nn
 
 from envs.spec import EnvSpec
-from worldmodel.base import Context, StepOutput, WorldModel, position_columns
+from worldmodel.base import Context, StepOutput, WorldModel, relative_width
 
 
 def mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
@@ -120,7 +120,7 @@ class InteractionWorldModel(WorldModel):
         super().__init__(spec)
         C, D, U, G = spec.n_classes, spec.D, spec.action_size + spec.agent_size, spec.agent_size
         self.hidden_size, self.recurrent_size, self.relative = hidden, recurrent, relative
-        P = position_columns(spec).shape[1] if relative else 0  # relative_action: the agent seen from i
+        P = relative_width(spec) if relative else 0  # relative_action: the agent seen from i
         self.encoder = mlp(D + C + U + P, hidden, hidden)
         self.interaction = interaction
         self.update = mlp(2 * hidden, hidden, hidden)

@@ -26,7 +26,7 @@ from torch import Tensor, nn
 
 from envs.spec import EnvSpec, ObjectBatch
 from worldmodel import losses
-from worldmodel.base import Context, StepOutput, WorldModel, position_columns
+from worldmodel.base import Context, StepOutput, WorldModel, relative_width
 from worldmodel.config import DAFTConfig
 from worldmodel.graphs import ClassTemplateGraphs, InteractionPatterns
 
@@ -141,7 +141,7 @@ class DAFTWorldModel(WorldModel):
         self.K = len(spec.latent_names) if cfg.latents else 0
         self.d_u = spec.action_size + spec.agent_size
         # what reaches a bound object: u, and with relative_action where the agent is from the object
-        self.d_act = self.d_u + (position_columns(spec).shape[1] if cfg.relative_action else 0)
+        self.d_act = self.d_u + (relative_width(spec) if cfg.relative_action else 0)
         self.template = ClassTemplateGraphs(valid, max(self.K, 1))
         self.patterns = InteractionPatterns(valid)
         if not cfg.factored_template:

@@ -13,7 +13,7 @@ import numpy as np
 
 from envs.errors import LayoutError
 from envs.spec import Attribute, EnvSpec, ObjectClass, pattern, template
-from envs.stacking.sim import BLOCK_HALF, Simulation
+from envs.stacking.sim import BLOCK_HALF, WORKSPACE, Simulation
 
 #: one colour per block, so a goal image says which block goes where
 COLOURS: dict[str, tuple[float, float, float]] = {
@@ -73,7 +73,14 @@ def _build_spec(max_objects: int) -> EnvSpec:
     # a block lands on what lies under its place point, and one carried low knocks what stands in its way
     interactions = (pattern(block, block, {"position": ["position"], "orientation": ["position"]}),)
     return EnvSpec(
-        "stacking", (block,), action_size=4, agent_size=2, max_objects=max_objects, interactions=interactions
+        "stacking",
+        (block,),
+        action_size=4,
+        agent_size=2,
+        max_objects=max_objects,
+        interactions=interactions,
+        action_points=2,  # pick (x, y) and place (x, y)
+        action_scale=WORKSPACE,
     )
 
 

@@ -13,6 +13,8 @@ from typing import Any
 
 from envs.datasets import DatasetSummary, collect, open_dataset, summarize
 from envs.errors import DatasetError
+from envs.registry import make
+from envs.spec import EnvSpec
 from pipelines.config import Config, DatasetConfig
 
 
@@ -50,10 +52,16 @@ def _mismatch(path: Path, d: DatasetConfig) -> str | None:
             "seed": int(a["seed"]),
             "env arguments": json.loads(a["env_kwargs"]),
         }
+        spec = a["spec"]
     want = {"env": d.env, "episodes": d.episodes, "policy": d.policy, "seed": d.seed, "env arguments": env_kwargs(d)}
     for key in want:
         if have[key] != want[key]:
             return f"{key}: file has {have[key]!r}, config asks for {want[key]!r}"
+    env = make(d.env, **env_kwargs(d))
+    current = env.unwrapped.object_spec.to_json()
+    env.close()
+    if EnvSpec.from_json(spec).to_json() != current:  # the env changed since (a new attribute, graph, action)
+        return "the env's spec: the file was collected from an earlier version of the env"
     return None
 
 

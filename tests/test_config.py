@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -178,3 +179,20 @@ def test_a_float_in_exponent_notation_is_a_float():
     assert (cfg.model.step1.lr, cfg.model.step2_1.lr) == (0.003, 0.0001)
     with pytest.raises(ConfigError, match=r"model\.step1\.lr: expected float, got 'e-3'"):
         load_config(config, "tiny", ["model.step1.lr=e-3"])
+
+
+def test_run_dir_collect_refuses_data_from_an_earlier_env(tmp_path, capsys):
+    """A file whose spec is not the env's own now (an attribute, a graph or the action changed since) is not
+    taken for complete: its records were made by another env."""
+    import h5py
+
+    cfg_path = write(tmp_path, BASE)
+    run = tmp_path / "run"
+    args = ["collect", "--config", str(cfg_path), "--profile", "tiny", "--run-dir", str(run), "--no-progress"]
+    assert main(args) == 0
+    with h5py.File(run / "data" / "single.h5", "r+") as f:
+        spec = json.loads(f.attrs["spec"])
+        spec["action_size"] += 1  # as if the env's action had grown since
+        f.attrs["spec"] = json.dumps(spec)
+    assert main(args) == 2
+    assert "earlier version of the env" in capsys.readouterr().err

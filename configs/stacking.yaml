@@ -24,8 +24,9 @@ defaults:
     step2_2: {steps: 10000, lr: 2.5e-5, graph_lr: 1.0e-3, batch_size: 100, window: 10, gamma_kl: 0.2, gamma_sparse: 0.1,
               gamma_uniform: 1.0, gamma_edge: 0.1, sparse_warmup: 0.3}
     baseline: {steps: 20000, lr: 2.5e-5, batch_size: 100, window: 10}
-    # the action is where to pick and where to place, not a move of an agent: no agent-relative input
-    relative_action: false
+    # every world model also reads the pick and place points as seen from each block (per 2 cm for DAFT, per 5 cm
+    # for the baselines; worldmodel/base.py: relative_points)
+    daft: {relative_scale: 0.02}
   # D.2.4: "we follow all the MPC hyper-parameter settings in [17]" (OP3): CEM, 5 iterations × 200 samples, top
   # 10 %, one pick-and-place planned at a time, scored by the model's predicted reward (minus each block's goal
   # distance after the step, plus 1 for each block in place)

@@ -8,12 +8,12 @@ defaults:
   seed: 0
   collect:
     datasets:
-      # D.2.3: Step 1 on 200 single-block trajectories × 30 steps; each step moves the block somewhere (explore:
+      # D.2.3: Step 1 on 200 single-block trajectories × 30 steps; each step moves the block somewhere (rearrange:
       # uniform random pick-and-places would grasp it in about 1 % of steps)
-      single: {env: daft/Stacking-Single-v0, episodes: 200, max_steps: 30, seed: 0, policy: explore,
+      single: {env: daft/Stacking-Single-v0, episodes: 200, max_steps: 30, seed: 0, policy: rearrange,
                env_kwargs: {terminate_on_success: false}}
       # D.2.3: Step 2 on 300 multi-block trajectories × 30 steps; half the places land on another block
-      multi: {env: daft/Stacking-8B-v0, episodes: 300, max_steps: 30, seed: 100000, policy: explore,
+      multi: {env: daft/Stacking-8B-v0, episodes: 300, max_steps: 30, seed: 100000, policy: rearrange,
               env_kwargs: {terminate_on_success: false}}
   model:
     single: single
@@ -49,7 +49,7 @@ defaults:
     episodes: 20
     adapt_episodes: 2
     adapt_steps: 10
-    adapt_policy: explore
+    adapt_policy: rearrange
 
 profiles:
   # tiny: seconds, for the tests
@@ -92,3 +92,19 @@ profiles:
       seeds: [0]
       simulator_cem: {iterations: 3, samples: 48}
     evaluate: {episodes: 10}
+  # paper: the appendix's settings wherever it gives them (docs/deviations.md, rows 38–43): random data, the
+  # action as the models' input, uniform CEM over (pick, place); the placed bonus (40) and the grasp's
+  # physics (38) belong to the env
+  paper:
+    collect:
+      datasets:
+        single: {policy: random}
+        multi: {policy: random}
+    model:
+      step1: {graph_lr: null, sparse_warmup: 0.0}
+      step2_2: {graph_lr: null, gamma_uniform: 0.0, gamma_edge: 0.0, sparse_warmup: 0.0}
+      relative_action: false
+      daft: {relative_scale: 0.0, binding_interactions: false}
+    policy:
+      cem: {pick_scale: 0.0}
+      simulator_cem: {pick_scale: 0.0}

@@ -34,7 +34,7 @@ from envs.registry import make
 from envs.spec import EnvSpec, ObjectBatch
 
 FORMAT_VERSION = 1
-POLICIES = ("random", "scripted", "noisy", "decoy", "sweep", "explore")
+POLICIES = ("random", "scripted", "noisy", "decoy", "sweep", "rearrange")
 
 
 class LockstepActor(Protocol):
@@ -95,14 +95,14 @@ def behaviour_policy(
     rng: np.random.Generator,
     expert: Callable[[dict], np.ndarray] | None = None,
     continuous: bool = True,
-    explore: Callable[[dict, np.random.Generator], np.ndarray] | None = None,
+    rearrange: Callable[[dict, np.random.Generator], np.ndarray] | None = None,
 ) -> Callable[[dict], np.ndarray]:
     """Build a data-collection policy; ``rng`` is the episode's own, so an episode replays alone.
 
     Without ``expert`` the scripted policy is the Push & Switch one. An env with an expert of its own
     (``env.unwrapped.expert_action``) passes it; with ``continuous=False`` actions are one-hot moves,
     random ones uniform over the moves, and ``noisy`` swaps the expert's move for a random one at times.
-    ``explore`` is an env's own exploration (``env.unwrapped.explore_action``: Stacking moves a random block).
+    ``rearrange`` is an env's own (``env.unwrapped.rearrange_action``: Stacking moves a random block somewhere).
     """
 
     def random(state: dict) -> np.ndarray:
@@ -114,10 +114,10 @@ def behaviour_policy(
 
     if policy == "random":
         return random
-    if policy == "explore":
-        if explore is None:
-            raise LayoutError("the explore policy needs an env with an exploration policy of its own (Stacking)")
-        return lambda state: np.asarray(explore(state, rng), np.float32)
+    if policy == "rearrange":
+        if rearrange is None:
+            raise LayoutError("the rearrange policy needs an env that rearranges its objects itself (Stacking)")
+        return lambda state: np.asarray(rearrange(state, rng), np.float32)
     if expert is not None:
         if policy == "scripted":
             return expert
@@ -259,8 +259,8 @@ def env_behaviour(base, policy: str, rng: np.random.Generator) -> Callable[[dict
     """:func:`behaviour_policy` for an (unwrapped) env, with the expert and exploration it has of its own."""
     spec = base.object_spec
     expert = getattr(base, "expert_action", None)
-    explore = getattr(base, "explore_action", None)
-    return behaviour_policy(policy, spec.action_size, rng, expert, spec.continuous_actions, explore)
+    rearrange = getattr(base, "rearrange_action", None)
+    return behaviour_policy(policy, spec.action_size, rng, expert, spec.continuous_actions, rearrange)
 
 
 def collect(

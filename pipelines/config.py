@@ -54,7 +54,7 @@ class DatasetConfig:
     """gymnasium id; ``daft-rl envs`` lists them"""
     episodes: int
     """number of episodes (trajectories)"""
-    policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "explore"] = "noisy"
+    policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "rearrange"] = "noisy"
     """behaviour policy; noisy = the scripted expert with random actions and noise mixed in"""
     seed: int = 0
     """episode e is reset with seed + e"""
@@ -391,7 +391,7 @@ class EvaluateConfig:
     """context trajectories collected in the new env"""
     adapt_steps: int = 40
     """steps of each context trajectory"""
-    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "explore"] = "noisy"
+    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "rearrange"] = "noisy"
     """behaviour policy of the context trajectories (envs/datasets.py)"""
 
 

@@ -154,7 +154,7 @@ class StackingEnv(gym.Env):
         """The scripted stacker's pick-and-place for a symbolic state (data collection)."""
         return expert_action(state["objects"])
 
-    def explore_action(self, state: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    def rearrange_action(self, state: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
         """Pick a random block; place it at a random point, or on top of another block half the time.
 
         Uniform random actions grasp a block in about 1 % of steps (a 5 cm block on a 40 cm table);

@@ -589,6 +589,7 @@ CEM_CHANGES = [
     ("elite_fraction", 0.3),
     ("init_std", 0.2),
     ("min_std", 0.5),
+    ("pick_scale", 0.2),
     ("memory", 0),
 ]
 

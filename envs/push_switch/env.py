@@ -10,14 +10,13 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.errors import LayoutError
-from envs.observation import observation_spaces
+from envs.observation import check_rendering, observation_spaces
 from envs.push_switch.sim import ACTION_SCALE, GRIPPER_MAX_OPEN, Simulation
 from envs.push_switch.task import PushSwitchTask
 
 WORKSPACE_LOW = np.array([-0.35, -0.35, 0.025])  # grip-site bounds: fingertips stay off the table
 WORKSPACE_HIGH = np.array([0.35, 0.35, 0.25])
 GRIPPER_START = np.array([0.0, 0.0, 0.1])
-OBS_MODES = ("symbolic", "pixels")
 #: how an action moves the servo target: from where the grip site is now (v1, v2), or from the last target (v0)
 SERVOS = ("relative", "accumulate")
 #: a lever's ±0.7 rad stops: held exactly (v2), or pybullet's soft joint limit, which a hard push overruns (v0, v1)
@@ -72,12 +71,7 @@ class PushSwitchEnv(gym.Env):
             raise LayoutError(f"servo must be one of {SERVOS}, got {servo!r}")
         if lever_stops not in LEVER_STOPS:
             raise LayoutError(f"lever_stops must be one of {LEVER_STOPS}, got {lever_stops!r}")
-        if obs_mode not in OBS_MODES:
-            raise LayoutError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
-        if not isinstance(image_size, int) or image_size < 8:
-            raise LayoutError(f"image_size must be an integer ≥ 8, got {image_size!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise LayoutError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        check_rendering(obs_mode, image_size, render_mode)
         self.task = PushSwitchTask(n_boxes, n_switches, latents, single_object, max_steps, switch_goals)
         # world-model datasets keep going after success, so every trajectory has its full length
         self.terminate_on_success = bool(terminate_on_success)

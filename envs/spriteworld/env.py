@@ -8,13 +8,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.errors import LayoutError
-from envs.observation import observation_spaces
+from envs.observation import check_rendering, observation_spaces
 from envs.spriteworld.scripted import expert_action
 from envs.spriteworld.sim import BOUNDING, DIRECTIONS, STEP, Arena, Renderer
 from envs.spriteworld.task import COLOURS, SpriteworldTask
 
-OBS_MODES = ("symbolic", "pixels")
 _PALETTE = np.array(list(COLOURS.values()), np.uint8)
 _AGENT_LOW, _AGENT_HIGH = STEP, 1.0 - STEP
 
@@ -47,12 +45,7 @@ class SpriteworldEnv(gym.Env):
         terminate_on_success: bool = True,
         terminate_on_failure: bool = True,
     ):
-        if obs_mode not in OBS_MODES:
-            raise LayoutError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
-        if not isinstance(image_size, int) or isinstance(image_size, bool) or image_size < 8:
-            raise LayoutError(f"image_size must be an integer ≥ 8, got {image_size!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise LayoutError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        check_rendering(obs_mode, image_size, render_mode)
         self.task = SpriteworldTask(task, split, n_objects, tuple(target), single_object, max_steps)
         # world-model datasets keep going after success or a wrong touch, so trajectories have full length
         self.terminate_on_success = bool(terminate_on_success)

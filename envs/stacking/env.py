@@ -10,12 +10,10 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.errors import LayoutError
-from envs.observation import observation_spaces
+from envs.observation import check_rendering, observation_spaces
 from envs.stacking.scripted import expert_action
 from envs.stacking.sim import WORKSPACE, Simulation
 from envs.stacking.task import StackingTask
-
-OBS_MODES = ("symbolic", "pixels")
 
 
 @dataclass
@@ -55,12 +53,7 @@ class StackingEnv(gym.Env):
         max_steps: int | None = None,
         terminate_on_success: bool = True,
     ):
-        if obs_mode not in OBS_MODES:
-            raise LayoutError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
-        if not isinstance(image_size, int) or isinstance(image_size, bool) or image_size < 8:
-            raise LayoutError(f"image_size must be an integer ≥ 8, got {image_size!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise LayoutError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        check_rendering(obs_mode, image_size, render_mode)
         self.task = StackingTask(n_blocks, masses, single_object, max_steps)
         self.terminate_on_success = bool(terminate_on_success)
         self.spec_ = self.task.spec

@@ -52,11 +52,13 @@ def _mismatch(path: Path, d: DatasetConfig) -> str | None:
             "seed": int(a["seed"]),
             "env arguments": json.loads(a["env_kwargs"]),
         }
-        spec = a["spec"]
+        spec = None if "readout" in a else a["spec"]  # an encoded file's spec is its read-out's (pipelines/encode.py)
     want = {"env": d.env, "episodes": d.episodes, "policy": d.policy, "seed": d.seed, "env arguments": env_kwargs(d)}
     for key in want:
         if have[key] != want[key]:
             return f"{key}: file has {have[key]!r}, config asks for {want[key]!r}"
+    if spec is None:
+        return None
     env = make(d.env, **env_kwargs(d))
     current = env.unwrapped.object_spec.to_json()
     env.close()

@@ -43,7 +43,11 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     # (evaluations written before returns were aggregated have none: the table is then left out)
     if all("return_mean" in table[m][s] for m in methods for s in splits):
         sparse = cfg.model is not None and cfg.model.outcome is not None  # a sparse task: 1 on success
-        what = "sparse reward: 1 on success" if sparse else "dense reward: minus the goal distances summed over steps"
+        what = (
+            "sparse reward: 1 on success"
+            if sparse
+            else "dense reward summed over steps: minus the goal distances (Stacking: + 1 per block in place)"
+        )
         lines += ["", f"Mean episode return ({what})", ""]
         lines += ["| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
         for s in splits:

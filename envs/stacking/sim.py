@@ -33,10 +33,9 @@ TABLE_RGBA = (0.55, 0.45, 0.35, 1.0)
 
 @dataclass
 class Primitive:
-    """What one pick-and-place did: the block grasped (-1 for none) and the physics steps it took."""
+    """What one pick-and-place did: the block grasped (-1 for none) and its height through the lift."""
 
     picked: int
-    steps: int
     lift_heights: np.ndarray  # the grasped block's height at each lift step (empty when none)
 
 
@@ -82,7 +81,7 @@ class Simulation:
         """
         i = self.block_under(pick)
         if i < 0:
-            return Primitive(-1, 0, np.zeros(0))
+            return Primitive(-1, np.zeros(0))
         c = self.client
         body = self.blocks[i]
         start, orn = c.getBasePositionAndOrientation(body)
@@ -90,7 +89,7 @@ class Simulation:
         cid = c.createConstraint(
             body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], start.tolist(), [0, 0, 0, 1], orn
         )
-        steps, heights = 0, []
+        heights = []
 
         def servo(target: np.ndarray) -> None:
             c.changeConstraint(
@@ -102,24 +101,20 @@ class Simulation:
             servo(start + (carry - start) * k / PHASES["lift"])
             self._step(body)
             heights.append(c.getBasePositionAndOrientation(body)[0][2])
-        steps += PHASES["lift"]
         above = np.array([place[0], place[1], CARRY_Z])
         for k in range(1, PHASES["carry"] + 1):
             servo(carry + (above - carry) * k / PHASES["carry"])
             self._step(body)
-        steps += PHASES["carry"]
         # the landing height: the top of whatever lies under the place point (the block itself excluded)
         below = self.top_under(place, exclude=i)
         down = np.array([place[0], place[1], below + BLOCK_HALF + DROP_GAP])
         for k in range(1, PHASES["lower"] + 1):
             servo(above + (down - above) * k / PHASES["lower"])
             self._step(body)
-        steps += PHASES["lower"]
         c.removeConstraint(cid)
         for _ in range(PHASES["settle"]):
             self._step(body)
-        steps += PHASES["settle"]
-        return Primitive(i, steps, np.asarray(heights))
+        return Primitive(i, np.asarray(heights))
 
     def _step(self, moving: int | None = None) -> None:
         """One physics step, with air drag (a force against the velocity, the same for every block) on the

@@ -15,6 +15,11 @@ defaults:
       # D.2.3: Step 2 on 300 multi-block trajectories × 30 steps; half the places land on another block
       multi: {env: daft/Stacking-8B-v0, episodes: 300, max_steps: 30, seed: 100000, policy: rearrange,
               env_kwargs: {terminate_on_success: false}}
+      # D.2.3: the encoders on 200 trajectories × 30 steps of 8-block scenes (rearranged, so stacks are in them)
+      frames: {env: daft/Stacking-8B-v0, episodes: 200, max_steps: 30, seed: 200000, policy: rearrange,
+               obs_mode: pixels, image_size: 64, env_kwargs: {terminate_on_success: false}}
+      test_frames: {env: daft/Stacking-8B-UnseenMass-v0, episodes: 20, max_steps: 30, seed: 500000,
+                    policy: rearrange, obs_mode: pixels, image_size: 64, env_kwargs: {terminate_on_success: false}}
   model:
     single: single
     multi: [multi]
@@ -27,6 +32,32 @@ defaults:
     # every world model also reads the pick and place points as seen from each block (per 2 cm for DAFT, per 5 cm
     # for the baselines; worldmodel/base.py: relative_points)
     daft: {relative_scale: 0.02}
+  # pixels (`daft-rl run --obs pixels`): SA and AIR pretrained on the frames (D.2.3 defers to OCRL's procedures:
+  # the Spriteworld settings), the datasets encoded into object tracks (perception/tracks.py) with each block's
+  # goal read off the goal image, the learned models planned through with the env seen through the encoder
+  pretrain:
+    frames: [frames]
+    test: test_frames
+    steps: 500000
+    batch_size: 64
+    lr: 4.0e-4
+    warmup_steps: 10000
+    decay_rate: 0.5
+    decay_steps: 100000
+    # K = 10: up to 8 blocks + the table and the sky
+    sa: {resolution: 64, slots: 10, slot_dim: 64, iterations: 3, mlp_hidden: 128,
+         encoder_channels: 64, encoder_layers: 4, encoder_kernel: 5,
+         decoder: cnn, decoder_channels: 64, decoder_kernel: 5, decoder_layers: 1, broadcast: 8}
+    # N = 9 steps: 8 blocks + one to stop
+    air: {resolution: 64, max_objects: 9, z_what: 32, glimpse: 16, lstm_hidden: 256, encoder_channels: 32,
+          mlp_hidden: 256, pres_prior: 0.01, pres_prior_start: 0.5, prior_anneal_steps: 10000,
+          scale_prior: 0.2, scale_prior_std: 0.5, scale_min: 0.1, scale_max: 0.4, likelihood_std: 0.15,
+          temperature: 0.5, steps: 200000, batch_size: 64, lr: 1.0e-4, warmup_steps: 1000}
+    presence_threshold: 0.002
+    eval_episodes: 8
+  # the simulator plans through the env itself, which no encoder stands between
+  encode: {encoders: [sa, air], appearance: 8, merge_radius: 0.02, hold: 0,
+           methods: {sa: [daft, gnn, random], air: [daft, gnn, random]}}
   # D.2.4: "we follow all the MPC hyper-parameter settings in [17]" (OP3): CEM, 5 iterations × 200 samples, top
   # 10 %, one pick-and-place planned at a time, scored by the model's predicted reward (minus each block's goal
   # distance after the step, plus 1 for each block in place)
@@ -58,6 +89,19 @@ profiles:
       datasets:
         single: {episodes: 4, max_steps: 8}
         multi: {env: daft/Stacking-3B-v0, episodes: 3, max_steps: 8}
+        frames: {episodes: 2, max_steps: 6, image_size: 16}
+        test_frames: {episodes: 1, max_steps: 4, image_size: 16}
+    pretrain:
+      steps: 3
+      batch_size: 4
+      warmup_steps: 2
+      sa: {resolution: 16, slots: 4, slot_dim: 16, mlp_hidden: 16, encoder_channels: 8, encoder_layers: 2,
+           encoder_kernel: 3, encoder_stride: 2, decoder: attention, locality: 0.1, colour_augment: true,
+           mask_posterior_std: 0.05}
+      air: {resolution: 16, max_objects: 3, z_what: 4, glimpse: 4, lstm_hidden: 16, encoder_channels: 8,
+            mlp_hidden: 16, prior_anneal_steps: 2, steps: 40, batch_size: 4, warmup_steps: 2}
+      eval_episodes: 1
+    encode: {appearance: 4}
     model:
       step1: {steps: 4, batch_size: 8, window: 6}
       step2_1: {steps: 3, batch_size: 8, window: 6}
@@ -83,6 +127,29 @@ profiles:
       datasets:
         single: {episodes: 100}
         multi: {episodes: 150}
+        frames: {episodes: 100}
+        test_frames: {episodes: 6}
+        # AIR's frames: the same episodes rendered at 32×32
+        air_frames: {env: daft/Stacking-8B-v0, episodes: 60, max_steps: 30, seed: 200000, policy: rearrange,
+                     obs_mode: pixels, image_size: 32, env_kwargs: {terminate_on_success: false}}
+        air_test_frames: {env: daft/Stacking-8B-UnseenMass-v0, episodes: 6, max_steps: 30, seed: 500000,
+                          policy: rearrange, obs_mode: pixels, image_size: 32, env_kwargs: {terminate_on_success: false}}
+    # the encoders: Spriteworld's cpu settings (SA ~25 minutes, AIR on 32×32 frames ~30, one thread each)
+    pretrain:
+      steps: 8000
+      batch_size: 16
+      lr: 4.0e-4
+      warmup_steps: 500
+      decay_steps: 10000
+      sa: {resolution: 64, slots: 10, slot_dim: 64, mlp_hidden: 128, encoder_channels: 32, encoder_layers: 3,
+           encoder_kernel: 3, encoder_stride: 2, decoder: attention, locality: 0.04, colour_augment: true,
+           mask_posterior_std: 0.05}
+      eval_episodes: 6
+      trainer: {threads: 1}
+      air: {resolution: 32, max_objects: 9, z_what: 16, glimpse: 8, lstm_hidden: 256, encoder_channels: 16,
+            mlp_hidden: 256, prior_anneal_steps: 2000, steps: 8000, batch_size: 32, lr: 4.0e-4,
+            warmup_steps: 500, decay_steps: 8000, trainer: {threads: 1},
+            frames: [air_frames], test: air_test_frames}
     model:
       step1: {steps: 1500, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_sparse: 0.01}
       step2_1: {steps: 400, lr: 1.0e-3}

@@ -359,10 +359,10 @@ def _pretrain(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None
     cfg, run_dir = _load(args)
     if cfg.pretrain is None:
         raise ConfigError("the config has no 'pretrain' section")
-    if cfg.tasks:  # the encoders learn from the task-free frames
-        from pipelines.config import without_tasks
+    from pipelines.config import pretrain_only, without_tasks
 
-        cfg = without_tasks(cfg)
+    # the encoders learn from the task-free frames
+    cfg = without_tasks(cfg) if cfg.tasks else pretrain_only(cfg)
     run_stages(cfg, run_dir, "collect", progress=not args.no_progress)  # the frames it reads
     metrics = run_pretrain(cfg, run_dir, encoder=args.encoder, progress=not args.no_progress)
     save_config(cfg, run_dir / "config.yaml")

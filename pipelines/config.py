@@ -610,6 +610,13 @@ def for_task(cfg: Config, task: str) -> Config:
     data = fill(data)
     data = _overlay(data, fill(copy.deepcopy(cfg.task_settings.get(task, {}))))
     data["task_settings"] = {}
+    return used_only(build(Config, data, ""))
+
+
+def used_only(cfg: Config) -> Config:
+    """The config with only the datasets its model and policy stages read (the pixel datasets a config
+    names for ``pretrain`` are no part of a symbolic run)."""
+    data = to_dict(cfg)
     used = set()
     if cfg.model is not None:
         used |= {cfg.model.single, *cfg.model.multi}
@@ -619,6 +626,17 @@ def for_task(cfg: Config, task: str) -> Config:
         used |= set(cfg.policy.starts)
     if used:
         data["collect"]["datasets"] = {k: v for k, v in data["collect"]["datasets"].items() if k in used}
+    return build(Config, data, "")
+
+
+def pretrain_only(cfg: Config) -> Config:
+    """The config with only the pixel datasets the encoders pretrain and are measured on."""
+    if cfg.pretrain is None:
+        raise ConfigError("a pixel run needs the config's 'pretrain' section (the encoders)")
+    pc = cfg.pretrain
+    used = {*pc.frames, pc.test, *(pc.air.frames or []), *([pc.air.test] if pc.air.test else [])}
+    data = to_dict(cfg)
+    data["collect"]["datasets"] = {k: v for k, v in data["collect"]["datasets"].items() if k in used}
     return build(Config, data, "")
 
 

@@ -202,6 +202,10 @@ def run_stages(cfg: Config, run_dir: Path, target: str = "report", progress: boo
         cfg = without_tasks(cfg)
     if cfg.tasks:
         return run_tasks(cfg, Path(run_dir), target, progress)
+    if target not in ("pretrain", "collect"):  # a run collects what its stages read, not the encoders' frames
+        from pipelines.config import used_only
+
+        cfg = used_only(cfg)
     names = plan(target)
     for name in names:
         for section in STAGES[name].sections:
@@ -255,7 +259,7 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
 
     from envs.registry import make
     from pipelines.collect import dataset_path, run_collect
-    from pipelines.config import encoded_config, for_task, without_tasks
+    from pipelines.config import encoded_config, for_task, pretrain_only, without_tasks
     from pipelines.encode import BATCH, encode_file, ensure_readout, load_tracker
     from pipelines.pretrain import _trainer, run_pretrain
 
@@ -274,7 +278,7 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
                     "have one (the class head's object), so --obs pixels runs Spriteworld"
                 )
     save_config(cfg, run_dir / "config.yaml")
-    base = without_tasks(cfg) if cfg.tasks else cfg
+    base = without_tasks(cfg) if cfg.tasks else pretrain_only(cfg)
     out: dict[str, Any] = {"seconds": {}, "encoders": {}, "tasks": {}}
     t0 = time.perf_counter()
     run_collect(base, run_dir, progress=progress)
@@ -288,7 +292,7 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
     if target == "pretrain":
         return out
     for task in cfg.tasks or [""]:
-        tcfg, tdir = (for_task(cfg, task), run_dir / task) if task else (cfg, run_dir)
+        tcfg, tdir = for_task(cfg, task), run_dir / task if task else run_dir
         for enc in cfg.encode.encoders:
             torch.set_num_threads(_trainer(cfg.pretrain, enc).threads)  # as the encoder trained: the cpu's one
             t0 = time.perf_counter()

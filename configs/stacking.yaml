@@ -81,6 +81,9 @@ defaults:
     adapt_episodes: 2
     adapt_steps: 10
     adapt_policy: rearrange
+    # Table A9 (D.5): the world models also planned two pick-and-places ahead, on 8 blocks with unseen masses
+    horizons: [2]
+    horizon_splits: [daft/Stacking-8B-UnseenMass-v0]
 
 profiles:
   # tiny: seconds, for the tests
@@ -89,19 +92,21 @@ profiles:
       datasets:
         single: {episodes: 4, max_steps: 8}
         multi: {env: daft/Stacking-3B-v0, episodes: 3, max_steps: 8}
-        frames: {episodes: 2, max_steps: 6, image_size: 16}
-        test_frames: {episodes: 1, max_steps: 4, image_size: 16}
+        # a block is a pixel or two at 16×16: 32×32
+        frames: {episodes: 2, max_steps: 6, image_size: 32}
+        test_frames: {episodes: 1, max_steps: 4, image_size: 32}
     pretrain:
       steps: 3
       batch_size: 4
       warmup_steps: 2
-      sa: {resolution: 16, slots: 4, slot_dim: 16, mlp_hidden: 16, encoder_channels: 8, encoder_layers: 2,
+      sa: {resolution: 32, slots: 4, slot_dim: 16, mlp_hidden: 16, encoder_channels: 8, encoder_layers: 2,
            encoder_kernel: 3, encoder_stride: 2, decoder: attention, locality: 0.1, colour_augment: true,
            mask_posterior_std: 0.05}
-      air: {resolution: 16, max_objects: 3, z_what: 4, glimpse: 4, lstm_hidden: 16, encoder_channels: 8,
+      air: {resolution: 32, max_objects: 3, z_what: 4, glimpse: 4, lstm_hidden: 16, encoder_channels: 8,
             mlp_hidden: 16, prior_anneal_steps: 2, steps: 40, batch_size: 4, warmup_steps: 2}
       eval_episodes: 1
-    encode: {appearance: 4}
+    # SA alone: AIR after 40 steps takes no step on a 32×32 scene of blocks (tests/test_air.py tests AIR)
+    encode: {appearance: 4, encoders: [sa]}
     model:
       step1: {steps: 4, batch_size: 8, window: 6}
       step2_1: {steps: 3, batch_size: 8, window: 6}
@@ -117,6 +122,7 @@ profiles:
       simulator_cem: {iterations: 1, samples: 4}
     evaluate:
       splits: [daft/Stacking-2B-v0, daft/Stacking-2B-UnseenMass-v0]
+      horizon_splits: [daft/Stacking-2B-UnseenMass-v0]
       episodes: 1
       adapt_episodes: 1
       adapt_steps: 4

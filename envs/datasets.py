@@ -9,7 +9,8 @@ One file holds the episodes of one env variant. Per episode ``e`` with ``L = len
   (what a learned reward and termination head is trained on; files from before them lack both)
 * ``cls [E, M]``, ``present [E, M]``, ``latents [E, M, K]`` (true θ), ``length [E]``, ``success [E]``,
   ``returns [E]``
-* pixels only: ``frames [E, S, H, W, 3]`` uint8 and ``masks [E, S, H, W]`` (object index, -1 none, -2 gripper)
+* pixels only: ``frames [E, S, H, W, 3]`` uint8 and ``masks [E, S, H, W]`` (object index, -1 none, -2 gripper);
+  for an env whose goal is an image (Stacking), ``goal_frames [E, H, W, 3]`` and ``goal_masks [E, H, W]``
 
 The file's attributes carry the spec (JSON), env id and arguments, split, seed, policy and counts. It
 is written as ``NAME.partial`` and renamed when complete, so a file with the final name is whole; an
@@ -330,7 +331,8 @@ def collect(
         with f:
             E = episodes
             if "attrs" not in f:
-                create_arrays(f, E, S, M, D, spec, base.image_size if pixels else 0)
+                goal = pixels and hasattr(base, "goal_image")  # an env whose goal is an image (Stacking)
+                create_arrays(f, E, S, M, D, spec, base.image_size if pixels else 0, goal=goal)
                 f.attrs.update({"request": request, "episodes_done": 0})
             start = int(f.attrs["episodes_done"])
             bar = _progress(progress, E, f"collect {env_id}", start)
@@ -401,9 +403,11 @@ def create_arrays(
     spec: EnvSpec,
     image_size: int,
     extra: dict[str, tuple[tuple[int, ...], Any]] | None = None,
+    goal: bool = False,
 ) -> None:
     """The arrays of a dataset file (the module doc), one episode a chunk; ``extra``: name → (shape, dtype)
-    of arrays a writer adds (the encode stage's per-step presence)."""
+    of arrays a writer adds (the encode stage's per-step presence); ``goal``: each episode's goal image
+    and its masks (pixel files of an env whose goal is an image)."""
 
     def ds(name: str, shape: tuple[int, ...], dtype: Any) -> None:
         if 0 in shape:  # e.g. latents of an env without any: HDF5 cannot chunk (or compress) an empty dim
@@ -431,6 +435,9 @@ def create_arrays(
     if image_size:
         ds("frames", (E, S, image_size, image_size, 3), np.uint8)
         ds("masks", (E, S, image_size, image_size), np.int16)
+        if goal:
+            ds("goal_frames", (E, image_size, image_size, 3), np.uint8)
+            ds("goal_masks", (E, image_size, image_size), np.int16)
     for name, (shape, dtype) in (extra or {}).items():
         ds(name, shape, dtype)
 
@@ -457,6 +464,7 @@ def _write_episode(
     state = info["objects"] if pixels else obs
     ep = _Episode(S, M, D, spec, pixels, base.image_size)
     ep.record_state(0, state, obs if pixels else None, info)
+    ep.goal = (info["goal_image"], info["goal_masks"]) if pixels and "goal_image" in info else None
     ret, t = 0.0, 0
     while True:
         a = np.asarray(act(state), np.float32)
@@ -521,6 +529,8 @@ def _store(f: h5py.File, e: int, ep: _Episode, state: dict, info: dict, t: int, 
     f["length"][e], f["success"][e], f["returns"][e] = t, bool(info["is_success"]), ret
     if pixels:
         f["frames"][e], f["masks"][e] = ep.frames, ep.masks
+        if "goal_frames" in f and ep.goal is not None:
+            f["goal_frames"][e], f["goal_masks"][e] = ep.goal
 
 
 class _Episode:
@@ -535,6 +545,7 @@ class _Episode:
         self.co = np.zeros((S - 1, M, M), bool)
         self.successes = np.zeros(S - 1, bool)
         self.failures = np.zeros(S - 1, bool)
+        self.goal: tuple[np.ndarray, np.ndarray] | None = None  # the goal image and its masks
         if pixels:
             self.frames = np.zeros((S, size, size, 3), np.uint8)
             self.masks = np.full((S, size, size), -1, np.int16)

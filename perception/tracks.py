@@ -13,6 +13,11 @@ Each sprite track becomes an object row of the **learned spec** (:func:`encoded_
   centroid, AIR's glimpse centre), fitted on the true positions the pretraining frames carry, so the
   world model's position attribute means position; ``velocity``: its difference between frames.
 
+For an env whose agent is not in the frames (Stacking's gripper), the agent state is the env's own
+proprioception, and no track is the agent. For an env whose goal is an image (Stacking), each row also
+carries ``goal``: the position read out of the goal image's track whose colour (the mean of the pixels
+the track covers) is nearest the row's own, fixed when the row is first handed out.
+
 Presence, per step: the track wins enough of the frame's pixels (SA) or AIR took the step (z_pres). The
 present track the class head most calls agent is the agent (if it says so with P > 0.5, or none has
 been yet; else the agent keeps its last position), and its position read-out is the agent state.
@@ -39,16 +44,17 @@ import torch.nn.functional as F
 from gymnasium import spaces
 
 from envs.errors import CheckpointError
-from envs.spec import Attribute, EnvSpec, ObjectClass, template
+from envs.spec import Attribute, EnvSpec, ObjectClass, pattern, template
 from perception import air
 from perception.air import AIR
+from perception.data import AGENT
 from perception.metrics import match_slots
 from perception.slot_attention import SlotAttentionAE
 
 #: the learned spec's attribute groups, in layout order (appearance's width is the read-out's)
-GROUPS = ("appearance", "position", "velocity")
+GROUPS = ("appearance", "position", "velocity", "goal")
 #: which learned group stands for each named attribute of a symbolic spec (for the true graphs)
-GROUP_OF = {"position": "position", "velocity": "velocity"}  # every other attribute: appearance
+GROUP_OF = {"position": "position", "velocity": "velocity", "goal": "goal"}  # every other one: appearance
 READOUT_VERSION = 1
 
 
@@ -61,6 +67,7 @@ class Step:
     area: np.ndarray  # [B, K] the share of the frame the track's soft mask covers (SA) / its z_pres (AIR)
     present: np.ndarray  # [B, K] bool, the encoder's own presence
     probs: np.ndarray  # [B, K, C] class-head probabilities
+    colour: np.ndarray | None = None  # [B, K, 3] the mean colour of the pixels the track covers, in [0, 1]
     masks: np.ndarray | None = None  # [B, K, H, W] bool, when asked for (fitting, metrics): SA's argmax
     # masks, AIR's glimpse boxes
 
@@ -100,6 +107,7 @@ class _SA:
             area=area,
             present=won > self.threshold,  # the soft masks' mean misses the agent's thin cross at times
             probs=o["class_logits"].softmax(-1).numpy(),
+            colour=_colours(frames, hard.numpy()),
             masks=hard.bool().numpy() if masks else None,
         )
 
@@ -133,21 +141,28 @@ class _AIR:
             return np.take_along_axis(x, order.reshape(B, N, *[1] * (x.ndim - 2)), 1)
 
         where, pres = take(where), take(pres)
-        hard = None
-        if masks:  # each taken step's glimpse box: what it attends, even before its decoder draws anything
-            H = frames.shape[1]
-            grid = (np.arange(H) + 0.5) / H * 2 - 1  # pixel centres in grid_sample's [-1, 1]
-            s, x, y = (where[..., i, None, None] for i in range(3))
-            hard = (np.abs(grid[None, None, None, :] - x) <= s) & (np.abs(grid[None, None, :, None] - y) <= s)
-            hard &= pres[..., None, None]
+        # each taken step's glimpse box: what it attends, even before its decoder draws anything
+        H = frames.shape[1]
+        grid = (np.arange(H) + 0.5) / H * 2 - 1  # pixel centres in grid_sample's [-1, 1]
+        s, x, y = (where[..., i, None, None] for i in range(3))
+        hard = (np.abs(grid[None, None, None, :] - x) <= s) & (np.abs(grid[None, None, :, None] - y) <= s)
+        hard &= pres[..., None, None]
         return Step(
             vec=np.concatenate([where, take(what)], -1),
             centre=np.clip((where[..., 1:] + 1) / 2, 0, 1),
             area=take(o["pres_prob"].numpy()),
             present=pres,
             probs=take(probs),
-            masks=hard,
+            colour=_colours(frames, hard),
+            masks=hard if masks else None,
         )
+
+
+def _colours(frames: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """``[B, K, 3]``: the mean colour of each track's pixels (``masks [B, K, H, W]``), 0 for none."""
+    m = np.asarray(masks, np.float32)
+    rgb = np.einsum("bkhw,bhwc->bkc", m, np.asarray(frames, np.float32) / 255.0)
+    return rgb / np.maximum(m.sum((2, 3)), 1.0)[..., None]
 
 
 @dataclass
@@ -159,13 +174,19 @@ class ReadOut:
     mean: np.ndarray  # [F] of the sprite tracks' object vectors
     components: np.ndarray  # [A, F], each divided by its component's standard deviation
     scale: np.ndarray  # [F] the object vectors' standard deviations (the ridge's inputs are standardised)
-    weights: np.ndarray  # [F + 3, 2] ridge weights on (standardised vector, centre, 1)
+    weights: np.ndarray  # [F + 3, P] ridge weights on (standardised vector, centre, 1)
     merge_radius: float = 0.04
     meta: dict[str, Any] = field(default_factory=dict)
+    agent: bool = True
+    """whether the agent is in the frames (a track of its own); else its state is the env's proprioception"""
 
     @property
     def appearance_size(self) -> int:
         return len(self.components)
+
+    @property
+    def position_size(self) -> int:
+        return int(self.weights.shape[1])
 
     @property
     def fingerprint(self) -> str:
@@ -176,6 +197,8 @@ class ReadOut:
         for a in (self.mean, self.components, self.scale, self.weights):
             h.update(np.ascontiguousarray(a, np.float64).tobytes())
         h.update(str(self.merge_radius).encode())
+        if not self.agent:
+            h.update(b"no agent in the frames")
         return h.hexdigest()[:16]
 
     def appearance(self, vec: np.ndarray) -> np.ndarray:
@@ -188,7 +211,8 @@ class ReadOut:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
-        blob = {k: getattr(self, k) for k in ("encoder", "mean", "components", "scale", "weights", "merge_radius")}
+        keys = ("encoder", "mean", "components", "scale", "weights", "merge_radius", "agent")
+        blob = {k: getattr(self, k) for k in keys}
         torch.save({"version": READOUT_VERSION, **blob, "meta": self.meta}, tmp)
         tmp.replace(path)
         return path
@@ -243,12 +267,32 @@ class Tracker:
         self.votes = np.zeros((B, K, len(self.module.hparams.class_names)))
         self.row_of = np.full((B, K), -1, np.int64)
         self.free = np.zeros(B, np.int64)
-        self.last = np.zeros((B, rows, 2), np.float32)  # each row's position at its last present step
+        P = self.readout.position_size if self.readout is not None else 2
+        self.last = np.zeros((B, rows, P), np.float32)  # each row's position at its last present step
         self.seen = np.zeros((B, rows), bool)
         self.row_attrs: np.ndarray | None = None  # each row's attributes at its last present step
         self.missing = np.zeros((B, rows), np.int64)  # steps since then
         self.agent = np.zeros((B, 2), np.float32)
         self.agent_seen = np.zeros(B, bool)
+        self.goal_pos: list[np.ndarray] | None = None  # per episode, the goal image's tracks [n, P]
+        self.goal_colour: list[np.ndarray] = []  # … and their colours [n, 3]
+        self.goal = np.zeros((B, rows, 0), np.float32)  # each row's goal (once it has one)
+        self.has_goal = np.zeros((B, rows), bool)
+        self.goal_of: list[dict[int, int]] = [{} for _ in range(B)]  # row → its goal track
+
+    def set_goals(self, frames: np.ndarray, seeds: list[int]) -> None:
+        """Read the goal images ``[B, H, W, 3]`` of this batch's episodes: each of their object tracks'
+        position and colour, which the rows' goals are matched from (the module doc)."""
+        assert self.readout is not None, "fit or load a read-out first"
+        backend = _AIR(self.module) if self.kind == "air" else _SA(self.module, self.threshold)
+        backend.reset(seeds)
+        s = backend.step(frames, False)
+        keep = self._sprites(s, s.probs.argmax(-1), np.zeros(len(frames), bool), np.zeros(len(frames), int))
+        pos = self.readout.position(s.vec, s.centre)
+        keep = self._merge(keep, pos, s.area)
+        self.goal_pos = [pos[b, keep[b]] for b in range(len(frames))]
+        self.goal_colour = [s.colour[b, keep[b]] for b in range(len(frames))]
+        self.goal = np.zeros((len(frames), self.M, self.readout.position_size), np.float32)
 
     def _tracks(self) -> int:
         return self.module.max_objects if self.kind == "air" else self.module.num_slots
@@ -258,14 +302,41 @@ class Tracker:
             raise ValueError(f"frames are {frames.shape[1:3]}, the {self.kind} encoder takes {self.resolution}²")
         return self.backend.step(frames, masks)
 
-    def objects(self, s: Step) -> dict[str, np.ndarray]:
+    def _sprites(self, s: Step, cls: np.ndarray, has_agent: np.ndarray, agent_k: np.ndarray) -> np.ndarray:
+        """Which present tracks are objects: not the agent's, and for SA not the background slot or a
+        second slot on the agent (the class head's running vote ``cls``)."""
+        B = len(s.present)
+        sprite = s.present.copy()
+        sprite[np.arange(B)[has_agent], agent_k[has_agent]] = False
+        if self.kind == "sa":
+            p_agent = s.probs[..., self.agent_class]
+            sprite &= (cls != self.background) & (cls != self.agent_class) & (p_agent <= 0.5)
+        return sprite
+
+    def _merge(self, sprite: np.ndarray, pos: np.ndarray, area: np.ndarray) -> np.ndarray:
+        """Drop a sprite read out within ``merge_radius`` of a larger one (that one's second slot)."""
+        assert self.readout is not None
+        sprite = sprite.copy()
+        for b in range(len(sprite)):
+            idx = np.flatnonzero(sprite[b])
+            for i in idx[np.argsort(-area[b, idx])]:
+                if not sprite[b, i]:
+                    continue
+                near = np.linalg.norm(pos[b, idx] - pos[b, i], axis=-1) < self.readout.merge_radius
+                for j in idx[near]:
+                    if j != i and area[b, j] <= area[b, i]:
+                        sprite[b, j] = False
+        return sprite
+
+    def objects(self, s: Step, agent: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Object rows of one step: ``objects [B, M, D]``, ``present [B, M]``, ``agent [B, 2]``, and
-        ``track [B, M]`` (the track behind each row, −1 none)."""
+        ``track [B, M]`` (the track behind each row, −1 none). ``agent [B, G]``: the agent's state when
+        the agent is not in the frames (the env's proprioception)."""
         ro = self.readout
         assert ro is not None, "fit or load a read-out first"
         self.votes += s.probs
         cls = self.votes.argmax(-1)  # the running vote: a track keeps its class through a flicker
-        pos = ro.position(s.vec, s.centre)  # [B, K, 2]
+        pos = ro.position(s.vec, s.centre)  # [B, K, P]
         B = len(pos)
         # one agent: the present track the class head is surest of, if it is more sure than not (else the
         # agent holds its last position: SA's background slot swallows the agent now and then); every other
@@ -273,23 +344,18 @@ class Tracker:
         # background slot; a second slot on the agent's cross)
         p_agent = np.where(s.present, s.probs[..., self.agent_class], 0.0)
         agent_k = p_agent.argmax(1)
-        has_agent = (p_agent.max(1) > 0.5) | (~self.agent_seen & (p_agent.max(1) > 0))
+        if ro.agent:
+            has_agent = (p_agent.max(1) > 0.5) | (~self.agent_seen & (p_agent.max(1) > 0))
+        else:
+            if agent is None:
+                raise ValueError("the agent is not in the frames: pass its state (the env's proprioception)")
+            has_agent = np.zeros(B, bool)
+            self.agent = np.asarray(agent, np.float32).reshape(B, -1).copy()
         self.agent_seen |= has_agent
-        sprite = s.present.copy()
-        sprite[np.arange(B)[has_agent], agent_k[has_agent]] = False
-        if self.kind == "sa":
-            sprite &= (cls != self.background) & (cls != self.agent_class) & (p_agent <= 0.5)
-        for b in range(B):  # a sprite read out within merge_radius of a larger one is that one's second slot
-            idx = np.flatnonzero(sprite[b])
-            for i in idx[np.argsort(-s.area[b, idx])]:
-                if not sprite[b, i]:
-                    continue
-                near = np.linalg.norm(pos[b, idx] - pos[b, i], axis=-1) < ro.merge_radius
-                for j in idx[near]:
-                    if j != i and s.area[b, j] <= s.area[b, i]:
-                        sprite[b, j] = False
-        A = ro.appearance_size
-        out = np.zeros((B, self.M, A + 4), np.float32)
+        sprite = self._merge(self._sprites(s, cls, has_agent, agent_k), pos, s.area)
+        A, P = ro.appearance_size, ro.position_size
+        goals = self.goal_pos is not None
+        out = np.zeros((B, self.M, A + 2 * P + (P if goals else 0)), np.float32)
         present = np.zeros((B, self.M), bool)
         track = np.full((B, self.M), -1, np.int64)
         app = ro.appearance(s.vec)
@@ -309,59 +375,97 @@ class Tracker:
                 r = self.row_of[b, k]
                 if r < 0 or present[b, r]:
                     continue
-                vel = pos[b, k] - self.last[b, r] if self.seen[b, r] else np.zeros(2, np.float32)
-                out[b, r] = np.concatenate([app[b, k], pos[b, k], vel])
+                vel = pos[b, k] - self.last[b, r] if self.seen[b, r] else np.zeros(P, np.float32)
+                if goals and not self.has_goal[b, r]:
+                    assert s.colour is not None, "rows with goals need the tracks' colours"
+                    self._match_goal(b, r, s.colour[b, k])
+                out[b, r, : A + 2 * P] = np.concatenate([app[b, k], pos[b, k], vel])
+                if goals:
+                    out[b, r, A + 2 * P :] = self.goal[b, r]
                 present[b, r], track[b, r] = True, k
                 self.last[b, r], self.seen[b, r] = pos[b, k], True
             if has_agent[b]:
-                self.agent[b] = pos[b, agent_k[b]]
+                self.agent[b] = pos[b, agent_k[b], :2]
         if self.hold:  # a row hidden for a few steps (the agent over its sprite) stays where it was, still
             if self.row_attrs is None:
                 self.row_attrs = np.zeros_like(out)
             self.missing = np.where(present, 0, self.missing + 1)
             keep = ~present & self.seen & (self.missing <= self.hold)
             out[keep] = self.row_attrs[keep]
-            out[keep, -2:] = 0.0
+            out[keep, A + P : A + 2 * P] = 0.0  # at rest
             present |= keep
             self.row_attrs = np.where(present[..., None], out, self.row_attrs)
         return {"objects": out, "present": present, "agent": self.agent.copy(), "track": track}
 
+    def _match_goal(self, b: int, r: int, colour: np.ndarray) -> None:
+        """Row ``r``'s goal: the goal track of the nearest colour that no other row has taken (of all of
+        them once every one is taken; none, the goal left at 0, when the goal image showed no object)."""
+        assert self.goal_pos is not None
+        pos, col = self.goal_pos[b], self.goal_colour[b]
+        if not len(pos):
+            return
+        taken = np.zeros(len(pos), bool)
+        for q in np.flatnonzero(self.has_goal[b]):
+            taken[self.goal_of[b][q]] = True
+        d = np.linalg.norm(col - colour, axis=-1) + np.where(taken & ~taken.all(), 1e3, 0.0)
+        g = int(d.argmin())
+        self.goal[b, r], self.has_goal[b, r] = pos[g], True
+        self.goal_of[b][r] = g
+
 
 def encoded_spec(source: EnvSpec, readout: ReadOut, rows: int) -> EnvSpec:
-    """The learned spec: one object class (the class head's sprite) with appearance, position and velocity,
-    the source's action, an agent of 2 (its read-out position), and true graphs grouped from the source's
-    (an edge between groups where any of their named attributes has one)."""
+    """The learned spec: one object class (the class head's object) with appearance, position, velocity
+    and, where the source has a goal (an image's), goal; the source's latent names, action and agent;
+    and true graphs grouped from the source's (an edge between groups where any of their named
+    attributes has one)."""
     if len(source.classes) != 1:
         raise CheckpointError(f"encoding needs a spec of one object class; {source.name!r} has {len(source.classes)}")
     c = source.classes[0]
     names = c.attribute_names()
+    if "position" in names and c.attributes[c.index("position")].size != readout.position_size:
+        raise CheckpointError(
+            f"{source.name!r} has {c.attributes[c.index('position')].size}-D positions, the read-out reads out "
+            f"{readout.position_size}-D ones"
+        )
     group = {n: GROUP_OF.get(n, "appearance") for n in names}
+    groups = [g for g in GROUPS if g != "goal" or "goal" in names]
     t = c.template
 
-    def parents(row: np.ndarray) -> list[str]:
-        return sorted({group[names[j]] for j in np.flatnonzero(row)})
+    def parents(row: np.ndarray, of: list[str] = names) -> list[str]:
+        return sorted({group[of[j]] for j in np.flatnonzero(row)})
 
-    ss: dict[str, list[str]] = {g: [] for g in GROUPS}
+    ss: dict[str, list[str]] = {g: [] for g in groups}
+    latent: dict[str, list[str]] = {}
     for i, n in enumerate(names):
         ss[group[n]] = sorted(set(ss[group[n]]) | set(parents(t.G_ss[i])))
+        hit = [c.latents[k] for k in np.flatnonzero(t.G_θs[i])]
+        if hit:
+            latent[group[n]] = sorted(set(latent.get(group[n], [])) | set(hit))
     graph = template(
-        list(GROUPS),
-        (),
+        groups,
+        c.latents,
         ss=ss,
         action=sorted({group[names[i]] for i in np.flatnonzero(t.G_as)}),
-        latent={},
+        latent=latent,
         reward=parents(t.G_sr),
         action_reward=bool(t.G_ar),
     )
-    attrs = (Attribute("appearance", readout.appearance_size), Attribute("position", 2), Attribute("velocity", 2))
-    sprite = ObjectClass(c.name, attrs, (), graph)
+    P = readout.position_size
+    sizes = {"appearance": readout.appearance_size, "position": P, "velocity": P, "goal": P}
+    sprite = ObjectClass(c.name, tuple(Attribute(g, sizes[g]) for g in groups), c.latents, graph)
+    interactions = []
+    for p in source.interactions:  # the same source → target pattern, grouped
+        edges: dict[str, set[str]] = {}
+        for i, n in enumerate(names):
+            edges.setdefault(group[n], set()).update(parents(p.G[i]))
+        interactions.append(pattern(sprite, sprite, {k: sorted(v) for k, v in edges.items() if v}))
     return EnvSpec(
         f"{source.name}-{readout.encoder}",
         (sprite,),
         action_size=source.action_size,
-        agent_size=2,
+        agent_size=source.agent_size,
         max_objects=rows,
-        interactions=(),
+        interactions=tuple(interactions),
         continuous_actions=source.continuous_actions,
         action_points=source.action_points,
         action_scale=source.action_scale,
@@ -386,8 +490,14 @@ def fit_readout(
     Tracks are Hungarian-matched to the true objects by mask IoU; each pair with IoU above ``min_iou`` is
     one example of the read-out and each such sprite one of the appearance's components (a slot that
     holds two sprites, or half of one, would teach the read-out a place between them); with too few of
-    those, every matched pair.
+    those, every matched pair. Positions may be 2-D or 3-D (``P``); frames without the agent in their
+    masks make a read-out that leaves the agent to the env (:attr:`ReadOut.agent`).
     """
+    agent_in_frames = bool((masks == AGENT).any())
+    if agent_in_frames and agent.shape[-1] != positions.shape[-1]:
+        raise CheckpointError(
+            f"the agent is in the frames but its state has {agent.shape[-1]} dims, positions {positions.shape[-1]}"
+        )
     X: list[np.ndarray] = []
     C: list[np.ndarray] = []
     Y: list[np.ndarray] = []
@@ -408,15 +518,15 @@ def fit_readout(
                     C.append(s.centre[i, k])
                     Y.append(agent[e, t] if obj < 0 else positions[e, t, obj])
                     is_sprite.append(obj >= 0)
-    good = np.asarray(iou) > min_iou
-    if (good & np.asarray(is_sprite)).sum() < max(appearance, 2) or good.sum() < 10:
+    good, is_sprite = np.asarray(iou, float) > min_iou, np.asarray(is_sprite, bool)
+    if (good & is_sprite).sum() < max(appearance, 2) or good.sum() < 10:
         good[:] = True  # an encoder that segments poorly (the tiny profile's): every matched pair
     sel = np.flatnonzero(good)
-    if np.asarray(is_sprite)[sel].sum() < max(appearance, 2) or len(sel) < 10:
+    if is_sprite[sel].sum() < max(appearance, 2) or len(sel) < 10:
         n = int(np.sum(is_sprite))
         raise CheckpointError(f"the encoder matched {n} sprites in {E} episodes: too few to read out")
     Xv, Cv, Yv = np.asarray(X)[sel], np.asarray(C)[sel], np.asarray(Y)[sel]
-    S = Xv[np.asarray(is_sprite)[sel]]
+    S = Xv[is_sprite[sel]]
     mean, scale = S.mean(0), S.std(0) + 1e-6
     # principal components of the sprite vectors, each scaled to unit variance (whitened)
     _, sv, vt = np.linalg.svd(S - mean, full_matrices=False)
@@ -434,7 +544,7 @@ def fit_readout(
         "fit_error_mean": float(err.mean()),
         "episodes": E,
     }
-    return ReadOut(tracker.kind, mean, comps.astype(np.float64), scale, W, merge_radius, meta)
+    return ReadOut(tracker.kind, mean, comps.astype(np.float64), scale, W, merge_radius, meta, agent_in_frames)
 
 
 class EncodedEnv(gym.Wrapper):
@@ -456,8 +566,9 @@ class EncodedEnv(gym.Wrapper):
             }
         )
 
-    def _obs(self, frame: np.ndarray) -> dict[str, np.ndarray]:
-        o = self.tracker.objects(self.tracker.step(frame[None]))
+    def _obs(self, frame: np.ndarray, info: dict[str, Any]) -> dict[str, np.ndarray]:
+        agent = None if self.tracker.readout.agent else info["objects"]["agent"][None]  # proprioception
+        o = self.tracker.objects(self.tracker.step(frame[None]), agent)
         M = self.encoded.max_objects
         return {
             "objects": o["objects"][0],
@@ -468,9 +579,12 @@ class EncodedEnv(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         frame, info = self.env.reset(seed=seed, options=options)
-        self.tracker.reset([0 if seed is None else int(seed)], self.encoded.max_objects)
-        return self._obs(frame), info
+        seeds = [0 if seed is None else int(seed)]
+        self.tracker.reset(seeds, self.encoded.max_objects)
+        if "goal" in self.encoded.classes[0].attribute_names():
+            self.tracker.set_goals(info["goal_image"][None], seeds)
+        return self._obs(frame, info), info
 
     def step(self, action):
         frame, r, te, tr, info = self.env.step(action)
-        return self._obs(frame), r, te, tr, info
+        return self._obs(frame, info), r, te, tr, info

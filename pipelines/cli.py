@@ -431,11 +431,13 @@ def _stage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     result = run_stages(cfg, run_dir, args.command, progress)
     if cfg.tasks or cfg.obs == "pixels":  # sub-runs per task (and encoder): pipelines/run.py
         if "report" in result:
-            from pipelines.report import print_tasks_report
+            from pipelines.report import print_report, print_tasks_report
 
-            print_tasks_report(result["report"])
-        else:
+            (print_tasks_report if cfg.tasks else print_report)(result["report"])
+        elif cfg.tasks:
             console.print(f"{args.command}: done for {', '.join(cfg.tasks)} in {run_dir}/TASK/")
+        else:
+            console.print(f"{args.command}: done for {', '.join(cfg.encode.encoders)} in {run_dir}/ENC/")
         return
     out = result[args.command]
     if args.command == "policy":

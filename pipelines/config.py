@@ -393,6 +393,11 @@ class EvaluateConfig:
     """steps of each context trajectory"""
     adapt_policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "rearrange"] = "noisy"
     """behaviour policy of the context trajectories (envs/datasets.py)"""
+    horizons: list[int] = field(default_factory=list)
+    """Table A9 (learner mpc): further CEM horizons, in steps imagined ahead, that every world-model method
+    is also planned with on ``horizon_splits`` (the main table's is ``policy.cem.horizon``)"""
+    horizon_splits: list[str] = field(default_factory=list)
+    """the splits of ``horizons``, each one of ``splits`` (absent: the last of them)"""
 
 
 @dataclass

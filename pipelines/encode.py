@@ -169,13 +169,16 @@ def track_metrics(tracker: Tracker, d: dict[str, np.ndarray], batch: int = 64) -
     E, T = d["frames"].shape[:2]
     counts, errors, agent_err, consistent = [], [], [], []
     M = d["positions"].shape[2]
+    ro = tracker.readout
+    assert ro is not None
+    at = slice(ro.appearance_size, ro.appearance_size + ro.position_size)  # a row's position
     for e0 in range(0, E, batch):
         rows = list(range(e0, min(E, e0 + batch)))
         tracker.reset(rows, M)
         idx = np.full((len(rows), T, M), -1)
         for t in range(T):
             s = tracker.step(d["frames"][rows, t], masks=True)
-            o = tracker.objects(s)
+            o = tracker.objects(s, None if ro.agent else d["agent"][rows, t])
             for i, e in enumerate(rows):
                 if t > d["length"][e]:
                     continue
@@ -187,8 +190,9 @@ def track_metrics(tracker: Tracker, d: dict[str, np.ndarray], batch: int = 64) -
                     obj = of_track.get(int(o["track"][i, r]), -1)
                     idx[i, t, r] = obj
                     if obj >= 0:
-                        errors.append(np.linalg.norm(o["objects"][i, r, -4:-2] - d["positions"][e, t, obj]))
-                agent_err.append(np.linalg.norm(o["agent"][i] - d["agent"][e, t]))
+                        errors.append(np.linalg.norm(o["objects"][i, r, at] - d["positions"][e, t, obj]))
+                if ro.agent:
+                    agent_err.append(np.linalg.norm(o["agent"][i] - d["agent"][e, t]))
         for i in range(len(rows)):
             for r in range(M):
                 seen = idx[i, :, r][idx[i, :, r] >= 0]
@@ -197,7 +201,7 @@ def track_metrics(tracker: Tracker, d: dict[str, np.ndarray], batch: int = 64) -
     return {
         "count_accuracy": float(np.mean(counts)),
         "position_error": float(np.mean(errors)) if errors else float("nan"),
-        "agent_error": float(np.mean(agent_err)),
+        "agent_error": float(np.mean(agent_err)) if agent_err else float("nan"),
         "row_consistency": float(np.mean(consistent)) if consistent else float("nan"),
         "frames": len(counts),
         "episodes": E,
@@ -222,7 +226,7 @@ def tracks_figure(tracker: Tracker, d: dict[str, np.ndarray], path: Path, n: int
     k = 0
     for t in range(T):
         s = tracker.step(d["frames"][0:1, t], masks=True)
-        o = tracker.objects(s)
+        o = tracker.objects(s, None if tracker.readout.agent else d["agent"][0:1, t])
         if t not in shown:
             continue
         img = d["frames"][0, t].astype(np.float32) / 255
@@ -292,6 +296,8 @@ def encode_file(tracker: Tracker, src: Path, out: Path, batch: int = 64, progres
         ok = f["count_ok"][:]
         valid = np.arange(S)[None] <= length[:, None]
         metrics = {"count_accuracy": float(ok[valid].mean()), "episodes": E, "seconds": time.perf_counter() - t0}
+        if "goal" in spec.classes[0].attribute_names():
+            metrics["goal_error"] = _goal_error(f, g, spec, EnvSpec.from_json(a["spec"]))
         f.attrs.update(
             {
                 **{k: a[k] for k in ("env_id", "env_kwargs", "split", "seed", "policy", "n_episodes", "max_steps")},
@@ -309,6 +315,17 @@ def encode_file(tracker: Tracker, src: Path, out: Path, batch: int = 64, progres
     return metrics
 
 
+def _goal_error(f: h5py.File, g: h5py.File, spec: EnvSpec, source: EnvSpec) -> float:
+    """Mean distance between each row's goal (read off the goal image) and the true goal of the object
+    the row covers, at each episode's first step."""
+    mine, true = spec.classes[0].slices()["goal"], source.classes[0].slices()["goal"]
+    goal, idx, src = f["attrs"][:, 0, :, mine], f["true_index"][:, 0], g["attrs"][:, 0, :, true]
+    e, r = np.nonzero(idx >= 0)
+    if not len(e):
+        return float("nan")
+    return float(np.linalg.norm(goal[e, r] - src[e, idx[e, r]], axis=-1).mean())
+
+
 def _open(tmp: Path, request: str, E: int, S: int, M: int, spec: EnvSpec) -> h5py.File:
     """The partial file of this very request, to resume; else a new one with a collected file's arrays."""
     f = open_partial(tmp, request)
@@ -324,16 +341,21 @@ def _encode_batch(
 ) -> None:
     """Encode episodes ``rows`` of source ``g`` into ``f``, with per frame whether the row count was right."""
     B, seed = len(rows), int(g.attrs["seed"])
-    frames, masks = g["frames"][rows[0] : rows[-1] + 1], g["masks"][rows[0] : rows[-1] + 1]
-    tracker.reset([seed + e for e in rows], M)  # the seeds the env was reset with: the online env's too
-    attrs = np.zeros((B, S, M, tracker.readout.appearance_size + 4), np.float32)
-    agent = np.zeros((B, S, 2), np.float32)
+    sl = slice(rows[0], rows[-1] + 1)
+    frames, masks = g["frames"][sl], g["masks"][sl]
+    seeds = [seed + e for e in rows]  # the seeds the env was reset with: the online env's too
+    tracker.reset(seeds, M)
+    if "goal_frames" in g:
+        tracker.set_goals(g["goal_frames"][sl], seeds)
+    true_agent = None if tracker.readout.agent else g["agent"][sl]  # the env's proprioception
+    attrs = np.zeros((B, S, M, f["attrs"].shape[-1]), np.float32)
+    agent = np.zeros((B, S, g["agent"].shape[-1]), np.float32)
     present = np.zeros((B, S, M), bool)
     index = np.full((B, S, M), -1, np.int64)
     counts = np.zeros((B, S), bool)
     for t in range(S):
         s = tracker.step(frames[:, t], masks=True)
-        o = tracker.objects(s)
+        o = tracker.objects(s, None if true_agent is None else true_agent[:, t])
         attrs[:, t], agent[:, t], present[:, t] = o["objects"], o["agent"], o["present"]
         for i, e in enumerate(rows):
             if t > length[e]:
@@ -342,10 +364,17 @@ def _encode_batch(
             for r in np.flatnonzero(o["present"][i]):
                 index[i, t, r] = of_track.get(int(o["track"][i, r]), -1)
             counts[i, t] = int(o["present"][i].sum()) == len([v for v in np.unique(masks[i, t]) if v >= 0])
-    sl = slice(rows[0], rows[-1] + 1)
     f["attrs"][sl], f["agent"][sl], f["present_t"][sl], f["true_index"][sl] = attrs, agent, present, index
     f["count_ok"][sl] = counts
     f["present"][sl] = present.any(1).astype(np.int8)
+    if f["latents"].shape[-1]:  # each row's true θ: that of the object it covers most often
+        src, lat = g["latents"][sl], np.zeros(f["latents"].shape[1:], np.float32)[None].repeat(B, 0)
+        for i in range(B):
+            for r in range(M):
+                seen = index[i, :, r][index[i, :, r] >= 0]
+                if len(seen):
+                    lat[i, r] = src[i, np.bincount(seen).argmax()]
+        f["latents"][sl] = lat
     # rewards and contacts follow the rows: row r's at step t are those of the object it covers at t + 1
     src_r, src_cg, src_co = g["rewards"][sl], g["contacts_gripper"][sl], g["contacts_objects"][sl]
     nxt = index[:, 1:]

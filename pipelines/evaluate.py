@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import re
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ import numpy as np
 import torch
 
 from envs.errors import CheckpointError
-from pipelines.config import Config
+from pipelines.config import Config, ConfigError
 from pipelines.encode import make_env
 from pipelines.parallel import run_jobs, start_job
 from pipelines.policy import (
@@ -34,6 +35,7 @@ from pipelines.policy import (
     policy_dir,
     require_models,
 )
+from policy.config import CEMSettings
 from policy.deploy import adapt, run_episodes, run_episodes_together
 from policy.mpc import MPCAgent, SimulatorPlanner
 
@@ -111,14 +113,19 @@ def run_evaluate(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str,
     """Success of every (method, seed) policy in every adapted new env; aggregates to metrics/evaluate.json."""
     run_dir = Path(run_dir)
     require_models(cfg, run_dir, cfg.policy.methods)
+    horizon_splits(cfg)  # a bad split of Table A9 fails before any work
     adapted = load_adapted(cfg, run_dir)
     jobs = [(_evaluate_method, (cfg, run_dir, m, adapted, progress and cfg.workers <= 1)) for m in cfg.policy.methods]
     results: dict[str, Any] = {}
     for part in run_jobs(jobs, cfg.workers):
         results.update(part)
     table = aggregate(cfg, results)
-    _write(run_dir / "metrics" / "evaluate.json", {"runs": results, "table": table})
-    return {"runs": results, "table": table}
+    out = {"runs": results, "table": table}
+    horizons = aggregate_horizons(cfg, results)
+    if horizons:
+        out["horizons"] = horizons
+    _write(run_dir / "metrics" / "evaluate.json", out)
+    return out
 
 
 def _evaluate_method(
@@ -148,18 +155,7 @@ def _evaluate_method(
                     r = run_episodes(env, planner.act, ev.episodes, seed, latents, None, on_reset=planner.reset)
                 elif pc.learner == "mpc":  # every episode's search in one batch (policy/mpc.py)
                     model = model or load_method(run_dir, method, cfg)
-                    agent = MPCAgent(
-                        model,
-                        pc.cem,
-                        seed=seed,
-                        reach=pc.reach,
-                        reach_threshold=pc.reach_threshold,
-                        outcome=load_run_outcome(cfg, run_dir),
-                    )
-                    envs = [env] + [make_env(cfg, env_id) for _ in range(ev.episodes - 1)]
-                    r = run_episodes_together(envs, agent, seed, latents, theta)
-                    for other in envs[1:]:
-                        other.close()
+                    r = _plan(cfg, run_dir, model, pc.cem, env, env_id, seed, latents, theta)
                 else:
                     model = model or load_method(run_dir, method, cfg)
                     net = load_policy(policy_dir(run_dir, method, seed) / "policy.pt", model)
@@ -170,7 +166,64 @@ def _evaluate_method(
                 _write(path, {**record, "seconds": time.perf_counter() - t0})
             results[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
             bar.advance(task)
+    if pc.learner == "mpc" and method not in ("random", "simulator"):  # Table A9: other planning horizons
+        horizons = [h for h in ev.horizons if h != pc.cem.horizon]
+        for h, env_id, seed in [(h, e, s) for h in horizons for e in horizon_splits(cfg) for s in pc.seeds]:
+            path = run_dir / "evaluate" / method / f"H{h}-{slug(env_id)}-seed{seed}.json"
+            if not path.exists():
+                a = adapted[f"{method}/{slug(env_id)}/seed{seed}"]
+                theta = None if a["theta"] is None else torch.tensor(a["theta"], dtype=torch.float32)[None]
+                model = model or load_method(run_dir, method, cfg)
+                env, t0 = make_env(cfg, env_id), time.perf_counter()
+                r = _plan(
+                    cfg,
+                    run_dir,
+                    model,
+                    replace(pc.cem, horizon=h),
+                    env,
+                    env_id,
+                    seed,
+                    np.asarray(a["true_latents"]),
+                    theta,
+                )
+                record = {
+                    "method": method,
+                    "env": env_id,
+                    "split": env.unwrapped.task.split,
+                    "seed": seed,
+                    "horizon": h,
+                }
+                env.close()
+                _write(path, {**record, **r, "seconds": time.perf_counter() - t0})
+            results[f"{method}/H{h}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
     return results
+
+
+def horizon_splits(cfg: Config) -> list[str]:
+    """The splits Table A9's horizons are planned on: ``evaluate.horizon_splits``, else the last split."""
+    ev = cfg.evaluate
+    for e in ev.horizon_splits:
+        if e not in ev.splits:
+            raise ConfigError(f"evaluate.horizon_splits: {e} is none of evaluate.splits (θ is adapted there)")
+    return list(ev.horizon_splits or ev.splits[-1:])
+
+
+def _plan(cfg: Config, run_dir: Path, model, cem: CEMSettings, env, env_id: str, seed: int, latents, theta):
+    """``evaluate.episodes`` episodes of CEM-MPC through ``model``, every episode's search in one batch."""
+    pc = cfg.policy
+    agent = MPCAgent(
+        model,
+        cem,
+        seed=seed,
+        reach=pc.reach,
+        reach_threshold=pc.reach_threshold,
+        outcome=load_run_outcome(cfg, run_dir),
+    )
+    envs = [env] + [make_env(cfg, env_id) for _ in range(cfg.evaluate.episodes - 1)]
+    r = run_episodes_together(envs, agent, seed, latents, theta)
+    for other in envs[1:]:
+        other.close()
+    return r
 
 
 def random_actor(env, seed: int):
@@ -206,3 +259,25 @@ def aggregate(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:
             }
         table[method] = row
     return table
+
+
+def aggregate_horizons(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:
+    """Table A9: success (mean, std over seeds) per world-model method, planning horizon and split; the
+    main table's horizon beside ``evaluate.horizons``. Empty without them."""
+    pc = cfg.policy
+    if not cfg.evaluate.horizons or pc.learner != "mpc":
+        return {}
+    out: dict[str, Any] = {}
+    for method in (m for m in pc.methods if m not in ("random", "simulator")):
+        out[method] = {}
+        for h in sorted({pc.cem.horizon, *cfg.evaluate.horizons}):
+            key = "" if h == pc.cem.horizon else f"/H{h}"
+            for env_id in horizon_splits(cfg):
+                runs = [results[f"{method}{key}/{slug(env_id)}/seed{s}"] for s in pc.seeds]
+                sr = np.array([r["success"] for r in runs])
+                out[method].setdefault(f"H = {h}", {})[runs[0]["split"]] = {
+                    "mean": float(sr.mean()),
+                    "std": float(sr.std()),
+                    "seeds": len(sr),
+                }
+    return out

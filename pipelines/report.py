@@ -53,6 +53,7 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
         for s in splits:
             cells = (_cell(table[m][s], "return_", 1) for m in methods)
             lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    lines += _horizons_table(cfg, json.loads(src.read_text()).get("horizons", {}))
     (run_dir / "report.md").write_text("\n".join(lines) + "\n")
     with open(run_dir / "report.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -75,6 +76,80 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     curves = _curves_figure(cfg, run_dir, run_dir / "figures" / "curves.png")
     if curves is not None:
         figures.append(curves)
+    return {
+        "title": title,
+        "table": table,
+        "splits": splits,
+        "markdown": str(run_dir / "report.md"),
+        "figures": figures,
+    }
+
+
+def _horizons_table(cfg: Config, horizons: dict[str, Any]) -> list[str]:
+    """Table A9 (learner mpc): success per planning horizon, settings down, world-model methods across."""
+    if not horizons:
+        return []
+    methods = list(horizons)
+    main = f"H = {cfg.policy.cem.horizon}"
+    lines = ["", "## Table A9: imagination, as the steps the planner imagines ahead", ""]
+    lines += [f"{main} (the table above) scores one-step predictions from the real state only; a longer horizon"]
+    lines += ["imagines that many pick-and-places ahead through the model before it acts.", ""]
+    lines += ["| setting | horizon | " + " | ".join(methods) + " |", "|---" * (len(methods) + 2) + "|"]
+    for h in horizons[methods[0]]:
+        for sp in horizons[methods[0]][h]:
+            lines.append(f"| {sp} | {h} | " + " | ".join(_cell(horizons[m][h][sp]) for m in methods) + " |")
+    return lines
+
+
+def run_pixels_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
+    """A pixel run of one benchmark without tasks (Stacking): each encoder's methods side by side, settings
+    down (Table A10: SA against AIR), with what each encoder's tracks got right, in ``RUN_DIR/report.md``."""
+    run_dir = Path(run_dir)
+    table: dict[str, dict[str, dict[str, float]]] = {}
+    for enc in cfg.encode.encoders:
+        src = run_dir / enc / "metrics" / "evaluate.json"
+        if not src.exists():
+            raise DaftError(f"no evaluation results at {src}; run `daft-rl run --obs pixels` first")
+        table.update({f"{m} ({enc})": v for m, v in json.loads(src.read_text())["table"].items()})
+    methods, splits = list(table), list(next(iter(table.values())))
+    seeds = next(iter(table[methods[0]].values()))["seeds"]
+    over = "one policy seed" if seeds < 2 else f"mean ± std over {seeds} policy seeds"
+    title = f"Success rate on {cfg.benchmark} from pixels (Table A10: SA and AIR), {over}"
+    lines = [f"# {title}", "", "| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+    for sp in splits:
+        lines.append(f"| {sp} | " + " | ".join(_cell(table[m][sp]) if sp in table[m] else "–" for m in methods) + " |")
+    lines += ["", "Mean episode return", "", "| setting | " + " | ".join(methods) + " |"]
+    lines.append("|---" * (len(methods) + 1) + "|")
+    for sp in splits:
+        cells = (_cell(table[m][sp], "return_", 1) if "return_mean" in table[m].get(sp, {}) else "–" for m in methods)
+        lines.append(f"| {sp} | " + " | ".join(cells) + " |")
+    lines += ["", "## The encoders' tracks", "", "Test frames (`metrics/encode-ENC.json`) and the encoded datasets"]
+    lines += ["(`ENC/data/*.h5`): rows against the objects they cover.", ""]
+    lines += ["| encoder | count accuracy | position error | row consistency | goal error (datasets) |"]
+    lines.append("|---|---|---|---|---|")
+    for enc in cfg.encode.encoders:
+        m = json.loads((run_dir / "metrics" / f"encode-{enc}.json").read_text())["test"]
+        goal = []
+        for f in sorted((run_dir / enc / "data").glob("*.h5")):
+            import h5py
+
+            with h5py.File(f, "r") as h:
+                e = json.loads(h.attrs.get("encode_metrics", "{}"))
+            if "goal_error" in e:
+                goal.append(f"{f.stem} {e['goal_error']:.3f}")
+        lines.append(
+            f"| {enc} | {m['count_accuracy']:.3f} | {m['position_error']:.3f} | {m['row_consistency']:.3f} | "
+            + (", ".join(goal) or "–")
+            + " |"
+        )
+    (run_dir / "report.md").write_text("\n".join(lines) + "\n")
+    with open(run_dir / "report.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "split", "success_mean", "success_std", "seeds"])
+        for method, row in table.items():
+            for sp, v in row.items():
+                w.writerow([method, sp, f"{v['mean']:.4f}", f"{v['std']:.4f}" if v["seeds"] > 1 else "", v["seeds"]])
+    figures = [_success_figure(table, splits, run_dir / "figures" / "success.png", title)]
     return {
         "title": title,
         "table": table,

@@ -275,7 +275,7 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
             if n != 1:
                 raise ConfigError(
                     f"collect.datasets.{name}: {d.env} has {n} object classes; the pixel pipeline's tracks "
-                    "have one (the class head's object), so --obs pixels runs Spriteworld"
+                    "have one (the class head's object), so --obs pixels runs Spriteworld and Stacking"
                 )
     save_config(cfg, run_dir / "config.yaml")
     base = without_tasks(cfg) if cfg.tasks else pretrain_only(cfg)
@@ -309,9 +309,9 @@ def run_pixels(cfg: Config, run_dir: Path, target: str = "report", progress: boo
                 out["tasks"][key] = run_stages(sub, tdir / enc, target, progress)
                 out["seconds"][key] = time.perf_counter() - t0
     if target == "report":
-        from pipelines.report import run_tasks_report
+        from pipelines.report import run_pixels_report, run_tasks_report
 
-        out["report"] = run_tasks_report(cfg, run_dir)
+        out["report"] = (run_tasks_report if cfg.tasks else run_pixels_report)(cfg, run_dir)
     return out
 
 

@@ -58,8 +58,8 @@ class CEMSettings:
     min_std: float = 0.05
     """floor of the refitted std, so a search never collapses onto one sequence"""
     pick_scale: float = 0.0
-    """> 0: plan one pick-and-place whose pick is one of the objects, at its position divided by this
-    (env units per action unit; Stacking: 0.2), with ``horizon`` 1 (policy/mpc.py: cem_pick_place); 0: free CEM"""
+    """> 0: plan ``horizon`` pick-and-places, each picking one of the objects, at its position divided by
+    this (env units per action unit; Stacking: 0.2; policy/mpc.py: cem_pick_place); 0: free CEM"""
     memory: int = 9
     """real steps the model's recurrent state is warmed up on before each search (teacher-forced, as
     in training windows); 0 starts every imagined rollout from a blank state"""

@@ -53,7 +53,9 @@ def context_trajectories(
         obs, info = env.reset(seed=seed * 1_000 + e, options={"latents": latents})
         ep: dict[str, list[np.ndarray]] = {k: [] for k in cols}
         for _ in range(steps):
-            a = act(obs)
+            # the exploring behaviour acts on the env's own state, as in collection (an encoded env's
+            # observation is the encoder's rows)
+            a = act(info.get("objects", obs))
             ep["attrs"].append(obs["objects"])
             ep["agent"].append(obs["agent"])
             ep["actions"].append(np.asarray(a, np.float32))

@@ -264,3 +264,81 @@ def test_pixels_on_a_benchmark_of_two_classes_is_one_clear_line(tmp_path):
     assert res.returncode == 2, res.stderr
     assert "object classes" in res.stderr and "Traceback" not in res.stderr
     assert not (tmp_path / "run" / "data").exists()
+
+
+# ------------------------------------------------------------------------------ Stacking: 3-D rows with goals
+def _stacking_readout(A: int = 2) -> ReadOut:
+    """A read-out of 3-D positions (x, y from the centre, height 0) for frames without the agent."""
+    W = np.zeros((A + 2 + 3, 3))
+    W[A + 2, 0] = W[A + 3, 1] = 1.0
+    return ReadOut("sa", np.zeros(A + 2), np.eye(A, A + 2), np.ones(A + 2), W, 0.04, agent=False)
+
+
+def test_stacking_rows_take_the_goal_of_their_colour():
+    """Each row's goal is the goal image's track of the nearest colour (not the nearest place), taken once;
+    the agent is the proprioception handed in; rows are appearance, 3-D position, velocity and goal."""
+    t = _tracker()
+    t.readout = _stacking_readout()
+    t.reset([0], rows=3)
+    red, blue = [0.9, 0.1, 0.1], [0.1, 0.1, 0.9]
+    t.goal_pos = [np.array([[0.2, 0.2, 0.0], [0.8, 0.8, 0.05]], np.float32)]
+    t.goal_colour = [np.array([blue, red], np.float32)]
+    t.goal = np.zeros((1, 3, 3), np.float32)
+    s = _step([[0.5, 0.5], [0.75, 0.75], [0.25, 0.25], [0.6, 0.6]], [1, 0, 1, 1], [0, 1, 1, 1])
+    s.colour = np.array([[[0.5, 0.5, 0.5], blue, red, red]], np.float32)  # the red block split over two tracks
+    o = t.objects(s, agent=np.array([[0.1, -0.1]]))
+    np.testing.assert_allclose(o["agent"][0], [0.1, -0.1])
+    assert o["objects"].shape == (1, 3, 2 + 3 + 3 + 3)
+    assert o["present"][0].tolist() == [True, True, False]
+    np.testing.assert_allclose(o["objects"][0, 0, 2:5], [0.25, 0.25, 0.0])  # track 2 (red) at its own place
+    np.testing.assert_allclose(o["objects"][0, 0, -3:], [0.8, 0.8, 0.05])  # … its goal the red one, far off
+    np.testing.assert_allclose(o["objects"][0, 1, -3:], [0.2, 0.2, 0.0])  # track 3: red taken, blue left
+    with pytest.raises(ValueError, match="proprioception"):
+        t.objects(s)
+
+
+def test_stacking_learned_spec_keeps_mass_goal_and_the_pattern():
+    """The learned spec of Stacking: 3-D position and velocity, the goal, θ = mass on position, the reward
+    on position and goal, and the block → block pattern grouped; a 2-D read-out is refused."""
+    from envs.stacking.task import SPEC
+
+    spec = encoded_spec(SPEC, _stacking_readout(), 8)
+    c = spec.classes[0]
+    assert [(a.name, a.size) for a in c.attributes] == [
+        ("appearance", 2),
+        ("position", 3),
+        ("velocity", 3),
+        ("goal", 3),
+    ]
+    assert c.latents == ("mass",) and spec.agent_size == 2 and spec.action_points == 2
+    t = c.template
+    assert t.G_θs[c.index("position"), 0] and not t.G_θs[c.index("goal"), 0]
+    assert t.G_sr[c.index("position")] and t.G_sr[c.index("goal")] and not t.G_sr[c.index("velocity")]
+    assert len(spec.interactions) == 1 and spec.interactions[0].G[c.index("position"), c.index("position")]
+    with pytest.raises(CheckpointError, match="3-D positions"):
+        encoded_spec(SPEC, _tracker().readout, 8)
+
+
+def test_stacking_pixel_run_plans_through_the_encoders_rows(tmp_path):
+    """The tiny Stacking pixel run: encoded datasets carry each row's goal (read off the goal image) and its
+    block's θ; the planner acts through the encoded env; the report is written."""
+    from pipelines.run import run_stages
+
+    cfg = load_config(ROOT / "configs" / "stacking.yaml", "tiny", ["obs=pixels"])
+    run_dir = tmp_path / "run"
+    out = run_stages(cfg, run_dir, "report", progress=False)
+    assert "daft (sa)" in out["report"]["table"] and (run_dir / "report.md").exists()
+    with (
+        open_dataset(run_dir / "sa" / "data" / "multi.h5") as f,
+        h5py.File(run_dir / "pixels-sa" / "data" / "multi.h5") as g,
+    ):
+        spec = EnvSpec.from_json(f.attrs["spec"])
+        assert "goal" in spec.classes[0].attribute_names()
+        assert g["goal_frames"].shape == (*g["frames"].shape[:1], *g["frames"].shape[2:])
+        idx, lat = f["true_index"][:], f["latents"][:]
+        e, r = np.nonzero((idx >= 0).any(1))
+        covered = [np.bincount(idx[i, :, j][idx[i, :, j] >= 0]).argmax() for i, j in zip(e, r)]
+        np.testing.assert_allclose(lat[e, r, 0], g["latents"][:][e, covered, 0])
+    env = encode_stage.make_env(encoded_config(cfg, "sa", run_dir / "models"), "daft/Stacking-2B-v0")
+    obs, _ = env.reset(seed=0)
+    assert obs["objects"].shape == (2, spec.D) and obs["agent"].shape == (2,)

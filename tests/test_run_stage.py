@@ -168,6 +168,11 @@ def test_every_shipped_config_with_a_policy_runs_its_tiny_profile(modelled, tmp_
             assert list(table) == cfg.policy.methods, path
             assert all(len(row) == len(cfg.evaluate.splits) for row in table.values()), path
         assert (run / "report.md").read_text().count("\n| ") >= len(cfg.evaluate.splits), path
+        if cfg.evaluate.horizons:  # Table A9: each world model planned at each horizon on its splits
+            horizons = out["evaluate"]["horizons"]
+            assert set(horizons) == set(cfg.policy.methods) - {"random", "simulator"}, path
+            assert all(len(h) == len({cfg.policy.cem.horizon, *cfg.evaluate.horizons}) for h in horizons.values())
+            assert "## Table A9" in (run / "report.md").read_text(), path
 
 
 def test_a_stage_runs_no_other_stage_and_names_the_one_missing(modelled, tmp_path):

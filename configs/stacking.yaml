@@ -181,3 +181,16 @@ profiles:
     policy:
       cem: {pick_scale: 0.0}
       simulator_cem: {pick_scale: 0.0}
+  # true_mass (Table A11's "true latent parameter"), stacked on another: `--profile cpu,true_mass`. Every block's
+  # true mass is part of its state, in the data and in the envs the planner acts in; 8 blocks, unseen masses
+  true_mass:
+    collect:
+      datasets:
+        single: {env_kwargs: {observe_mass: true}}
+        multi: {env_kwargs: {observe_mass: true}}
+    policy:
+      methods: [daft, gnn, self_attention, deep_sets, random]
+    evaluate:
+      env_kwargs: {observe_mass: true}
+      splits: [daft/Stacking-8B-UnseenMass-v0]
+      horizons: []

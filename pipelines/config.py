@@ -398,6 +398,9 @@ class EvaluateConfig:
     is also planned with on ``horizon_splits`` (the main table's is ``policy.cem.horizon``)"""
     horizon_splits: list[str] = field(default_factory=list)
     """the splits of ``horizons``, each one of ``splits`` (absent: the last of them)"""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """arguments of every env a policy acts in (Step 4, evaluation, real-env learning): e.g. Stacking's
+    ``observe_mass: true``, with the datasets' own, for Table A11's true latent in the state"""
 
 
 @dataclass

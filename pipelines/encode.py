@@ -83,7 +83,9 @@ def load_tracker(cfg: Config, enc: str, models: Path) -> Tracker:
 
 def make_env(cfg: Config, env_id: str, **kwargs: Any):
     """The env a policy acts in: the registered one, or (an encoded sub-run) its pixel version seen through
-    the sub-run's encoder (:class:`~perception.tracks.EncodedEnv`); success stays the env's ground truth."""
+    the sub-run's encoder (:class:`~perception.tracks.EncodedEnv`); success stays the env's ground truth.
+    ``evaluate.env_kwargs`` come first, ``kwargs`` over them."""
+    kwargs = {**cfg.evaluate.env_kwargs, **kwargs}
     if cfg.obs != "pixels" or cfg.encode.encoder is None:
         return make(env_id, **kwargs)
     enc = cfg.encode.encoder

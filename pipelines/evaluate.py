@@ -202,6 +202,8 @@ def _evaluate_method(
 def horizon_splits(cfg: Config) -> list[str]:
     """The splits Table A9's horizons are planned on: ``evaluate.horizon_splits``, else the last split."""
     ev = cfg.evaluate
+    if not ev.horizons:
+        return []
     for e in ev.horizon_splits:
         if e not in ev.splits:
             raise ConfigError(f"evaluate.horizon_splits: {e} is none of evaluate.splits (θ is adapted there)")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -16,6 +18,7 @@ from policy.config import CEMSettings
 from policy.mpc import SimulatorPlanner, cem_pick_place
 
 STACKING_IDS = [i for i in ENV_IDS if i.startswith("daft/Stacking")]
+ROOT = Path(__file__).resolve().parent.parent
 POS = SPEC.classes[0].slices()["position"]
 
 
@@ -130,6 +133,30 @@ def test_reset_fixes_masses_and_rejects_bad_ones():
         env.reset(seed=0, options={"latents": [[1.0]]})
     with pytest.raises(LayoutError, match="n_blocks"):
         make("daft/Stacking-v0", n_blocks=9)
+    env.close()
+
+
+def test_observe_mass_puts_the_true_mass_in_the_state():
+    """Table A11's true latent: the mass is the last attribute, with edges to position and orientation,
+    follows a reset's latents, and the scripted stacker still reads the other columns."""
+    env = make("daft/Stacking-2B-UnseenMass-v0", observe_mass=True)
+    spec = env.unwrapped.object_spec
+    c = spec.classes[0]
+    assert c.attribute_names()[-1] == "mass" and spec.D == SPEC.D + 1 and spec.name == "stacking-mass"
+    assert c.template.G_ss[c.index("position"), c.index("mass")]
+    obs, _ = env.reset(seed=0, options={"latents": [[3.0], [0.5]]})
+    assert obs["objects"][:, -1].tolist() == [3.0, 0.5]
+    assert run_expert(env, 1)["is_success"]
+    env.close()
+
+
+def test_an_evaluation_env_takes_the_configs_env_kwargs():
+    from pipelines.config import load_config
+    from pipelines.encode import make_env
+
+    cfg = load_config(ROOT / "configs" / "stacking.yaml", "tiny,true_mass")
+    env = make_env(cfg, cfg.evaluate.splits[0])
+    assert env.unwrapped.object_spec.classes[0].attribute_names()[-1] == "mass"
     env.close()
 
 

@@ -37,7 +37,8 @@ class StackingEnv(gym.Env):
     observations are an oblique 64×64 (``image_size``) camera image of the scene, with the object
     batch, instance masks and the image of the goal arrangement (``goal_image``) in ``info``.
     ``info`` always carries per-block rewards, the true masses θ, the block grasped and the blocks
-    in contact after the step.
+    in contact after the step. ``observe_mass`` puts each block's true mass in its state too (the last
+    attribute; Table A11's "true latent").
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 2}
@@ -52,9 +53,10 @@ class StackingEnv(gym.Env):
         render_mode: str | None = None,
         max_steps: int | None = None,
         terminate_on_success: bool = True,
+        observe_mass: bool = False,
     ):
         check_rendering(obs_mode, image_size, render_mode)
-        self.task = StackingTask(n_blocks, masses, single_object, max_steps)
+        self.task = StackingTask(n_blocks, masses, single_object, max_steps, observe_mass)
         self.terminate_on_success = bool(terminate_on_success)
         self.spec_ = self.task.spec
         self.obs_mode, self.image_size, self.render_mode = obs_mode, image_size, render_mode

@@ -41,8 +41,11 @@ SUCCESS_DISTANCE = 0.03  # every block within 3 cm of its goal position
 PLACED_BONUS = 1.0
 
 
-def _build_spec(max_objects: int) -> EnvSpec:
-    attrs = ("colour", "position", "orientation", "goal")
+def _build_spec(max_objects: int, observe_mass: bool = False) -> EnvSpec:
+    """The block's spec; ``observe_mass`` adds its true mass as a state attribute (Table A11's "true
+    latent parameter as part of the state"), the last column, so every other column stays put."""
+    attrs = ("colour", "position", "orientation", "goal") + (("mass",) if observe_mass else ())
+    seen = ["mass"] if observe_mass else []
     block = ObjectClass(
         "block",
         (
@@ -50,6 +53,7 @@ def _build_spec(max_objects: int) -> EnvSpec:
             Attribute("position", 3),
             Attribute("orientation", 4),
             Attribute("goal", 3),
+            *([Attribute("mass", 1)] if observe_mass else []),
         ),
         ("mass",),
         # a pick-and-place moves the block under its pick point (position) to its place point (action);
@@ -60,9 +64,10 @@ def _build_spec(max_objects: int) -> EnvSpec:
             ("mass",),
             ss={
                 "colour": ["colour"],
-                "position": ["position"],
-                "orientation": ["position", "orientation"],
+                "position": ["position", *seen],
+                "orientation": ["position", "orientation", *seen],
                 "goal": ["goal"],
+                **({"mass": ["mass"]} if observe_mass else {}),
             },
             action=["position", "orientation"],
             latent={"position": ["mass"], "orientation": ["mass"]},
@@ -73,7 +78,7 @@ def _build_spec(max_objects: int) -> EnvSpec:
     # a block lands on what lies under its place point, and one carried low knocks what stands in its way
     interactions = (pattern(block, block, {"position": ["position"], "orientation": ["position"]}),)
     return EnvSpec(
-        "stacking",
+        "stacking-mass" if observe_mass else "stacking",
         (block,),
         action_size=4,
         agent_size=2,
@@ -85,6 +90,7 @@ def _build_spec(max_objects: int) -> EnvSpec:
 
 
 SPEC = _build_spec(max_objects=MAX_BLOCKS)
+SPEC_WITH_MASS = _build_spec(max_objects=MAX_BLOCKS, observe_mass=True)
 
 
 def split_name(n_blocks: int, masses: str) -> str:
@@ -113,7 +119,12 @@ class StackingTask:
     """Stack N blocks into goal stacks at given cells with pick-and-place actions."""
 
     def __init__(
-        self, n_blocks: int = 2, masses: str = "train", single_object: bool = False, max_steps: int | None = None
+        self,
+        n_blocks: int = 2,
+        masses: str = "train",
+        single_object: bool = False,
+        max_steps: int | None = None,
+        observe_mass: bool = False,
     ):
         if not isinstance(n_blocks, (int, np.integer)) or isinstance(n_blocks, bool) or not 1 <= n_blocks <= MAX_BLOCKS:
             raise LayoutError(f"n_blocks must be an integer in 1..{MAX_BLOCKS}, got {n_blocks!r}")
@@ -126,7 +137,8 @@ class StackingTask:
         self.masses, self.split = masses, split_name(self.n_blocks, masses)
         self.single_object = single_object
         self._max_steps = max_steps
-        self.spec = SPEC.with_max_objects(self.n_objects)
+        self.observe_mass = bool(observe_mass)
+        self.spec = (SPEC_WITH_MASS if self.observe_mass else SPEC).with_max_objects(self.n_objects)
         self.layout: Layout | None = None
 
     @property
@@ -165,7 +177,8 @@ class StackingTask:
     def object_states(self, sim: Simulation) -> np.ndarray:
         pos, orn = sim.poses()
         colour = np.eye(len(COLOURS))[self.layout.colour]
-        return np.concatenate([colour, pos, orn, self.layout.goal], axis=1).astype(np.float32)
+        mass = [self.layout.latents] if self.observe_mass else []
+        return np.concatenate([colour, pos, orn, self.layout.goal, *mass], axis=1).astype(np.float32)
 
     def distances(self, states: np.ndarray) -> np.ndarray:
         k = len(COLOURS)

@@ -13,6 +13,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from envs.errors import DaftError
 from pipelines.config import Config
 
@@ -76,6 +78,9 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     curves = _curves_figure(cfg, run_dir, run_dir / "figures" / "curves.png")
     if curves is not None:
         figures.append(curves)
+    episodes = episodes_figure(cfg, run_dir, run_dir / "figures" / "episodes.png")
+    if episodes is not None:
+        figures.append(episodes)
     return {
         "title": title,
         "table": table,
@@ -157,6 +162,47 @@ def run_pixels_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
         "markdown": str(run_dir / "report.md"),
         "figures": figures,
     }
+
+
+def episodes_figure(cfg: Config, run_dir: Path, path: Path, methods: int = 4) -> str | None:
+    """A few evaluation episodes of the last split: the scene at the start, the goal and each method's
+    last frame side by side (an env that can draw a state, ``render_state``: Stacking); None otherwise."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from envs.registry import make
+    from pipelines.evaluate import slug
+
+    env_id, seed = cfg.evaluate.splits[-1], cfg.policy.seeds[0]
+    finals: dict[str, list] = {}
+    for m in cfg.policy.methods:
+        f = run_dir / "evaluate" / m / f"{slug(env_id)}-seed{seed}.json"
+        if m != "random" and f.exists() and json.loads(f.read_text()).get("final_objects"):
+            finals[m] = json.loads(f.read_text())["final_objects"]
+    env = make(env_id, obs_mode="pixels", **cfg.evaluate.env_kwargs)
+    if not finals or not hasattr(env.unwrapped, "render_state"):
+        env.close()
+        return None
+    shown = list(finals)[:methods]
+    n = min(len(v) for v in finals.values())
+    fig, axes = plt.subplots(n, 2 + len(shown), figsize=(2.2 * (2 + len(shown)), 2.3 * n), squeeze=False)
+    for e in range(n):
+        frame, info = env.reset(seed=seed * 1_000 + 500 + e)  # the evaluation's own episodes
+        panels = [("start", frame), ("goal", info["goal_image"])]
+        panels += [(f"{m}: end", env.unwrapped.render_state(np.asarray(finals[m][e]))) for m in shown]
+        for ax, (name, img) in zip(axes[e], panels):
+            ax.imshow(img)
+            ax.set_title(f"episode {e}: {name}", fontsize=7)
+            ax.axis("off")
+    env.close()
+    fig.suptitle(f"{env_id}: the scene, the goal and where each method left it", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
 
 
 def _success_figure(table: dict[str, Any], splits: list[str], path: Path, title: str) -> str:

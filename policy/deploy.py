@@ -103,7 +103,7 @@ def run_episodes(
 ) -> dict[str, Any]:
     """Success rate, mean return and length of ``act`` over ``episodes`` episodes, the objects' θ fixed,
     and each episode's success (``successes``), so a rate can be checked against what it counts."""
-    successes, returns, lengths = [], [], []
+    successes, returns, lengths, finals = [], [], [], []
     for e in range(episodes):
         obs, info = env.reset(seed=seed * 1_000 + 500 + e, options={"latents": latents})
         if on_reset is not None:
@@ -118,12 +118,24 @@ def run_episodes(
         successes.append(float(info["is_success"]))
         returns.append(total)
         lengths.append(n)
+        if e < FINAL_STATES:
+            finals.append(_true_state(obs, info))
     return {
         "success": float(np.mean(successes)),
         "return": float(np.mean(returns)),
         "length": float(np.mean(lengths)),
         "successes": successes,
+        "final_objects": finals,
     }
+
+
+#: episodes whose last true state an evaluation keeps (the report draws them: scene, goal, end)
+FINAL_STATES = 3
+
+
+def _true_state(obs: dict, info: dict) -> list:
+    """The episode's last object batch as the env knows it (a pixel env's is in ``info``)."""
+    return np.asarray(info.get("objects", obs)["objects"]).round(5).tolist()
 
 
 def run_episodes_together(
@@ -144,6 +156,7 @@ def run_episodes_together(
     planner.reset()
     active = list(range(E))
     total, length, success = np.zeros(E), np.zeros(E, int), np.zeros(E)
+    finals: list = [None] * min(E, FINAL_STATES)
     while active:
         actions = planner([obs[e] for e in active])
         still = []
@@ -153,6 +166,8 @@ def run_episodes_together(
             length[e] += 1
             if te or tr:
                 success[e] = float(info["is_success"])
+                if e < len(finals):
+                    finals[e] = _true_state(obs[e], info)
             else:
                 still.append(row)
         if len(still) < len(active):
@@ -163,6 +178,7 @@ def run_episodes_together(
         "return": float(total.mean()),
         "length": float(length.mean()),
         "successes": success.tolist(),
+        "final_objects": finals,
     }
 
 

@@ -168,6 +168,8 @@ def test_every_shipped_config_with_a_policy_runs_its_tiny_profile(modelled, tmp_
             assert list(table) == cfg.policy.methods, path
             assert all(len(row) == len(cfg.evaluate.splits) for row in table.values()), path
         assert (run / "report.md").read_text().count("\n| ") >= len(cfg.evaluate.splits), path
+        if cfg.benchmark == "stacking":  # the scene, the goal and each method's last frame
+            assert (run / "figures" / "episodes.png").exists(), path
         if cfg.evaluate.horizons:  # Table A9: each world model planned at each horizon on its splits
             horizons = out["evaluate"]["horizons"]
             assert set(horizons) == set(cfg.policy.methods) - {"random", "simulator"}, path

@@ -181,6 +181,17 @@ class StackingEnv(gym.Env):
             self._goal_image, self._goal_masks = self._render_goal()
         return self._goal_image.copy()
 
+    def render_state(self, objects: np.ndarray, size: int = 64) -> np.ndarray:
+        """The camera's image of this episode's blocks at the poses of a symbolic state ``objects [N, D]``
+        (an episode's last state, for the report's figure); the simulation is left as it was."""
+        sl = self.task.spec.classes[0].slices()
+        saved = self.sim.save()
+        self.sim.set_poses(objects[:, sl["position"]], objects[:, sl["orientation"]])
+        image = self.sim.render(size, size)[0]
+        self.sim.restore(saved)
+        self.sim.forget(saved)
+        return image
+
     def _render_goal(self) -> tuple[np.ndarray, np.ndarray]:
         saved = self.sim.save()
         upright = np.tile([0.0, 0.0, 0.0, 1.0], (self.task.n_blocks, 1))

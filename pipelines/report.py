@@ -81,6 +81,11 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     episodes = episodes_figure(cfg, run_dir, run_dir / "figures" / "episodes.png")
     if episodes is not None:
         figures.append(episodes)
+    return _written(title, table, splits, run_dir, figures)
+
+
+def _written(title: str, table: dict, splits: list[str], run_dir: Path, figures: list[str]) -> dict[str, Any]:
+    """What a report returns (``print_report`` reads it): the table and where it was written."""
     return {
         "title": title,
         "table": table,
@@ -154,14 +159,9 @@ def run_pixels_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
         for method, row in table.items():
             for sp, v in row.items():
                 w.writerow([method, sp, f"{v['mean']:.4f}", f"{v['std']:.4f}" if v["seeds"] > 1 else "", v["seeds"]])
-    figures = [_success_figure(table, splits, run_dir / "figures" / "success.png", title)]
-    return {
-        "title": title,
-        "table": table,
-        "splits": splits,
-        "markdown": str(run_dir / "report.md"),
-        "figures": figures,
-    }
+    return _written(
+        title, table, splits, run_dir, [_success_figure(table, splits, run_dir / "figures" / "success.png", title)]
+    )
 
 
 def episodes_figure(cfg: Config, run_dir: Path, path: Path, methods: int = 4) -> str | None:

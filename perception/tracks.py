@@ -277,8 +277,7 @@ class Tracker:
         self.goal_pos: list[np.ndarray] | None = None  # per episode, the goal image's tracks [n, P]
         self.goal_colour: list[np.ndarray] = []  # … and their colours [n, 3]
         self.goal = np.zeros((B, rows, 0), np.float32)  # each row's goal (once it has one)
-        self.has_goal = np.zeros((B, rows), bool)
-        self.goal_of: list[dict[int, int]] = [{} for _ in range(B)]  # row → its goal track
+        self.goal_of = np.full((B, rows), -1, np.int64)  # each row's goal track, −1 none yet
 
     def set_goals(self, frames: np.ndarray, seeds: list[int]) -> None:
         """Read the goal images ``[B, H, W, 3]`` of this batch's episodes: each of their object tracks'
@@ -376,7 +375,7 @@ class Tracker:
                 if r < 0 or present[b, r]:
                     continue
                 vel = pos[b, k] - self.last[b, r] if self.seen[b, r] else np.zeros(P, np.float32)
-                if goals and not self.has_goal[b, r]:
+                if goals and self.goal_of[b, r] < 0:
                     assert s.colour is not None, "rows with goals need the tracks' colours"
                     self._match_goal(b, r, s.colour[b, k])
                 out[b, r, : A + 2 * P] = np.concatenate([app[b, k], pos[b, k], vel])
@@ -405,12 +404,10 @@ class Tracker:
         if not len(pos):
             return
         taken = np.zeros(len(pos), bool)
-        for q in np.flatnonzero(self.has_goal[b]):
-            taken[self.goal_of[b][q]] = True
+        taken[self.goal_of[b][self.goal_of[b] >= 0]] = True
         d = np.linalg.norm(col - colour, axis=-1) + np.where(taken & ~taken.all(), 1e3, 0.0)
-        g = int(d.argmin())
-        self.goal[b, r], self.has_goal[b, r] = pos[g], True
-        self.goal_of[b][r] = g
+        self.goal_of[b, r] = g = int(d.argmin())
+        self.goal[b, r] = pos[g]
 
 
 def encoded_spec(source: EnvSpec, readout: ReadOut, rows: int) -> EnvSpec:
@@ -431,8 +428,8 @@ def encoded_spec(source: EnvSpec, readout: ReadOut, rows: int) -> EnvSpec:
     groups = [g for g in GROUPS if g != "goal" or "goal" in names]
     t = c.template
 
-    def parents(row: np.ndarray, of: list[str] = names) -> list[str]:
-        return sorted({group[of[j]] for j in np.flatnonzero(row)})
+    def parents(row: np.ndarray) -> list[str]:
+        return sorted({group[names[j]] for j in np.flatnonzero(row)})
 
     ss: dict[str, list[str]] = {g: [] for g in groups}
     latent: dict[str, list[str]] = {}

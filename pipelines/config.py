@@ -624,7 +624,6 @@ def for_task(cfg: Config, task: str) -> Config:
 def used_only(cfg: Config) -> Config:
     """The config with only the datasets its model and policy stages read (the pixel datasets a config
     names for ``pretrain`` are no part of a symbolic run)."""
-    data = to_dict(cfg)
     used = set()
     if cfg.model is not None:
         used |= {cfg.model.single, *cfg.model.multi}
@@ -632,8 +631,13 @@ def used_only(cfg: Config) -> Config:
             used |= set(cfg.model.outcome.data)
     if cfg.policy is not None:
         used |= set(cfg.policy.starts)
-    if used:
-        data["collect"]["datasets"] = {k: v for k, v in data["collect"]["datasets"].items() if k in used}
+    return _with_datasets(cfg, used) if used else cfg
+
+
+def _with_datasets(cfg: Config, names: set[str]) -> Config:
+    """The config with only the datasets ``names``."""
+    data = to_dict(cfg)
+    data["collect"]["datasets"] = {k: v for k, v in data["collect"]["datasets"].items() if k in names}
     return build(Config, data, "")
 
 
@@ -642,10 +646,7 @@ def pretrain_only(cfg: Config) -> Config:
     if cfg.pretrain is None:
         raise ConfigError("a pixel run needs the config's 'pretrain' section (the encoders)")
     pc = cfg.pretrain
-    used = {*pc.frames, pc.test, *(pc.air.frames or []), *([pc.air.test] if pc.air.test else [])}
-    data = to_dict(cfg)
-    data["collect"]["datasets"] = {k: v for k, v in data["collect"]["datasets"].items() if k in used}
-    return build(Config, data, "")
+    return _with_datasets(cfg, {*pc.frames, pc.test, *(pc.air.frames or []), *([pc.air.test] if pc.air.test else [])})
 
 
 def encoded_config(cfg: Config, encoder: str, models: Path) -> Config:

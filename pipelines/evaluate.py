@@ -137,11 +137,15 @@ def _evaluate_method(
     start_job(cfg.model.trainer.threads, cfg.seed, method)
     results: dict[str, Any] = {}
     model = None
-    todo = [(e, s) for e in ev.splits for s in pc.seeds]
+    # (horizon, split, seed): the table's, then Table A9's other planning horizons (world models, MPC)
+    todo: list[tuple[int | None, str, int]] = [(None, e, s) for e in ev.splits for s in pc.seeds]
+    if pc.learner == "mpc" and method not in ("random", "simulator"):
+        todo += [(h, e, s) for h in ev.horizons if h != pc.cem.horizon for e in horizon_splits(cfg) for s in pc.seeds]
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task(f"evaluate {method}", total=len(todo))
-        for env_id, seed in todo:
-            path = run_dir / "evaluate" / method / f"{slug(env_id)}-seed{seed}.json"
+        for h, env_id, seed in todo:
+            tag = "" if h is None else f"H{h}-"
+            path = run_dir / "evaluate" / method / f"{tag}{slug(env_id)}-seed{seed}.json"
             if not path.exists():
                 a = adapted[f"{method}/{slug(env_id)}/seed{seed}"]
                 theta = None if a["theta"] is None else torch.tensor(a["theta"], dtype=torch.float32)[None]
@@ -155,7 +159,8 @@ def _evaluate_method(
                     r = run_episodes(env, planner.act, ev.episodes, seed, latents, None, on_reset=planner.reset)
                 elif pc.learner == "mpc":  # every episode's search in one batch (policy/mpc.py)
                     model = model or load_method(run_dir, method, cfg)
-                    r = _plan(cfg, run_dir, model, pc.cem, env, env_id, seed, latents, theta)
+                    cem = pc.cem if h is None else replace(pc.cem, horizon=h)
+                    r = _plan(cfg, run_dir, model, cem, env, env_id, seed, latents, theta)
                 else:
                     model = model or load_method(run_dir, method, cfg)
                     net = load_policy(policy_dir(run_dir, method, seed) / "policy.pt", model)
@@ -163,39 +168,11 @@ def _evaluate_method(
                 split = env.unwrapped.task.split
                 env.close()
                 record = {"method": method, "env": env_id, "split": split, "seed": seed, **r}
+                if h is not None:
+                    record["horizon"] = h
                 _write(path, {**record, "seconds": time.perf_counter() - t0})
-            results[f"{method}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
+            results[f"{method}{'' if h is None else f'/H{h}'}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
             bar.advance(task)
-    if pc.learner == "mpc" and method not in ("random", "simulator"):  # Table A9: other planning horizons
-        horizons = [h for h in ev.horizons if h != pc.cem.horizon]
-        for h, env_id, seed in [(h, e, s) for h in horizons for e in horizon_splits(cfg) for s in pc.seeds]:
-            path = run_dir / "evaluate" / method / f"H{h}-{slug(env_id)}-seed{seed}.json"
-            if not path.exists():
-                a = adapted[f"{method}/{slug(env_id)}/seed{seed}"]
-                theta = None if a["theta"] is None else torch.tensor(a["theta"], dtype=torch.float32)[None]
-                model = model or load_method(run_dir, method, cfg)
-                env, t0 = make_env(cfg, env_id), time.perf_counter()
-                r = _plan(
-                    cfg,
-                    run_dir,
-                    model,
-                    replace(pc.cem, horizon=h),
-                    env,
-                    env_id,
-                    seed,
-                    np.asarray(a["true_latents"]),
-                    theta,
-                )
-                record = {
-                    "method": method,
-                    "env": env_id,
-                    "split": env.unwrapped.task.split,
-                    "seed": seed,
-                    "horizon": h,
-                }
-                env.close()
-                _write(path, {**record, **r, "seconds": time.perf_counter() - t0})
-            results[f"{method}/H{h}/{slug(env_id)}/seed{seed}"] = json.loads(path.read_text())
     return results
 
 
@@ -250,17 +227,20 @@ def aggregate(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:
         row = {}
         for env_id in cfg.evaluate.splits:
             runs = [results[f"{method}/{slug(env_id)}/seed{s}"] for s in cfg.policy.seeds]
-            sr = np.array([r["success"] for r in runs])
             ret = np.array([r["return"] for r in runs])
             row[runs[0]["split"]] = {
-                "mean": float(sr.mean()),
-                "std": float(sr.std()),
-                "seeds": len(sr),
+                **_over_seeds(runs),
                 "return_mean": float(ret.mean()),
                 "return_std": float(ret.std()),
             }
         table[method] = row
     return table
+
+
+def _over_seeds(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Success's mean and std over the seeds' runs of one cell."""
+    sr = np.array([r["success"] for r in runs])
+    return {"mean": float(sr.mean()), "std": float(sr.std()), "seeds": len(sr)}
 
 
 def aggregate_horizons(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:
@@ -276,10 +256,5 @@ def aggregate_horizons(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:
             key = "" if h == pc.cem.horizon else f"/H{h}"
             for env_id in horizon_splits(cfg):
                 runs = [results[f"{method}{key}/{slug(env_id)}/seed{s}"] for s in pc.seeds]
-                sr = np.array([r["success"] for r in runs])
-                out[method].setdefault(f"H = {h}", {})[runs[0]["split"]] = {
-                    "mean": float(sr.mean()),
-                    "std": float(sr.std()),
-                    "seeds": len(sr),
-                }
+                out[method].setdefault(f"H = {h}", {})[runs[0]["split"]] = _over_seeds(runs)
     return out

@@ -31,49 +31,20 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     src = run_dir / "metrics" / "evaluate.json"
     if not src.exists():
         raise DaftError(f"no evaluation results at {src}; run `daft-rl evaluate` first")
-    table: dict[str, dict[str, dict[str, float]]] = json.loads(src.read_text())["table"]
+    evaluated = json.loads(src.read_text())
+    table: dict[str, dict[str, dict[str, float]]] = evaluated["table"]
     splits = list(next(iter(table.values())))
     seeds = next(iter(next(iter(table.values())).values()))["seeds"]
     over = "one policy seed" if seeds < 2 else f"mean ± std over {seeds} policy seeds"
     title = f"Success rate on {cfg.benchmark}, {over}"
-    methods = list(table)
-    # settings down, methods across, as the appendix's tables (A3, A8)
-    lines = [f"# {title}", "", "| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
-    for s in splits:
-        lines.append(f"| {s} | " + " | ".join(_cell(table[m][s]) for m in methods) + " |")
-    # the return shows what success hides: whether a policy moves objects toward their goals at all
-    # (evaluations written before returns were aggregated have none: the table is then left out)
-    if all("return_mean" in table[m][s] for m in methods for s in splits):
-        sparse = cfg.model is not None and cfg.model.outcome is not None  # a sparse task: 1 on success
-        what = (
-            "sparse reward: 1 on success"
-            if sparse
-            else "dense reward summed over steps: minus the goal distances (Stacking: + 1 per block in place)"
-        )
-        lines += ["", f"Mean episode return ({what})", ""]
-        lines += ["| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
-        for s in splits:
-            cells = (_cell(table[m][s], "return_", 1) for m in methods)
-            lines.append(f"| {s} | " + " | ".join(cells) + " |")
-    lines += _horizons_table(cfg, json.loads(src.read_text()).get("horizons", {}))
-    (run_dir / "report.md").write_text("\n".join(lines) + "\n")
-    with open(run_dir / "report.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["method", "split", "success_mean", "success_std", "return_mean", "return_std", "seeds"])
-        for method, row in table.items():
-            for s in splits:
-                r = {"return_mean": float("nan"), "return_std": float("nan"), **row[s]}
-                w.writerow(
-                    [
-                        method,
-                        s,
-                        f"{r['mean']:.4f}",
-                        f"{r['std']:.4f}" if r["seeds"] > 1 else "",
-                        f"{r['return_mean']:.2f}",
-                        f"{r['return_std']:.2f}" if r["seeds"] > 1 else "",
-                        r["seeds"],
-                    ]
-                )
+    sparse = cfg.model is not None and cfg.model.outcome is not None  # a sparse task: 1 on success
+    what = (
+        "sparse reward: 1 on success"
+        if sparse
+        else "dense reward summed over steps: minus the goal distances (Stacking: + 1 per block in place)"
+    )
+    horizons = _horizons_table(cfg, evaluated.get("horizons", {}))
+    _write_tables(run_dir, title, table, splits, what, horizons)
     figures = [_success_figure(table, splits, run_dir / "figures" / "success.png", title)]
     curves = _curves_figure(cfg, run_dir, run_dir / "figures" / "curves.png")
     if curves is not None:
@@ -82,6 +53,44 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     if episodes is not None:
         figures.append(episodes)
     return _written(title, table, splits, run_dir, figures)
+
+
+def _write_tables(
+    run_dir: Path, title: str, table: dict[str, Any], splits: list[str], what: str, more: list[str]
+) -> None:
+    """``report.md`` (success, then mean return, then ``more``) and ``report.csv``: settings down, methods
+    across, as the appendix's tables (A3, A8); a method without a setting's cell shows "–"."""
+    methods = list(table)
+    head = ["| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+    lines = [f"# {title}", "", *head]
+    for sp in splits:
+        lines.append(f"| {sp} | " + " | ".join(_cell(table[m][sp]) if sp in table[m] else "–" for m in methods) + " |")
+    # the return shows what success hides: whether a policy moves objects toward their goals at all
+    # (evaluations written before returns were aggregated have none: the table is then left out)
+    if all("return_mean" in table[m][sp] for m in methods for sp in splits if sp in table[m]):
+        lines += ["", f"Mean episode return ({what})", "", *head]
+        for sp in splits:
+            cells = (_cell(table[m][sp], "return_", 1) if sp in table[m] else "–" for m in methods)
+            lines.append(f"| {sp} | " + " | ".join(cells) + " |")
+    (run_dir / "report.md").write_text("\n".join(lines + more) + "\n")
+    with open(run_dir / "report.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "split", "success_mean", "success_std", "return_mean", "return_std", "seeds"])
+        for method, row in table.items():
+            for sp in (sp for sp in splits if sp in row):
+                r = {"return_mean": float("nan"), "return_std": float("nan"), **row[sp]}
+                spread = r["seeds"] > 1
+                w.writerow(
+                    [
+                        method,
+                        sp,
+                        f"{r['mean']:.4f}",
+                        f"{r['std']:.4f}" if spread else "",
+                        f"{r['return_mean']:.2f}",
+                        f"{r['return_std']:.2f}" if spread else "",
+                        r["seeds"],
+                    ]
+                )
 
 
 def _written(title: str, table: dict, splits: list[str], run_dir: Path, figures: list[str]) -> dict[str, Any]:
@@ -125,15 +134,9 @@ def run_pixels_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
     seeds = next(iter(table[methods[0]].values()))["seeds"]
     over = "one policy seed" if seeds < 2 else f"mean ± std over {seeds} policy seeds"
     title = f"Success rate on {cfg.benchmark} from pixels (Table A10: SA and AIR), {over}"
-    lines = [f"# {title}", "", "| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
-    for sp in splits:
-        lines.append(f"| {sp} | " + " | ".join(_cell(table[m][sp]) if sp in table[m] else "–" for m in methods) + " |")
-    lines += ["", "Mean episode return", "", "| setting | " + " | ".join(methods) + " |"]
-    lines.append("|---" * (len(methods) + 1) + "|")
-    for sp in splits:
-        cells = (_cell(table[m][sp], "return_", 1) if "return_mean" in table[m].get(sp, {}) else "–" for m in methods)
-        lines.append(f"| {sp} | " + " | ".join(cells) + " |")
-    lines += ["", "## The encoders' tracks", "", "Test frames (`metrics/encode-ENC.json`) and the encoded datasets"]
+    import h5py
+
+    lines = ["", "## The encoders' tracks", "", "Test frames (`metrics/encode-ENC.json`) and the encoded datasets"]
     lines += ["(`ENC/data/*.h5`): rows against the objects they cover.", ""]
     lines += ["| encoder | count accuracy | position error | row consistency | goal error (datasets) |"]
     lines.append("|---|---|---|---|---|")
@@ -141,8 +144,6 @@ def run_pixels_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
         m = json.loads((run_dir / "metrics" / f"encode-{enc}.json").read_text())["test"]
         goal = []
         for f in sorted((run_dir / enc / "data").glob("*.h5")):
-            import h5py
-
             with h5py.File(f, "r") as h:
                 e = json.loads(h.attrs.get("encode_metrics", "{}"))
             if "goal_error" in e:
@@ -152,13 +153,7 @@ def run_pixels_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
             + (", ".join(goal) or "–")
             + " |"
         )
-    (run_dir / "report.md").write_text("\n".join(lines) + "\n")
-    with open(run_dir / "report.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["method", "split", "success_mean", "success_std", "seeds"])
-        for method, row in table.items():
-            for sp, v in row.items():
-                w.writerow([method, sp, f"{v['mean']:.4f}", f"{v['std']:.4f}" if v["seeds"] > 1 else "", v["seeds"]])
+    _write_tables(run_dir, title, table, splits, "dense reward summed over steps", lines)
     return _written(
         title, table, splits, run_dir, [_success_figure(table, splits, run_dir / "figures" / "success.png", title)]
     )
@@ -179,8 +174,9 @@ def episodes_figure(cfg: Config, run_dir: Path, path: Path, methods: int = 4) ->
     finals: dict[str, list] = {}
     for m in cfg.policy.methods:
         f = run_dir / "evaluate" / m / f"{slug(env_id)}-seed{seed}.json"
-        if m != "random" and f.exists() and json.loads(f.read_text()).get("final_objects"):
-            finals[m] = json.loads(f.read_text())["final_objects"]
+        last = json.loads(f.read_text()).get("final_objects") if m != "random" and f.exists() else None
+        if last:
+            finals[m] = last
     env = make(env_id, obs_mode="pixels", **cfg.evaluate.env_kwargs)
     if not finals or not hasattr(env.unwrapped, "render_state"):
         env.close()

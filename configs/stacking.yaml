@@ -164,7 +164,7 @@ profiles:
     policy:
       seeds: [0]
       simulator_cem: {iterations: 3, samples: 48}
-    # Table A9 where the cpu models stack at all (on 8 blocks every one scores 0 at H = 1 and H = 2)
+    # Table A9 where the cpu models stack at all (docs/deviations.md, row 46)
     evaluate: {episodes: 10, horizon_splits: [daft/Stacking-2B-UnseenMass-v0, daft/Stacking-4B-UnseenMass-v0]}
   # paper: the appendix's settings wherever it gives them (docs/deviations.md, rows 38–43): random data, the
   # action as the models' input, uniform CEM over (pick, place); the placed bonus (40) and the grasp's

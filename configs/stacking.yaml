@@ -195,3 +195,12 @@ profiles:
       env_kwargs: {observe_mass: true}
       splits: [daft/Stacking-8B-UnseenMass-v0]
       horizons: []
+  # learned_mass (Table A11's "DAFT's θ given to the baselines"), stacked on another: `--profile cpu,learned_mass`.
+  # DAFT is trained first; every baseline then reads its θ̂ of each block, in training and in adaptation
+  learned_mass:
+    model: {baseline_latents: daft}
+    policy:
+      methods: [daft, gnn, self_attention, deep_sets, random]
+    evaluate:
+      splits: [daft/Stacking-8B-UnseenMass-v0]
+      horizons: []

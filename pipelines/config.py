@@ -166,6 +166,9 @@ class ModelConfig:
     """baseline world models the stage trains and measures beside DAFT (worldmodel/baselines.py)"""
     baseline_hidden: int = 128
     """width of the baselines' encoders, messages and heads"""
+    baseline_latents: Literal["daft"] | None = None
+    """"daft": every baseline also reads DAFT's θ̂ of each object, which DAFT (trained first) infers from the
+    same real steps, in training and in adaptation alike (Table A11's "DAFT's θ given to the baselines")"""
     relative_action: bool = True
     """every world model (DAFT and the baselines alike) also reads the agent's position relative to each
     object (``WorldModel.relative_agent``); false: the agent's absolute state only, as before"""
@@ -179,6 +182,8 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if not self.daft_steps or self.daft_steps != list(DAFT_STEPS[: len(self.daft_steps)]):
             raise ConfigError(f"model.daft_steps: a prefix of {list(DAFT_STEPS)}, got {self.daft_steps}")
+        if self.baseline_latents not in (None, "daft"):
+            raise ConfigError(f"model.baseline_latents: 'daft' or null, got {self.baseline_latents!r}")
         if (scale := self.daft.relative_scale) < 0:
             raise ConfigError(f"model.daft.relative_scale: a length must be ≥ 0 (0: the agent's spread), got {scale}")
 

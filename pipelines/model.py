@@ -215,19 +215,54 @@ def train_daft_step(
 
 
 def train_baseline(cfg: Config, run_dir: Path, spec, b: str, progress: bool = True) -> WorldModel:
-    """One baseline world model on D_single and D_multi together (skipped when its file exists)."""
+    """One baseline world model on D_single and D_multi together (skipped when its file exists); with
+    ``model.baseline_latents``, reading the θ̂ of the run's DAFT model, which must be trained first."""
     mc = cfg.model
     bpath = Path(run_dir) / "models" / f"baseline-{b}.pt"
     if not bpath.exists():
         L.seed_everything(cfg.seed, workers=True, verbose=False)
-        model = make_baseline(b, spec, hidden=mc.baseline_hidden, relative=mc.relative_action)
+        source = latent_source(cfg, run_dir) if mc.baseline_latents else None
+        K = source.K if source is not None else 0
+        model = make_baseline(b, spec, hidden=mc.baseline_hidden, relative=mc.relative_action, latent_size=K)
+        meta: dict[str, Any] = {}
+        if source is not None:
+            model.read_latents_from(source)
+            meta["latent_source"] = str(source_path(cfg, run_dir).relative_to(run_dir))
         _fit_normaliser(model, cfg, run_dir, mc.baseline, spec)
         dm = _datamodule(cfg, run_dir, [mc.single, *mc.multi], mc.baseline, spec)
         t0 = time.perf_counter()
         work = Path(run_dir) / "models" / "lightning" / f"baseline-{b}"
         _fit(_module(model, "baseline", mc.baseline), dm, mc.baseline, mc, work, progress)
-        save_model(model, bpath, b, {"seconds": time.perf_counter() - t0, "steps": mc.baseline.steps})
-    model, _ = load_model(bpath, spec)
+        save_model(model, bpath, b, {**meta, "seconds": time.perf_counter() - t0, "steps": mc.baseline.steps})
+    return load_baseline(bpath, Path(run_dir), spec)
+
+
+def source_path(cfg: Config, run_dir: Path) -> Path:
+    """The DAFT model whose θ̂ the baselines read (``model.baseline_latents``): the run's last DAFT step."""
+    return Path(run_dir) / "models" / "daft" / f"step{cfg.model.daft_steps[-1]}.pt"
+
+
+def latent_source(cfg: Config, run_dir: Path) -> DAFTWorldModel:
+    """The trained DAFT model that gives the baselines θ̂; one without θ is an error, not silent zeros."""
+    path = source_path(cfg, Path(run_dir))
+    if not path.exists():
+        raise CheckpointError(f"model.baseline_latents: the baselines read DAFT's θ̂, and {path} is not trained yet")
+    model, _ = load_model(path)
+    if not (isinstance(model, DAFTWorldModel) and model.K and model.uses_step2):
+        raise CheckpointError(f"model.baseline_latents: {path} infers no θ (it needs latents and Step 2.2)")
+    return model
+
+
+def load_baseline(path: Path, run_dir: Path, spec=None) -> WorldModel:
+    """A saved baseline, with the DAFT model it reads θ̂ from attached (its meta names the file)."""
+    model, meta = load_model(path, spec)
+    if getattr(model, "latent_size", 0):
+        name = meta.get("latent_source")
+        src = Path(run_dir) / name if name else None
+        if src is None or not src.exists():
+            raise CheckpointError(f"{path} reads θ̂ from a DAFT model, and {src or 'its source'} is missing")
+        source, _ = load_model(src, model.spec)
+        model.read_latents_from(source)
     return model
 
 

@@ -124,6 +124,13 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
         missing_jobs: list[Job] = []
     else:
         missing_jobs = _model_jobs(cfg, run_dir, missing, progress)
+    if cfg.model.baseline_latents and any(m in cfg.model.baselines for m in missing):
+        # the baselines read DAFT's θ̂: DAFT's chain is trained first, whether or not it is a method here
+        from pipelines.model import source_path
+
+        first = _model_jobs(cfg, run_dir, ["daft"], progress) if not source_path(cfg, run_dir).exists() else []
+        run_jobs(first, cfg.workers)
+        missing_jobs = [j for j in missing_jobs if j not in first]
     run_jobs(missing_jobs, cfg.workers)
     measured = [m for m in methods if m in cfg.model.baselines]
     if "daft" in methods or measured:
@@ -156,10 +163,12 @@ def load_method(run_dir: Path, method: str, cfg: Config | None = None) -> WorldM
     """A method's world model, in eval mode; for ``model_free`` its :class:`DataStats` (needs ``cfg``)."""
     if method == "model_free":
         return data_stats(run_dir, cfg)  # type: ignore[return-value]
+    from pipelines.model import load_baseline
+
     path = method_model(run_dir, method, cfg)
     if not path.exists():
         raise CheckpointError(f"method {method!r} has no world model at {path}; run `daft-rl model` first")
-    model, _ = load_model(path)
+    model = load_model(path)[0] if method.startswith("daft") else load_baseline(path, run_dir)
     return model.eval()
 
 

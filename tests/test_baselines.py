@@ -144,3 +144,46 @@ def test_extra_padding_slots_change_nothing(name, batch):
 def test_unknown_baseline_name_is_a_clear_error():
     with pytest.raises(ValueError, match=r"'transformer'.*deep_sets.*gnn.*self_attention"):
         make_baseline("transformer", SPEC)
+
+
+@pytest.fixture(scope="module")
+def daft_source(batch):
+    """A small DAFT model past Step 2.2 (untrained weights suffice: θ̂ is what it infers, whatever it is)."""
+    from worldmodel.config import DAFTConfig
+    from worldmodel.daft import DAFTWorldModel
+
+    torch.manual_seed(0)
+    model = DAFTWorldModel(SPEC, DAFTConfig(mlp=16, gru=16, binding_hidden=16, latent_hidden=16, interaction_hidden=16))
+    model.norm.fit([batch], model.tensors)
+    model.set_stage("2.2")
+    return model.eval()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_baseline_reads_dafts_theta_and_trains_nothing_of_daft(name, batch, daft_source):
+    """Table A11's "DAFT's θ given to the baselines": the baseline infers DAFT's θ̂ of each object, its
+    prediction depends on it, and its loss moves no DAFT weight."""
+    K = daft_source.K
+    model = make_baseline(name, SPEC, hidden=32, latent_size=K)
+    model.norm.fit([batch], model.tensors)
+    with pytest.raises(ValueError, match="no model to read it from"):
+        model.infer(batch)
+    model.read_latents_from(daft_source)
+    ctx = model.infer(batch)
+    torch.testing.assert_close(ctx.latents, daft_source.context_latents(batch))
+    x, cls, present, u = random_inputs(batch)
+    out = model.step(x, cls, present, u, ctx).out
+    other = model.step(x, cls, present, u, Context(latents=ctx.latents + 1.0)).out
+    assert not torch.allclose(out[present], other[present])
+    with pytest.raises(ValueError, match="got none"):
+        model.step(x, cls, present, u, Context())
+    model.loss_terms(batch)["pred"].backward()
+    assert all(p.grad is None for p in daft_source.parameters())
+    assert model.encoder[0].weight.grad is not None
+    assert not any(k.startswith("_latent") for k in model.state_dict())  # DAFT is not saved inside
+
+
+def test_a_baseline_without_latents_refuses_a_source(batch, daft_source):
+    with pytest.raises(ValueError, match="without latents"):
+        make_baseline("gnn", SPEC).read_latents_from(daft_source)
+    assert make_baseline("gnn", SPEC).infer(batch).latents is None

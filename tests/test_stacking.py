@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -203,3 +204,25 @@ def test_cem_through_the_simulator_solves_two_block_stacks():
         solved.append(info["is_success"])
     assert sum(solved) >= 2, solved
     env.close()
+
+
+@pytest.mark.slow
+def test_learned_mass_gives_the_baselines_dafts_theta(tmp_path):
+    """`--profile …,learned_mass`: DAFT is trained first, every baseline reads its θ̂ of each block, and a
+    baseline's adapted θ̂ in a new env is DAFT's own."""
+    from pipelines.config import load_config
+    from pipelines.evaluate import adapt_path
+    from pipelines.policy import load_method
+    from pipelines.run import run_all
+
+    cfg = load_config(ROOT / "configs" / "stacking.yaml", "tiny,learned_mass")
+    cfg.policy.methods = ["daft", "gnn"]
+    run = tmp_path / "run"
+    run_all(cfg, run, until="adapt", progress=False)
+    gnn, daft = load_method(run, "gnn", cfg), load_method(run, "daft", cfg)
+    assert gnn.latent_size == daft.K > 0
+    meta = torch.load(run / "models" / "baseline-gnn.pt", weights_only=False)["meta"]
+    assert meta["latent_source"] == "models/daft/step2.2.pt"
+    split = cfg.evaluate.splits[0]
+    a, b = (json.loads(adapt_path(run, m, split, 0).read_text())["theta"] for m in ("daft", "gnn"))
+    assert a is not None and np.allclose(a, b)

@@ -4,7 +4,9 @@ They share everything but how objects exchange information, so one :class:`Inter
 holds the pipeline -- node encoder on ``[x_i, class one-hot, u]``, a pluggable interaction block,
 a node update, a GRU per object across time, and the output heads -- and each baseline only picks
 its :class:`Interaction`. Unlike DAFT they see each object as one vector: no attribute factorisation,
-no latents, no learned graphs. They plug into :class:`~worldmodel.base.WorldModel`, which turns
+no learned graphs, and no latents of their own -- though they may read another model's θ̂ per object
+(``latent_size``, :meth:`InteractionWorldModel.read_latents_from`: Table A11's "DAFT's θ given to the
+baselines"). They plug into :class:`~worldmodel.base.WorldModel`, which turns
 ``step`` into the shared loss, ``predict`` and ``rollout``.
 
 Absent objects are zeroed before any interaction and masked out of every message and pool, so they
@@ -21,7 +23,7 @@ import torch
 from einops import rearrange, repeat
 from torch import Tensor, nn
 
-from envs.spec import EnvSpec
+from envs.spec import EnvSpec, ObjectBatch
 from worldmodel.base import Context, StepOutput, WorldModel, relative_width
 
 
@@ -107,6 +109,9 @@ class InteractionWorldModel(WorldModel):
     Per step: ``e_i = enc([x_i, onehot(c_i), u])``, ``z_i = upd([e_i, interaction(e)_i])``,
     ``g_i = GRU(z_i, g_i)`` (``ctx.hidden [B, M, recurrent]``, zero at the start), then per-object
     heads read ``g_i`` and the agent head reads the masked mean of ``g`` with ``u``.
+
+    With ``latent_size`` K > 0, ``θ_i`` (``ctx.latents [B, M, K]``) joins the encoder's input: θ̂ that
+    another model (DAFT) reads off the same real steps, attached by :meth:`read_latents_from`.
     """
 
     def __init__(
@@ -116,12 +121,15 @@ class InteractionWorldModel(WorldModel):
         hidden: int = 128,
         recurrent: int = 128,
         relative: bool = False,
+        latent_size: int = 0,
     ):
         super().__init__(spec)
         C, D, U, G = spec.n_classes, spec.D, spec.action_size + spec.agent_size, spec.agent_size
         self.hidden_size, self.recurrent_size, self.relative = hidden, recurrent, relative
+        self.latent_size = latent_size
+        self._latent_source: list[WorldModel] = []  # a plain list: the source is no submodule, nor saved
         P = relative_width(spec) if relative else 0  # relative_action: the agent seen from i
-        self.encoder = mlp(D + C + U + P, hidden, hidden)
+        self.encoder = mlp(D + C + U + P + latent_size, hidden, hidden)
         self.interaction = interaction
         self.update = mlp(2 * hidden, hidden, hidden)
         self.gru = nn.GRUCell(hidden, recurrent)
@@ -136,7 +144,11 @@ class InteractionWorldModel(WorldModel):
         parts = [x, onehot, repeat(u, "b a -> b m a", m=M)]
         if self.relative:
             parts.append(self.relative_agent(x, cls, u))
-        inp = torch.cat(parts, -1)  # [B, M, D + C + A + G (+ P)]
+        if self.latent_size:
+            if ctx.latents is None:
+                raise ValueError(f"{type(self).__name__} reads θ̂ ({self.latent_size} per object), and got none")
+            parts.append(ctx.latents.to(x.dtype))
+        inp = torch.cat(parts, -1)  # [B, M, D + C + A + G (+ P) (+ K)]
         e = torch.where(obj, self.encoder(inp), 0.0)  # [B, M, H]; absent rows zero, even if x there is not finite
         z = self.update(torch.cat([e, self.interaction(e, present)], -1))  # [B, M, H]
         g = ctx.hidden if ctx.hidden is not None else x.new_zeros(B, M, self.recurrent_size)
@@ -145,6 +157,33 @@ class InteractionWorldModel(WorldModel):
         g = torch.where(obj, g, 0.0)  # [B, M, R]; absent objects carry no state
         agent = self.agent_head(torch.cat([masked_pool(g, present), u], -1))  # [B, G]
         return StepOutput(out=self.out_head(g), agent=agent, ctx=replace(ctx, hidden=g))  # out [B, M, D]
+
+    def read_latents_from(self, source: WorldModel) -> None:
+        """Take θ̂ from ``source``'s :meth:`~WorldModel.context_latents` (frozen, never trained here): in
+        training windows, in adaptation contexts, in the metrics, wherever this model infers."""
+        if not self.latent_size:
+            raise ValueError(f"{type(self).__name__} was built without latents (latent_size 0)")
+        if not self.spec.compatible(source.spec):
+            raise ValueError(f"θ̂'s source was trained for spec {source.spec.name!r}, this model for {self.spec.name!r}")
+        self._latent_source[:] = [source.eval().requires_grad_(False)]
+
+    def context_latents(self, batch: ObjectBatch) -> Tensor | None:
+        if not self.latent_size:
+            return None
+        if not self._latent_source:
+            raise ValueError(f"{type(self).__name__} reads θ̂, and no model to read it from is attached")
+        source = self._latent_source[0]
+        with torch.no_grad():
+            theta = source.to(batch.attrs.device).context_latents(batch)
+        if theta is None or theta.shape[-1] != self.latent_size:
+            raise ValueError(
+                f"θ̂'s source gives {None if theta is None else theta.shape[-1]} latents per object, "
+                f"this model reads {self.latent_size}"
+            )
+        return theta
+
+    def infer(self, batch: ObjectBatch) -> Context:
+        return Context(latents=self.context_latents(batch))
 
     def reward(self, x_next: Tensor, cls: Tensor, present: Tensor) -> Tensor:
         onehot = nn.functional.one_hot(cls.clamp(0, self.spec.n_classes - 1), self.spec.n_classes).to(x_next.dtype)
@@ -155,8 +194,10 @@ class InteractionWorldModel(WorldModel):
 class GNNWorldModel(InteractionWorldModel):
     """Fully connected message-passing GNN over objects."""
 
-    def __init__(self, spec: EnvSpec, hidden: int = 128, recurrent: int = 128, relative: bool = False):
-        super().__init__(spec, MessagePassing(hidden), hidden, recurrent, relative)
+    def __init__(
+        self, spec: EnvSpec, hidden: int = 128, recurrent: int = 128, relative: bool = False, latent_size: int = 0
+    ):
+        super().__init__(spec, MessagePassing(hidden), hidden, recurrent, relative, latent_size)
 
 
 class SelfAttentionWorldModel(InteractionWorldModel):
@@ -169,8 +210,9 @@ class SelfAttentionWorldModel(InteractionWorldModel):
         recurrent: int = 128,
         heads: int = 4,
         relative: bool = False,
+        latent_size: int = 0,
     ):
-        super().__init__(spec, SelfAttention(hidden, heads), hidden, recurrent, relative)
+        super().__init__(spec, SelfAttention(hidden, heads), hidden, recurrent, relative, latent_size)
 
 
 class DeepSetsWorldModel(InteractionWorldModel):
@@ -183,8 +225,9 @@ class DeepSetsWorldModel(InteractionWorldModel):
         recurrent: int = 128,
         pool: Literal["mean", "sum"] = "mean",
         relative: bool = False,
+        latent_size: int = 0,
     ):
-        super().__init__(spec, DeepSet(hidden, pool), hidden, recurrent, relative)
+        super().__init__(spec, DeepSet(hidden, pool), hidden, recurrent, relative, latent_size)
 
 
 BASELINES: dict[str, type[InteractionWorldModel]] = {
@@ -194,10 +237,13 @@ BASELINES: dict[str, type[InteractionWorldModel]] = {
 }
 
 
-def make_baseline(name: str, spec: EnvSpec, hidden: int = 128, relative: bool = False) -> WorldModel:
+def make_baseline(
+    name: str, spec: EnvSpec, hidden: int = 128, relative: bool = False, latent_size: int = 0
+) -> InteractionWorldModel:
     """The baseline called ``name`` (a key of :data:`BASELINES`), so configs can pick one by name;
     ``relative``: the agent's position seen from each object joins its input (``model.relative_action``),
-    measured in the agent's position spread."""
+    measured in the agent's position spread; ``latent_size``: so does θ̂ of that many latents per object
+    (``model.baseline_latents``)."""
     if name not in BASELINES:
         raise ValueError(f"unknown baseline world model {name!r}; choose one of {sorted(BASELINES)}")
-    return BASELINES[name](spec, hidden=hidden, relative=relative)
+    return BASELINES[name](spec, hidden=hidden, relative=relative, latent_size=latent_size)

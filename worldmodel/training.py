@@ -156,7 +156,7 @@ def save_model(model: WorldModel, path: Path, kind: str, meta: dict[str, Any] | 
         blob["config"] = dataclasses.asdict(model.config)
         blob["stage"] = model.stage
     else:
-        blob["config"] = {"hidden": model.hidden_size, "relative": model.relative}
+        blob["config"] = {"hidden": model.hidden_size, "relative": model.relative, "latent_size": model.latent_size}
     tmp = path.with_name(path.name + ".tmp")
     torch.save(blob, tmp)
     tmp.replace(path)

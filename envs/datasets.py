@@ -23,7 +23,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -97,6 +97,7 @@ def behaviour_policy(
     expert: Callable[[dict], np.ndarray] | None = None,
     continuous: bool = True,
     rearrange: Callable[[dict, np.random.Generator], np.ndarray] | None = None,
+    drive: Callable[[], Any] | None = None,
 ) -> Callable[[dict], np.ndarray]:
     """Build a data-collection policy; ``rng`` is the episode's own, so an episode replays alone.
 
@@ -104,6 +105,8 @@ def behaviour_policy(
     (``env.unwrapped.expert_action``) passes it; with ``continuous=False`` actions are one-hot moves,
     random ones uniform over the moves, and ``noisy`` swaps the expert's move for a random one at times.
     ``rearrange`` is an env's own (``env.unwrapped.rearrange_action``: Stacking moves a random block somewhere).
+    ``drive`` gives the Push & Switch expert the env's impedance drive and θ as they are at each step
+    (:func:`envs.push_switch.scripted.env_drive`; None where the gripper is a velocity servo).
     """
 
     def random(state: dict) -> np.ndarray:
@@ -150,15 +153,17 @@ def behaviour_policy(
         drawn[own] = (LEVER_CONTACT, MAX_TURN, LEVER_GAIN)
         return drawn
 
+    now = drive or (lambda: None)
+
     def scripted(state: dict) -> np.ndarray:
         if policy != "sweep":
-            return scripted_action(state["objects"], state["cls"], state["agent"])
+            return scripted_action(state["objects"], state["cls"], state["agent"], drive=now())
         M = len(state["objects"])
         if not lever_push:
             lever_push.append(draw_push(M))
         redraw = rng.random(M) < SWEEP_REDRAW
         lever_push[0][redraw] = draw_push(int(redraw.sum()))
-        return scripted_action(state["objects"], state["cls"], state["agent"], lever_push[0])
+        return scripted_action(state["objects"], state["cls"], state["agent"], lever_push[0], now())
 
     collide: list[int] = []  # [box, target] once drawn for the episode
 
@@ -178,7 +183,9 @@ def behaviour_policy(
         row = objects[i].copy()
         pos, target = row[K : K + 2], objects[j, K : K + 2]
         row[K + 6 : K + 8] = target + (target - pos) / max(float(np.linalg.norm(target - pos)), 1e-6) * 0.1
-        return scripted_action(row[None], cls[i : i + 1], state["agent"])
+        d = now()
+        alone = None if d is None else replace(d, latents=d.latents[i : i + 1])
+        return scripted_action(row[None], cls[i : i + 1], state["agent"], drive=alone)
 
     if policy == "scripted":
         return scripted
@@ -261,7 +268,10 @@ def env_behaviour(base, policy: str, rng: np.random.Generator) -> Callable[[dict
     spec = base.object_spec
     expert = getattr(base, "expert_action", None)
     rearrange = getattr(base, "rearrange_action", None)
-    return behaviour_policy(policy, spec.action_size, rng, expert, spec.continuous_actions, rearrange)
+    from envs.push_switch.scripted import env_drive
+
+    drive = (lambda: env_drive(base)) if expert is None and rearrange is None else None
+    return behaviour_policy(policy, spec.action_size, rng, expert, spec.continuous_actions, rearrange, drive)
 
 
 def collect(

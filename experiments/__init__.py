@@ -32,6 +32,12 @@ them from the repository root as modules::
     the true latents: an upper bound on the model stage's θ R².
     ``python -m experiments.latents [--episodes 20] [--run-dir DIR --steps 600 --set KEY=VALUE ...]``
 
+``identifiability``
+    Does the env carry θ where Step 4 reads it? DAFT's θ-encoder architecture trained *supervised* on
+    the true θ of many new envs' adaptation contexts (the adapt stage's episodes), scored by R² on
+    held-out training-latent and unseen-latent envs: the ceiling of θ learned without labels.
+    ``python -m experiments.identifiability [--envs 200] [--steps 2000] [--version 2] [--set KEY=VALUE ...]``
+
 ``sparse_outcomes``
     Why does a policy learned in imagination fail a sparse task (Spriteworld)? How its real episodes
     end, the agent's one-step error, and the reward and termination head's calls on the world

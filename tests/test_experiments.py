@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pipelines.collect import run_collect
@@ -19,7 +20,15 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / "configs" / "push_switch.yaml")
 TINY = ["--config", CONFIG, "--profile", "tiny"]
 
-EXPERIMENTS = ("oracle_mpc", "ppo_probe", "imagined_expert", "lever_map", "latents", "sparse_outcomes")
+EXPERIMENTS = (
+    "oracle_mpc",
+    "ppo_probe",
+    "imagined_expert",
+    "lever_map",
+    "latents",
+    "identifiability",
+    "sparse_outcomes",
+)
 BENCHMARKS = ("envs", "worldmodel", "mpc", "scripted")
 
 
@@ -102,6 +111,25 @@ def test_latents_measures_theta_and_its_supervised_bound(run_dir, capsys):
     latents.main(["--episodes", "1", "--max-steps", "6", "--run-dir", str(run_dir), *TINY, "--steps", "2"])
     out = capsys.readouterr().out
     assert "effect of θ on replayed trajectories" in out and "θ encoder trained on the true latents" in out
+
+
+def test_identifiability_reads_theta_off_adaptation_contexts(capsys):
+    from experiments import identifiability
+
+    scores = identifiability.main(["--envs", "2", "--held-out", "1", "--steps", "2", *TINY])
+    assert set(scores) == {"training latents", "unseen latents (L)", "the training envs (fit)"}
+    assert "θ encoder trained on the true θ of 4 envs" in capsys.readouterr().out
+
+
+def test_identifiability_scores_r2_per_latent_and_class():
+    from experiments.identifiability import r2_table
+
+    true = np.array([[4.0, 0.4], [6.0, 0.6], [8.0, 0.8], [10.0, 1.0]])
+    cls = np.array([0, 0, 1, 1])
+    exact = r2_table(true, true, cls)
+    assert all(v == pytest.approx(1.0) for v in exact.values())
+    mean = r2_table(np.broadcast_to(true.mean(0), true.shape), true, cls)
+    assert mean["mass"] == pytest.approx(0.0) and mean["friction, boxes"] < 0  # the boxes' own mean differs
 
 
 def test_bench_envs(capsys):

@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 from envs.errors import LayoutError
 from envs.observation import check_rendering, observation_spaces
-from envs.push_switch.sim import ACTION_SCALE, GRIPPER_MAX_OPEN, Simulation
+from envs.push_switch.sim import ACTION_SCALE, GRIPPER_MAX_OPEN, PHYSICS, Simulation
 from envs.push_switch.task import PushSwitchTask
 
 WORKSPACE_LOW = np.array([-0.35, -0.35, 0.025])  # grip-site bounds: fingertips stay off the table
@@ -66,11 +66,14 @@ class PushSwitchEnv(gym.Env):
         servo: str = "relative",
         switch_goals: str = "stops",
         lever_stops: str = "hard",
+        physics: str = "v2",
     ):
         if servo not in SERVOS:
             raise LayoutError(f"servo must be one of {SERVOS}, got {servo!r}")
         if lever_stops not in LEVER_STOPS:
             raise LayoutError(f"lever_stops must be one of {LEVER_STOPS}, got {lever_stops!r}")
+        if physics not in PHYSICS:
+            raise LayoutError(f"physics must be one of {sorted(PHYSICS)}, got {physics!r}")
         check_rendering(obs_mode, image_size, render_mode)
         self.task = PushSwitchTask(n_boxes, n_switches, latents, single_object, max_steps, switch_goals)
         # world-model datasets keep going after success, so every trajectory has its full length
@@ -78,7 +81,7 @@ class PushSwitchEnv(gym.Env):
         self.servo = servo
         self.spec_ = self.task.spec
         self.obs_mode, self.image_size, self.render_mode = obs_mode, image_size, render_mode
-        self.sim = Simulation(hard_stops=lever_stops == "hard")
+        self.sim = Simulation(hard_stops=lever_stops == "hard", physics=PHYSICS[physics])
         M = self.task.n_objects
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         self._symbolic_space, self.observation_space = observation_spaces(self.spec_, M, obs_mode, image_size)

@@ -8,13 +8,19 @@ so it recovers from slips and overshoot by approaching again.
   box is parked beside the other's goal until that one has moved in.
 * Switches: put the fingers against the side of the lever arm and push it tangentially by a
   fraction of the angle error, so that the arm, which coasts once it leaves the fingers, stops short.
+
+Where the gripper is a spring toward its target (v3's impedance drive, :class:`Drive`), the force
+of a push is the command's offset times the stiffness, so the expert, which is privileged, reads
+each object's θ and commands the offset whose force moves that object as it wants it to move.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from envs.push_switch.sim import ACTION_SCALE, BOX_HALF, LEVER_LENGTH
+from envs.push_switch.sim import ACTION_SCALE, BOX_HALF, LEVER_LENGTH, MASS_UNIT, Physics
 from envs.push_switch.task import COLOURS, SHAPES, SUCCESS_DISTANCE
 
 K = len(COLOURS) + len(SHAPES)  # first non-categorical column of an object row
@@ -52,6 +58,35 @@ LEVER_CONTACT = 0.75 * LEVER_LENGTH  # where on the arm the fingers push
 LEVER_GAP = 0.004  # the fingers wait this far from the arm before pushing
 LEVER_GAIN = 0.5  # fraction of the angle error pushed per step: the arm coasts the rest of the way
 MIN_TURN, MAX_TURN = 0.0015, 0.01  # fingertip displacement per step while turning (m)
+
+
+PUSH_RESPONSE = 0.5  # share of a speed error the impedance expert's push force corrects per step
+
+
+@dataclass
+class Drive:
+    """What the impedance expert knows: the drive's constants and every object's θ (mass, friction)."""
+
+    physics: Physics
+    latents: np.ndarray  # [M, 2]
+
+    def push_force(self, i: int, speed: float, wanted: float) -> float:
+        """The force (N) that keeps box ``i`` sliding and brings its ``speed`` toward ``wanted`` (m/s)."""
+        mass, friction = MASS_UNIT * self.latents[i, 0], self.latents[i, 1]
+        carried = mass + sum(self.physics.gantry_masses) + 0.1  # the box, the carriages and the fingers
+        accel = PUSH_RESPONSE * (wanted - speed) / STEP_DT
+        force = friction * mass * GRAVITY * (wanted > 0) + carried * accel
+        return float(np.clip(force, 0.0, self.physics.gripper_force))
+
+    def offset(self, force: float, speed: float) -> float:
+        """How far ahead of the grip site a target pulls with ``force`` against the drive's damping at ``speed``."""
+        ph = self.physics
+        return (force + ph.damping * speed) / ph.stiffness + speed * STEP_DT / 2
+
+    def lever_force(self, i: int, contact_at: float) -> float:
+        """The push (N) at ``contact_at`` from the pivot that overcomes lever ``i``'s joint friction."""
+        torque = self.physics.switch_friction_torque * self.latents[i, 1]
+        return float(min(1.2 * torque / max(contact_at, LEVER_HALF_THICKNESS), self.physics.gripper_force))
 
 
 def _toward(grip: np.ndarray, target: np.ndarray, gain: float = 1.0) -> np.ndarray:
@@ -123,9 +158,16 @@ def _park_point(goal_other: np.ndarray, goal_own: np.ndarray) -> np.ndarray:
 
 
 def push_action(
-    agent: np.ndarray, pos: np.ndarray, box_velocity: np.ndarray, target: np.ndarray, remaining: float
+    agent: np.ndarray,
+    pos: np.ndarray,
+    box_velocity: np.ndarray,
+    target: np.ndarray,
+    remaining: float,
+    drive: Drive | None = None,
+    i: int = 0,
 ) -> np.ndarray:
-    """Push the box at ``pos`` toward ``target`` (xy), slow enough to stop within ``remaining``."""
+    """Push the box at ``pos`` toward ``target`` (xy), slow enough to stop within ``remaining``; with an
+    impedance ``drive``, by the force that box ``i`` needs."""
     grip = agent[:3]
     d = target - pos
     u = d / max(float(np.linalg.norm(d)), 1e-9)
@@ -141,21 +183,29 @@ def push_action(
             return _toward(grip, pre, ARRIVE_GAIN)  # behind the box already: slide into line, staying low
         # a box released at speed v slides v²/(2 μ g): never faster than it can stop in time, and
         # speeding up gradually from the box's own speed, so the fingers do not knock it askew
-        v = np.sqrt(2 * MU_MIN * GRAVITY * max(remaining - STOP_SLACK, 0.0))
-        ramp = max(float(box_velocity @ u), 0.0) * STEP_DT + PUSH_ACCEL
-        step = float(np.clip(min(v * STEP_DT, ramp), MIN_PUSH, MAX_PUSH))
+        speed = max(float(box_velocity @ u), 0.0)
+        if drive is not None:  # the push is a force: the offset that brings the box to a speed it stops from
+            mu = float(drive.latents[i, 1])
+            wanted = min(np.sqrt(2 * mu * GRAVITY * max(remaining - STOP_SLACK, 0.0)), MAX_PUSH / STEP_DT)
+            step = drive.offset(drive.push_force(i, speed, wanted), speed)
+        else:
+            v = np.sqrt(2 * MU_MIN * GRAVITY * max(remaining - STOP_SLACK, 0.0))
+            ramp = speed * STEP_DT + PUSH_ACCEL
+            step = float(np.clip(min(v * STEP_DT, ramp), MIN_PUSH, MAX_PUSH))
         move = u * (step + max(along - reach, 0.0))
         move += np.array([u[1], -u[0]]) * across * LATERAL_GAIN
         return np.array([*(move / ACTION_SCALE), (PUSH_Z - grip[2]) / ACTION_SCALE])
     return _approach(grip, agent[3:6], pre)
 
 
-def box_action(objects: np.ndarray, cls: np.ndarray, agent: np.ndarray, i: int, target: np.ndarray) -> np.ndarray:
+def box_action(
+    objects: np.ndarray, cls: np.ndarray, agent: np.ndarray, i: int, target: np.ndarray, drive: Drive | None = None
+) -> np.ndarray:
     """Push box ``i`` toward ``target``, via a detour where another object is in the way."""
     pos = objects[i, K : K + 2]
     via = _waypoint(pos, target, _obstacles(objects, cls, i))
     remaining = float(np.linalg.norm(via - pos) + np.linalg.norm(target - via))
-    return push_action(agent, pos, objects[i, K + 3 : K + 5], via, remaining)
+    return push_action(agent, pos, objects[i, K + 3 : K + 5], via, remaining, drive, i)
 
 
 def switch_action(
@@ -164,6 +214,8 @@ def switch_action(
     contact_at: float = LEVER_CONTACT,
     max_turn: float = MAX_TURN,
     gain: float = LEVER_GAIN,
+    drive: Drive | None = None,
+    i: int = 0,
 ) -> np.ndarray:
     """Push the lever arm tangentially, by a fraction (``gain``) of the angle error per step.
 
@@ -183,6 +235,9 @@ def switch_action(
     low = grip[2] < LEVER_Z + LOW
     if low and -3 * LEVER_GAP < behind < 0.004 and abs(off) < 0.01:
         turn = float(np.clip(gain * abs(err) * max(contact_at, LEVER_HALF_THICKNESS), MIN_TURN, max_turn))
+        if drive is not None:  # a force: the joint's friction overcome, then a turn at the top speed, since
+            # a lever that friction stops as soon as the fingers leave it does not coast past its goal
+            turn = max_turn + drive.offset(drive.lever_force(i, contact_at), 0.0)
         move = tangent * (turn - behind) - radial * off
         return np.array([*(move / ACTION_SCALE), (LEVER_Z - grip[2]) / ACTION_SCALE])
     return _approach(grip, agent[3:6], np.array([*(contact - tangent * LEVER_GAP), LEVER_Z]))
@@ -202,22 +257,28 @@ def _occupant(objects: np.ndarray, cls: np.ndarray, i: int) -> int | None:
 
 
 def scripted_action(
-    objects: np.ndarray, cls: np.ndarray, agent: np.ndarray, lever_push: np.ndarray | None = None
+    objects: np.ndarray,
+    cls: np.ndarray,
+    agent: np.ndarray,
+    lever_push: np.ndarray | None = None,
+    drive: Drive | None = None,
 ) -> np.ndarray:
     """The expert's action for one time step of the symbolic observation.
 
     ``lever_push`` [M, 3], if given, is each switch's (contact point, top speed, gain) for :func:`switch_action`.
+    ``drive``: the env's impedance drive and θ, where it has one (v3; :func:`env_drive`).
     """
     grip = agent[:2]
     boxes = [i for i, c in enumerate(cls) if c == 0 and not _box_done(objects[i])]
     free = [i for i in boxes if _occupant(objects, cls, i) is None]
     if free:  # the nearest: the one being pushed, even once the box it swaps with has left its goal
         i = min(free, key=lambda b: float(np.linalg.norm(objects[b, K : K + 2] - grip)))
-        move = box_action(objects, cls, agent, i, objects[i, K + 6 : K + 8])
+        move = box_action(objects, cls, agent, i, objects[i, K + 6 : K + 8], drive)
     elif boxes:  # every open goal is taken: park the first box beside the goal of the box on its own
         i = boxes[0]
         j = _occupant(objects, cls, i)
-        move = box_action(objects, cls, agent, i, _park_point(objects[j, K + 6 : K + 8], objects[i, K + 6 : K + 8]))
+        park = _park_point(objects[j, K + 6 : K + 8], objects[i, K + 6 : K + 8])
+        move = box_action(objects, cls, agent, i, park, drive)
     else:
         switches = [
             i
@@ -227,8 +288,18 @@ def scripted_action(
         if not switches:
             move = np.zeros(3)
         elif lever_push is None:
-            move = switch_action(agent, objects[switches[0]])
+            move = switch_action(agent, objects[switches[0]], drive=drive, i=switches[0])
         else:
             contact_at, max_turn, gain = (float(v) for v in lever_push[switches[0]])
-            move = switch_action(agent, objects[switches[0]], contact_at, max_turn, gain)
+            move = switch_action(agent, objects[switches[0]], contact_at, max_turn, gain, drive, switches[0])
     return np.append(np.clip(move, -1.0, 1.0), CLOSED).astype(np.float32)
+
+
+def env_drive(base) -> Drive | None:
+    """The expert's privileged view of an (unwrapped) Push & Switch env: its drive and the objects' θ as
+    they are now, or None where the gripper is a velocity servo (v0–v2), which needs neither."""
+    sim, task = getattr(base, "sim", None), getattr(base, "task", None)
+    physics = getattr(sim, "physics", None)
+    if physics is None or physics.stiffness <= 0 or getattr(task, "layout", None) is None:
+        return None
+    return Drive(physics, task.layout.latents)

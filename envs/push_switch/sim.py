@@ -24,9 +24,27 @@ FINGER_HALF_WIDTH = 0.006  # a finger's half thickness: joint position = gap / 2
 FINGER_FORCE = 60.0  # finger servo force (N): stiffer than the arm's 30 N, so closed fingers push rigidly
 ACTION_SCALE = 0.05  # end-effector displacement per env step at |action| = 1 (m), as in Fetch
 MASS_UNIT = 0.1  # kg per unit of the mass latent: a 5 cm cube of mass 4 weighs 0.4 kg
-SWITCH_FRICTION_TORQUE = 0.15  # N·m of joint friction per unit of the friction latent
-SWITCH_DAMPING = 0.05  # joint damping per unit of the friction latent
-LEVER_MASS_SCALE = 0.05  # kg of lever per unit of the mass latent (a 10-unit lever weighs 0.5 kg)
+
+
+@dataclass(frozen=True)
+class Physics:
+    """The constants by which θ acts, per env version: what a push can do against a box's mass and
+    friction, and a lever's. Everything else about the scene is the same in every version."""
+
+    gripper_force: float = 30.0  # N: each gantry axis's servo bound
+    gantry_masses: tuple[float, float, float] = (0.1, 0.1, 0.3)  # kg of the x, y, z carriages (x carries all)
+    lever_mass_scale: float = 0.05  # kg of lever per unit of the mass latent (a 10-unit lever weighs 0.5 kg)
+    switch_friction_torque: float = 0.15  # N·m of joint friction per unit of the friction latent
+    switch_damping: float = 0.05  # joint damping per unit of the friction latent
+    stiffness: float = (
+        0.0  # N/m: > 0 drives the gantry as a spring toward the target (impedance), 0 as a velocity servo
+    )
+    damping: float = 0.0  # N·s/m of the impedance drive
+
+
+#: v2's constants (and v0's, v1's): a 30 N gantry moves a box of any training mass at about the commanded
+#: speed and turns a lever of any friction, so θ barely shows (docs/experiments.md, 2026-12-21)
+PHYSICS: dict[str, Physics] = {"v2": Physics()}
 
 
 @dataclass
@@ -39,7 +57,11 @@ class Simulation:
     """One pybullet world in DIRECT mode; ``substeps`` physics steps of ``timestep`` per env step."""
 
     def __init__(
-        self, timestep: float = 1.0 / 240.0, substeps: int = 10, gripper_force: float = 30.0, hard_stops: bool = True
+        self,
+        timestep: float = 1.0 / 240.0,
+        substeps: int = 10,
+        hard_stops: bool = True,
+        physics: Physics = PHYSICS["v2"],
     ):
         with _quiet_stdout():
             self.client = BulletClient(connection_mode=p.DIRECT)
@@ -49,7 +71,7 @@ class Simulation:
         self.switches: list[int] = []
         self.timestep = timestep
         self.substeps = substeps
-        self.gripper_force = gripper_force
+        self.physics = physics
         self.gripper = -1
         self._target = np.zeros(3)
 
@@ -84,7 +106,7 @@ class Simulation:
         self.gripper = c.createMultiBody(
             baseMass=0,
             basePosition=zero,
-            linkMasses=[0.1, 0.1, 0.3, 0.05, 0.05],
+            linkMasses=[*self.physics.gantry_masses, 0.05, 0.05],
             linkCollisionShapeIndices=[-1, -1, palm_col, f_col, f_col],
             linkVisualShapeIndices=[-1, -1, palm_vis, f_vis, f_vis],
             linkPositions=[zero, zero, zero, [0, 0, -PALM_TO_GRIP], [0, 0, -PALM_TO_GRIP]],
@@ -105,6 +127,7 @@ class Simulation:
         for j in (3, 4):
             c.resetJointState(self.gripper, j, GRIPPER_MAX_OPEN / 2 + FINGER_HALF_WIDTH)
         self._target = np.asarray(position, float)
+        self._lifted = self.physics.gantry_masses[2] + 0.1  # kg on the z axis: its carriage and the fingers
         self.set_fingers(GRIPPER_MAX_OPEN)
         self.move_gripper(self._target)
         return self.gripper
@@ -147,7 +170,7 @@ class Simulation:
             baseCollisionShapeIndex=post_col,
             baseVisualShapeIndex=post_vis,
             basePosition=[position[0], position[1], LEVER_HEIGHT],
-            linkMasses=[LEVER_MASS_SCALE * mass],
+            linkMasses=[self.physics.lever_mass_scale * mass],
             linkCollisionShapeIndices=[arm_col],
             linkVisualShapeIndices=[arm_vis],
             linkPositions=[[0, 0, 0]],
@@ -161,17 +184,17 @@ class Simulation:
         c.changeDynamics(
             body,
             0,
-            mass=LEVER_MASS_SCALE * mass,
+            mass=self.physics.lever_mass_scale * mass,
             jointLowerLimit=-ANGLE_LIMIT,
             jointUpperLimit=ANGLE_LIMIT,
-            jointDamping=SWITCH_DAMPING * friction,
+            jointDamping=self.physics.switch_damping * friction,
             lateralFriction=0.5,
             linearDamping=0.0,
             angularDamping=0.0,
         )
         # joint friction: a velocity motor holding zero speed with a bounded torque
         c.setJointMotorControl2(
-            body, 0, p.VELOCITY_CONTROL, targetVelocity=0.0, force=SWITCH_FRICTION_TORQUE * friction
+            body, 0, p.VELOCITY_CONTROL, targetVelocity=0.0, force=self.physics.switch_friction_torque * friction
         )
         self.switches.append(body)
         return body
@@ -180,6 +203,9 @@ class Simulation:
     def move_gripper(self, target: np.ndarray) -> None:
         """Servo the grip site toward ``target`` over one env step with a bounded force per axis."""
         self._target = np.asarray(target, float)
+        if self.physics.stiffness > 0:  # the force is set every substep (step)
+            self.client.setJointMotorControlArray(self.gripper, [0, 1, 2], p.VELOCITY_CONTROL, forces=[0.0] * 3)
+            return
         pos = np.asarray([s[0] for s in self.client.getJointStates(self.gripper, [0, 1, 2])])
         vel = (self._target + [0, 0, PALM_TO_GRIP] - pos) / (self.timestep * self.substeps)
         # the commanded speed is the speed limit: a lagging gripper catches up no faster than it
@@ -187,7 +213,11 @@ class Simulation:
         limit = ACTION_SCALE / (self.timestep * self.substeps)
         vel = np.clip(vel, -limit, limit)
         self.client.setJointMotorControlArray(
-            self.gripper, [0, 1, 2], p.VELOCITY_CONTROL, targetVelocities=vel.tolist(), forces=[self.gripper_force] * 3
+            self.gripper,
+            [0, 1, 2],
+            p.VELOCITY_CONTROL,
+            targetVelocities=vel.tolist(),
+            forces=[self.physics.gripper_force] * 3,
         )
 
     def set_fingers(self, opening: float) -> None:
@@ -214,6 +244,8 @@ class Simulation:
         c = self.client
         touched: set[tuple[int, int]] = set()
         for _ in range(self.substeps):
+            if self.physics.stiffness > 0:
+                self._drive()
             c.stepSimulation()
             if self.hard_stops:
                 self._hold_levers_at_stops()
@@ -221,6 +253,17 @@ class Simulation:
                 a, b = pt[1], pt[2]
                 touched.add((a, b) if a < b else (b, a))
         return sorted(touched)
+
+    def _drive(self) -> None:
+        """The impedance drive: per axis F = k (target − x) − d ẋ, bounded, plus the carried weight on z; the
+        box in front of the gripper is accelerated by what is left after its friction, per its mass."""
+        ph = self.physics
+        js = self.client.getJointStates(self.gripper, [0, 1, 2])
+        x, v = np.array([j[0] for j in js]), np.array([j[1] for j in js])
+        f = ph.stiffness * (self._target + [0, 0, PALM_TO_GRIP] - x) - ph.damping * v
+        f = np.clip(f, -ph.gripper_force, ph.gripper_force)
+        f[2] += self._lifted * 9.81
+        self.client.setJointMotorControlArray(self.gripper, [0, 1, 2], p.TORQUE_CONTROL, forces=f.tolist())
 
     def _hold_levers_at_stops(self) -> None:
         for body in self.switches:

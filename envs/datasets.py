@@ -35,7 +35,7 @@ from envs.registry import make
 from envs.spec import EnvSpec, ObjectBatch
 
 FORMAT_VERSION = 1
-POLICIES = ("random", "scripted", "noisy", "decoy", "sweep", "rearrange")
+POLICIES = ("random", "scripted", "noisy", "decoy", "sweep", "rearrange", "probe")
 
 
 class LockstepActor(Protocol):
@@ -139,7 +139,7 @@ def behaviour_policy(
         if policy in ("decoy", "sweep"):
             raise LayoutError(f"the {policy} policy draws Push & Switch goals; this env's expert has no decoy mode")
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
-    from envs.push_switch.scripted import LEVER_CONTACT, LEVER_GAIN, LEVER_Z, MAX_TURN, K, scripted_action
+    from envs.push_switch.scripted import LEVER_CONTACT, LEVER_GAIN, LEVER_Z, MAX_TURN, K, Probe, scripted_action
     from envs.push_switch.sim import ACTION_SCALE, ANGLE_LIMIT
     from envs.push_switch.task import GOAL_ANGLE_RANGE, GRID, JITTER
 
@@ -189,6 +189,8 @@ def behaviour_policy(
 
     if policy == "scripted":
         return scripted
+    if policy == "probe":
+        return Probe(rng)
 
     decoys: list[np.ndarray] = []  # the episode's own goals, drawn once
 

@@ -76,8 +76,14 @@ def _grid(version: int, extra: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 _SPRITEWORLD_IDS = _spriteworld_grid()
 _STACKING_IDS = _stacking_grid()
-#: the current ids: Push & Switch v2 (switch goals at the lever's stops, held exactly), Spriteworld, Stacking
-ENV_IDS: dict[str, dict[str, Any]] = {**_grid(2, {}), **_SPRITEWORLD_IDS, **_STACKING_IDS}
+#: the current ids: Push & Switch v2 (switch goals at the lever's stops, held exactly) and v3 (v2 with a
+#: gripper whose push is a force, so θ acts: envs/push_switch/sim.py, PHYSICS), Spriteworld, Stacking
+ENV_IDS: dict[str, dict[str, Any]] = {
+    **_grid(2, {}),
+    **_grid(3, {"physics": "v3"}),
+    **_SPRITEWORLD_IDS,
+    **_STACKING_IDS,
+}
 #: earlier versions, made on request but not listed, whose datasets and results are not comparable
 #: with v2's: v1 drew switch goals anywhere in ±(0.2–0.6) rad and let a hard push overrun a lever's
 #: stop; v0 also accumulated the servo target, which the observation does not show

@@ -54,7 +54,7 @@ class DatasetConfig:
     """gymnasium id; ``daft-rl envs`` lists them"""
     episodes: int
     """number of episodes (trajectories)"""
-    policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "rearrange"] = "noisy"
+    policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "rearrange", "probe"] = "noisy"
     """behaviour policy; noisy = the scripted expert with random actions and noise mixed in"""
     seed: int = 0
     """episode e is reset with seed + e"""
@@ -396,7 +396,7 @@ class EvaluateConfig:
     """context trajectories collected in the new env"""
     adapt_steps: int = 40
     """steps of each context trajectory"""
-    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "rearrange"] = "noisy"
+    adapt_policy: Literal["random", "scripted", "noisy", "decoy", "sweep", "rearrange", "probe"] = "noisy"
     """behaviour policy of the context trajectories (envs/datasets.py)"""
     horizons: list[int] = field(default_factory=list)
     """Table A9 (learner mpc): further CEM horizons, in steps imagined ahead, that every world-model method

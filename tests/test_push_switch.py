@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env
 
 from envs.errors import LayoutError
 from envs.push_switch import SPEC, PushSwitchEnv, split_name
-from envs.push_switch.scripted import LEVER_Z, TRAVEL_Z, K, scripted_action
+from envs.push_switch.scripted import LEVER_Z, TRAVEL_Z, Drive, K, env_drive, scripted_action
 from envs.push_switch.sim import ANGLE_LIMIT
 from envs.push_switch.task import GOAL_ANGLE_RANGE
 from envs.registry import ENV_IDS, make
@@ -66,8 +66,8 @@ def waypoint_actions(env, seed, waypoints, steps_each, speeds=None):
     return actions
 
 
-def push_distance(latents):
-    env = PushSwitchEnv(n_boxes=1)
+def push_distance(latents, physics="v2"):
+    env = PushSwitchEnv(n_boxes=1, physics=physics)
     obs, _ = env.reset(seed=2)
     box = obs["objects"][0, POS]
     start = box[:2] - [0.06, 0.0]
@@ -135,8 +135,8 @@ def test_latents_act_through_the_physics_of_a_push():
     assert light > heavy + 0.01, (light, heavy)
 
 
-def lever_turn(latents):
-    env = PushSwitchEnv(n_boxes=0, n_switches=1)
+def lever_turn(latents, physics="v2"):
+    env = PushSwitchEnv(n_boxes=0, n_switches=1, physics=physics)
     obs, _ = env.reset(seed=4)
     pivot = obs["objects"][0, K : K + 2]
     contact = pivot + [0.036, 0.0]
@@ -150,6 +150,28 @@ def lever_turn(latents):
     actions = waypoint_actions(env, 4, wps, [8, 4, 3, 6], speeds=[1, 1, 0.3, 1])
     states = rollout(env, 4, actions, options={"latents": latents})
     return float(abs(states[-1, 0, K + 3] - states[0, 0, K + 3]))
+
+
+def test_v3s_push_is_a_force_so_each_latent_moves_the_object_by_centimetres():
+    """The same actions on the lowest and the highest training value of one latent (the other at its
+    middle): v3 moves the box ≥ 4 cm less when heavy or rough, and the lever ≥ 0.2 rad less when its
+    joint is stiff; v2's servo leaves ≤ 1 cm of the box's mass (the margins: docs/experiments.md)."""
+    light, heavy = push_distance([[4.0, 0.6]], "v3"), push_distance([[10.0, 0.6]], "v3")
+    slippery, rough = push_distance([[6.0, 0.4]], "v3"), push_distance([[6.0, 1.0]], "v3")
+    assert light > heavy + 0.04 and slippery > rough + 0.04, (light, heavy, slippery, rough)
+    assert abs(push_distance([[4.0, 0.6]]) - push_distance([[10.0, 0.6]])) < light - heavy
+    loose, stiff = lever_turn([[6.0, 0.4]], "v3"), lever_turn([[6.0, 1.0]], "v3")
+    assert loose > stiff + 0.2, (loose, stiff)
+    assert env_drive(PushSwitchEnv(physics="v2")) is None
+
+
+def test_the_v3_expert_pushes_a_heavier_or_rougher_box_harder():
+    from envs.push_switch.sim import PHYSICS
+
+    drive = Drive(PHYSICS["v3"], np.array([[4.0, 0.4], [10.0, 0.4], [4.0, 1.0]]))
+    light, heavy, rough = (drive.push_force(i, 0.0, 0.3) for i in range(3))
+    assert light < heavy and light < rough and drive.push_force(0, 0.3, 0.3) < light
+    assert drive.push_force(1, 0.0, 0.0) == 0.0 and drive.offset(10.0, 0.0) == pytest.approx(10.0 / 400)
 
 
 def test_switch_with_more_joint_friction_turns_less():
@@ -247,14 +269,19 @@ def test_scripted_push_succeeds_and_rewards_are_right():
     assert info["contacts_gripper"].dtype == bool
 
 
-@pytest.mark.parametrize("env_id", ["daft/PushSwitch-2P-v2", "daft/PushSwitch-2S-v2", "daft/PushSwitch-Single-v2"])
+@pytest.mark.parametrize(
+    "env_id",
+    [f"daft/PushSwitch-{t}-{v}" for v in ("v2", "v3") for t in ("2P", "2S", "Single")] + ["daft/PushSwitch-2P2S-v3"],
+)
 def test_scripted_expert_solves_training_tasks(env_id):
+    """v3's expert reads the drive and θ (privileged) to command the force a push needs."""
     env = make(env_id).unwrapped
     wins = 0
     for seed in range(10, 16):
         obs, _ = env.reset(seed=seed)
         while True:
-            obs, _, terminated, truncated, _ = env.step(scripted_action(obs["objects"], obs["cls"], obs["agent"]))
+            a = scripted_action(obs["objects"], obs["cls"], obs["agent"], drive=env_drive(env))
+            obs, _, terminated, truncated, _ = env.step(a)
             if terminated or truncated:
                 break
         wins += terminated
@@ -367,3 +394,22 @@ def test_observation_is_a_valid_object_batch():
         obs["agent"][None, None],
     )
     SPEC.validate(b)
+
+
+@pytest.mark.parametrize("env_id", ["daft/PushSwitch-2P-v2", "daft/PushSwitch-2S-v2"])
+def test_the_probe_pushes_every_object_within_a_context(env_id):
+    """``adapt_policy: probe``: Step 4's two 40-step context episodes move each box and turn each lever,
+    the same command whatever θ (so what follows is θ's doing)."""
+    from policy.deploy import context_trajectories
+
+    env = make(env_id)
+    latents = env.unwrapped.task.sample(np.random.default_rng(3)).latents
+    b = context_trajectories(env, latents, 2, 40, 3, "probe")
+    a = b.attrs.numpy()  # [E, T, M, D]
+    if "P" in env_id.split("-")[1]:
+        moved = np.linalg.norm(a[:, -1, :, K : K + 2] - a[:, 0, :, K : K + 2], axis=-1).max(0)
+        assert (moved > 0.01).all(), moved
+    else:
+        turned = np.abs(a[:, :, :, K + 3] - a[:, :1, :, K + 3]).max((0, 1))
+        assert (turned > 0.05).all(), turned
+    env.close()

@@ -17,6 +17,9 @@ class DAFTConfig:
     """hidden width of the key, query and value networks (D.2.3)"""
     latent_hidden: int = 64
     """width of the amortised θ encoder"""
+    latent_pool: str = "mean"
+    """how the θ encoder pools its per-step features: "mean" over the context's steps, or "attention"
+    (learned weights, so the few steps in which a push reveals θ are not averaged away)"""
     interaction_hidden: int = 64
     """width of the dNRI encoder"""
     tau: float = 1.0

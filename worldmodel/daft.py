@@ -107,17 +107,24 @@ class ActionBinding(nn.Module):
 class LatentEncoder(nn.Module):
     """θ_i from object i's own trajectory (amortised): a pooled MLP over (state, change, action input)."""
 
-    def __init__(self, d_obj: int, d_u: int, hidden: int, n_latents: int):
+    def __init__(self, d_obj: int, d_u: int, hidden: int, n_latents: int, pool: str = "mean"):
         super().__init__()
+        if pool not in ("mean", "attention"):
+            raise ValueError(f"latent_pool: 'mean' or 'attention', got {pool!r}")
         self.net = nn.Sequential(nn.Linear(2 * d_obj + d_u, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
         self.head = nn.Linear(hidden, n_latents)
+        self.score = nn.Linear(hidden, 1) if pool == "attention" else None
 
     def forward(self, x: Tensor, u: Tensor, present: Tensor) -> Tensor:
         """x [B, T, M, d_obj] (T ≥ 2), u [B, T, d_u] → θ [B, M, K]."""
         dx = x[:, 1:] - x[:, :-1]
         uu = u[:, :-1, None].expand(-1, -1, x.shape[2], -1)
-        h = self.net(torch.cat([x[:, :-1], dx, uu], -1)).mean(1)  # [B, M, hidden]
-        return self.head(h) * present[..., None]
+        h = self.net(torch.cat([x[:, :-1], dx, uu], -1))  # [B, T-1, M, hidden]
+        if self.score is None:
+            h = h.mean(1)
+        else:  # each object weighs its own steps
+            h = (torch.softmax(self.score(h), 1) * h).sum(1)
+        return self.head(h) * present[..., None]  # [B, M, K]
 
 
 class DAFTWorldModel(WorldModel):
@@ -189,7 +196,7 @@ class DAFTWorldModel(WorldModel):
         # template graphs, at their rate, and priced by ``reach_price``: losses.reach_price), starting
         # with all in reach
         self.reach_logits = nn.Parameter(torch.full((self.Cp,), math.log(REACH_START))) if cfg.action_reach else None
-        self.latent_encoder = LatentEncoder(d_obj, self.d_u, cfg.latent_hidden, max(self.K, 1))
+        self.latent_encoder = LatentEncoder(d_obj, self.d_u, cfg.latent_hidden, max(self.K, 1), cfg.latent_pool)
         from worldmodel.interaction import DynamicInteractionGraph
 
         self.interaction = DynamicInteractionGraph(d_obj, hidden=cfg.interaction_hidden, tau=cfg.edge_tau)

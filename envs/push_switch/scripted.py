@@ -86,7 +86,7 @@ class Drive:
     def lever_force(self, i: int, contact_at: float) -> float:
         """The push (N) at ``contact_at`` from the pivot that overcomes lever ``i``'s joint friction."""
         torque = self.physics.switch_friction_torque * self.latents[i, 1]
-        return float(min(1.2 * torque / max(contact_at, LEVER_HALF_THICKNESS), self.physics.gripper_force))
+        return float(min(1.5 * torque / max(contact_at, LEVER_HALF_THICKNESS), self.physics.gripper_force))
 
 
 def _toward(grip: np.ndarray, target: np.ndarray, gain: float = 1.0) -> np.ndarray:
@@ -237,7 +237,7 @@ def switch_action(
         turn = float(np.clip(gain * abs(err) * max(contact_at, LEVER_HALF_THICKNESS), MIN_TURN, max_turn))
         if drive is not None:  # a force: the joint's friction overcome, then a turn at the top speed, since
             # a lever that friction stops as soon as the fingers leave it does not coast past its goal
-            turn = max_turn + drive.offset(drive.lever_force(i, contact_at), 0.0)
+            turn = max_turn + drive.offset(drive.lever_force(i, contact_at), max_turn / STEP_DT)
         move = tangent * (turn - behind) - radial * off
         return np.array([*(move / ACTION_SCALE), (LEVER_Z - grip[2]) / ACTION_SCALE])
     return _approach(grip, agent[3:6], np.array([*(contact - tangent * LEVER_GAP), LEVER_Z]))
@@ -303,3 +303,100 @@ def env_drive(base) -> Drive | None:
     if physics is None or physics.stiffness <= 0 or getattr(task, "layout", None) is None:
         return None
     return Drive(physics, task.layout.latents)
+
+
+PROBE_PUSH = 0.03  # m per step the probe commands while it pushes a box (the same for every θ)
+PROBE_TURN = 0.025  # m per step it commands while it pushes a lever arm
+PROBE_STEPS = (4, 4, 25)  # steps of push, of watching the object coast, and at most of approach
+
+
+class Probe:
+    """A θ-blind experiment on every object in turn, for adaptation contexts (``adapt_policy: probe``).
+
+    For each object: approach it as the expert does, push it with one fixed command for a few steps
+    (a box along a random direction towards the table's middle, a lever towards its far stop), then
+    hold still while it coasts. The command is the same whatever the object's mass and friction, so
+    how far and how fast the object goes is θ's doing alone; an expert that compensates for θ (the
+    impedance expert) leaves its effect in the actions instead.
+    """
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+        self.target, self.phase, self.t, self.u = 0, "approach", 0, np.zeros(2)
+
+    def _next(self, objects: np.ndarray, cls: np.ndarray) -> None:
+        self.target = (self.target + 1) % len(objects)
+        self.phase, self.t = "approach", 0
+        self._aim(objects, cls)
+
+    def _aim(self, objects: np.ndarray, cls: np.ndarray) -> None:
+        i = self.target
+        if cls[i] == 0:  # towards the table's middle, within ±60°
+            pos = objects[i, K : K + 2]
+            base = np.arctan2(-pos[1], -pos[0]) if np.linalg.norm(pos) > 0.03 else self.rng.uniform(-np.pi, np.pi)
+            phi = base + self.rng.uniform(-np.pi / 3, np.pi / 3)
+            self.u = np.array([np.cos(phi), np.sin(phi)])
+        else:  # towards the stop farther from the lever's angle
+            angle = float(objects[i, K + 3])
+            self.u = np.array([-np.sign(angle) if abs(angle) > 0.05 else self.rng.choice([-1.0, 1.0]), 0.0])
+
+    def __call__(self, state: dict) -> np.ndarray:
+        objects, cls, agent = state["objects"], state["cls"], state["agent"]
+        if self.t == 0 and self.phase == "approach" and not self.u.any():
+            self._aim(objects, cls)
+        i, grip = self.target, agent[:3]
+        push, watch, approach = PROBE_STEPS
+        self.t += 1
+        if self.phase == "approach":
+            move, ready = self._approach(objects[i], int(cls[i]), agent)
+            if ready:
+                self.phase, self.t = "push", 0
+            elif self.t > approach:
+                self._next(objects, cls)
+            return np.append(np.clip(move, -1.0, 1.0), CLOSED).astype(np.float32)
+        if self.phase == "push":
+            if cls[i] == 0:
+                z = PUSH_Z
+                move = self.u * PROBE_PUSH
+            else:
+                z = LEVER_Z
+                move = self._lever_tangent(objects[i]) * PROBE_TURN
+            if self.t >= push:
+                self.phase, self.t = "watch", 0
+            return np.append(np.clip([*(move / ACTION_SCALE), (z - grip[2]) / ACTION_SCALE], -1, 1), CLOSED).astype(
+                np.float32
+            )
+        if self.t >= watch:
+            self._next(objects, cls)
+        return np.array([0.0, 0.0, 0.0, CLOSED], np.float32)
+
+    def _lever_tangent(self, switch: np.ndarray) -> np.ndarray:
+        angle = float(switch[K + 3])
+        radial = np.array([np.cos(angle), np.sin(angle)])
+        return np.array([-radial[1], radial[0]]) * self.u[0]
+
+    def _approach(self, row: np.ndarray, c: int, agent: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The expert's approach to the push's start, and whether the fingers are there."""
+        grip = agent[:3]
+        if c == 0:
+            pos = row[K : K + 2]
+            rel = pos - grip[:2]
+            along, across = float(rel @ self.u), float(rel[0] * self.u[1] - rel[1] * self.u[0])
+            reach = BOX_HALF + _pusher_reach(self.u)
+            pre = np.array([*(pos - self.u * (_box_reach(self.u) + APPROACH_GAP)), PUSH_Z])
+            low = grip[2] < PUSH_Z + LOW
+            if low and BOX_HALF < along <= reach + 2 * APPROACH_GAP and abs(across) <= ALIGN:
+                return np.zeros(3), True
+            if low and along > BOX_HALF and abs(across) < 0.03 + max(along - reach, 0.0):
+                return _toward(grip, pre, ARRIVE_GAIN), False
+            return _approach(grip, agent[3:6], pre), False
+        pivot, angle = row[K : K + 2], float(row[K + 3])
+        radial = np.array([np.cos(angle), np.sin(angle)])
+        tangent = self._lever_tangent(row)
+        standoff = LEVER_HALF_THICKNESS + _pusher_reach(tangent)
+        contact = pivot + LEVER_CONTACT * radial - tangent * standoff
+        rel = grip[:2] - contact
+        behind, off = float(rel @ tangent), float(rel @ radial)
+        if grip[2] < LEVER_Z + LOW and -3 * LEVER_GAP < behind < 0.004 and abs(off) < 0.01:
+            return np.zeros(3), True
+        return _approach(grip, agent[3:6], np.array([*(contact - tangent * LEVER_GAP), LEVER_Z])), False

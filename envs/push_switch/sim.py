@@ -42,9 +42,15 @@ class Physics:
     damping: float = 0.0  # N·s/m of the impedance drive
 
 
-#: v2's constants (and v0's, v1's): a 30 N gantry moves a box of any training mass at about the commanded
-#: speed and turns a lever of any friction, so θ barely shows (docs/experiments.md, 2026-12-21)
-PHYSICS: dict[str, Physics] = {"v2": Physics()}
+#: v2's constants (and v0's, v1's): a 30 N velocity servo moves a box of any training mass at about the
+#: commanded speed and turns a lever of any friction, so θ barely shows in a trajectory. v3's gantry is a
+#: 400 N/m spring toward the commanded target (25 N at most) on light carriages: a push's force is its
+#: command, so a box accelerates by what its friction leaves, per its mass, and a lever turns by what
+#: its joint friction leaves (docs/experiments.md, 2026-12-21: "Push & Switch v3")
+PHYSICS: dict[str, Physics] = {
+    "v2": Physics(),
+    "v3": Physics(gripper_force=25.0, gantry_masses=(0.05, 0.05, 0.1), stiffness=400.0, damping=10.0),
+}
 
 
 @dataclass

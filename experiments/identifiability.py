@@ -78,7 +78,7 @@ def supervised_r2(
     spec = make(f"daft/PushSwitch-{TASKS[0]}-v2").unwrapped.object_spec
     M = max(b.attrs.shape[2] for b in train.batches)
     model = DAFTWorldModel(spec.with_max_objects(M), config)
-    model.norm.fit(train.batches[:50], model.tensors)
+    model.norm.fit(train.batches[:: max(1, len(train.batches) // 50)], model.tensors)  # every task's classes
     Y = np.concatenate(train.latents)
     mean, std = torch.tensor(Y.mean(0), dtype=torch.float32), torch.tensor(Y.std(0) + 1e-6, dtype=torch.float32)
     opt = torch.optim.Adam(model.latent_encoder.parameters(), lr=lr)

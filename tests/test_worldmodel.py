@@ -557,3 +557,27 @@ def test_grouped_linear_is_each_objects_own_class_maps(classes):
     ref_grads = torch.autograd.grad((ref * w).sum(), (x, lin.weight, lin.bias))
     for g, r in zip(grads, ref_grads):
         torch.testing.assert_close(g, r)
+
+
+def test_the_graph_metrics_score_the_true_graphs_exact_and_a_flipped_edge_as_one_error():
+    """graph_scores on Push & Switch: logits set to the true class template graphs and interaction
+    patterns read as nSHD 0 everywhere; one free edge flipped is one wrong edge, in its graph only."""
+    from envs.push_switch import SPEC
+    from worldmodel.graphs import true_patterns, true_template
+    from worldmodel.metrics import graph_scores
+
+    model = DAFTWorldModel(SPEC.with_max_objects(2), SMALL)
+    model.set_stage("2.2")
+    true_t, true_p = true_template(model.spec, model.L), true_patterns(model.spec, model.L)
+    for name, g in model.template.groups().items():
+        g.logits.data = torch.where(torch.from_numpy(true_t[name]), 5.0, -5.0)
+    model.patterns.G.logits.data = torch.where(torch.from_numpy(true_p), 5.0, -5.0)
+    exact = graph_scores(model)
+    assert exact and all(wrong == 0 and edges > 0 for _, wrong, edges in exact.values()), exact
+    g = model.template.G_ss
+    c, i, j = (int(v) for v in torch.nonzero(g.free)[0])
+    g.logits.data[c, i, j] *= -1
+    flipped = graph_scores(model)
+    name = f"template {model.spec.classes[c].name}"
+    assert flipped[name][1] == 1 and flipped[name][0] == pytest.approx(1 / flipped[name][2])
+    assert all(flipped[k][1] == 0 for k in flipped if k != name)

@@ -392,6 +392,95 @@ def collect(
     return summary
 
 
+def write_dataset(
+    out: str | os.PathLike,
+    spec: EnvSpec,
+    attrs: np.ndarray,
+    cls: np.ndarray,
+    present: np.ndarray | None = None,
+    actions: np.ndarray | None = None,
+    agent: np.ndarray | None = None,
+    rewards: np.ndarray | None = None,
+    latents: np.ndarray | None = None,
+    lengths: np.ndarray | None = None,
+    source: str = "arrays",
+    overwrite: bool = False,
+) -> DatasetSummary:
+    """Write your own trajectories as a dataset the world models train on (``daft-rl dataset``).
+
+    ``attrs [E, S, M, spec.D]``: the states s^0 … s^L of each episode in the spec's padded layout
+    (each class's attributes in its order, :meth:`ObjectClass.slices`), zero-padded past its length; ``cls [E, M]``
+    (or ``[M]``, the same in every episode). The rest may be left out: ``present`` (all objects),
+    ``actions [E, S-1, A]`` and ``agent [E, S, G]`` (zeros; required when the spec has an action or an
+    agent), ``rewards [E, S-1, M]`` (zeros), ``latents [E, M, K]`` (true θ where known, else zeros: the
+    θ probe then has nothing to score), ``lengths [E]`` (S - 1 steps each). Shapes and values are checked
+    before anything is written; a file already at ``out`` is kept unless ``overwrite``.
+    """
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise DatasetError(f"{out} exists; pass overwrite=True (--overwrite) to replace it")
+
+    def arr(name: str, x: Any, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        a = np.asarray(x, dtype=dtype)
+        if a.shape != shape:
+            raise DatasetError(f"{name}: expected shape {shape}, got {a.shape}")
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            raise DatasetError(f"{name}: holds NaN or infinite values")
+        return a
+
+    a = np.asarray(attrs, np.float32)
+    if a.ndim != 4 or a.shape[-1] != spec.D or a.shape[1] < 2:
+        raise DatasetError(
+            f"attrs: expected [episodes, steps + 1 ≥ 2, objects, {spec.D}] for spec {spec.name!r}, got {a.shape}"
+        )
+    E, S, M, _ = a.shape
+    A, G, K = spec.action_size, spec.agent_size, len(spec.latent_names)
+    if M > spec.max_objects:
+        raise DatasetError(f"attrs: {M} objects, spec {spec.name!r} allows {spec.max_objects}")
+    for name, x, size in (("actions", actions, A), ("agent", agent, G)):
+        if x is None and size:
+            raise DatasetError(f"{name}: spec {spec.name!r} has {size} numbers of it per step; pass them")
+    c = np.asarray(cls)
+    c = arr("cls", np.broadcast_to(c, (E, M)) if c.shape == (M,) else c, (E, M), np.int64)
+    if ((c < 0) | (c >= spec.n_classes)).any():
+        raise DatasetError(f"cls: class ids must lie in 0..{spec.n_classes - 1}")
+    pres = arr("present", np.ones((E, M)) if present is None else present, (E, M), np.int8)
+    acts = arr("actions", np.zeros((E, S - 1, A)) if actions is None else actions, (E, S - 1, A), np.float32)
+    ag = arr("agent", np.zeros((E, S, G)) if agent is None else agent, (E, S, G), np.float32)
+    rew = arr("rewards", np.zeros((E, S - 1, M)) if rewards is None else rewards, (E, S - 1, M), np.float32)
+    lat = arr("latents", np.zeros((E, M, K)) if latents is None else latents, (E, M, K), np.float32)
+    lng = arr("lengths", np.full(E, S - 1) if lengths is None else lengths, (E,), np.int64)
+    if ((lng < 1) | (lng > S - 1)).any():
+        raise DatasetError(f"lengths: each episode has 1 to {S - 1} steps (attrs holds {S} states)")
+    arr("attrs", a, (E, S, M, spec.D), np.float32)
+    tmp = out.with_name(out.name + ".partial")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(tmp, "w") as f:
+        create_arrays(f, E, S, M, spec.D, spec, 0)
+        f["attrs"][:], f["agent"][:], f["actions"][:], f["rewards"][:] = a, ag, acts, rew
+        f["cls"][:], f["present"][:], f["latents"][:], f["length"][:] = c, pres, lat, lng
+        f["success"][:] = False
+        f["returns"][:] = np.array([rew[e, : lng[e]].sum() for e in range(E)], np.float32)
+        f.attrs.update(
+            {
+                "format_version": FORMAT_VERSION,
+                "spec": spec.to_json(),
+                "env_id": source,
+                "env_kwargs": "{}",
+                "split": source,
+                "seed": 0,
+                "policy": source,
+                "n_episodes": E,
+                "n_steps": int(lng.sum()),
+                "max_steps": S - 1,
+                "obs_mode": "symbolic",
+                "complete": True,
+            }
+        )
+    os.replace(tmp, out)
+    return summarize(out)
+
+
 def open_partial(tmp: Path, request: str) -> h5py.File:
     """The partial file of this very request, to resume; anything else there is started afresh."""
     if tmp.exists():

@@ -10,6 +10,7 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 if "torch" not in sys.modules:
     # Same seed, same numbers on any x86 CPU with AVX2: torch picks its kernels (AVX2 or AVX-512), MKL
@@ -171,6 +172,19 @@ def build_parser() -> argparse.ArgumentParser:
         )
 
     SUBPARSERS["envs"] = sub.add_parser("envs", help="list the registered env ids and their splits")
+
+    ds = SUBPARSERS["dataset"] = sub.add_parser(
+        "dataset",
+        help="write your own trajectories (arrays in an .npz, a spec in JSON) as a dataset the models train on",
+        description="The .npz holds `attrs [E, S, M, D]` and `cls [E, M]` (or [M]), and optionally `present`, "
+        "`actions`, `agent`, `rewards`, `latents`, `lengths` (envs/datasets.py: write_dataset); the spec is "
+        "EnvSpec's JSON (EnvSpec.to_json). A spec without an agent or actions works: the models then "
+        "predict how the objects move on their own and with each other.",
+    )
+    ds.add_argument("--arrays", required=True, metavar="FILE.npz")
+    ds.add_argument("--spec", required=True, metavar="SPEC.json")
+    ds.add_argument("--out", required=True, metavar="PATH", help="HDF5 file to write (e.g. RUN_DIR/data/NAME.h5)")
+    ds.add_argument("--overwrite", action="store_true", help="replace an existing file")
 
     cf = SUBPARSERS["config"] = sub.add_parser(
         "config",
@@ -477,7 +491,34 @@ def _config(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     Console().print(table)
 
 
+def _dataset(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    import numpy as np
+
+    from envs.datasets import DatasetError, write_dataset
+    from envs.spec import EnvSpec
+
+    for flag, path in (("--arrays", args.arrays), ("--spec", args.spec)):
+        if not Path(path).exists():
+            raise DatasetError(f"{flag}: no file at {path}")
+    try:
+        spec = EnvSpec.from_json(Path(args.spec).read_text())
+    except (ValueError, KeyError, TypeError) as e:
+        raise DatasetError(f"--spec: {args.spec} is not an EnvSpec's JSON: {e}") from e
+    known = ("attrs", "cls", "present", "actions", "agent", "rewards", "latents", "lengths")
+    with np.load(args.arrays) as z:
+        extra = sorted(set(z.files) - set(known))
+        if extra:
+            raise DatasetError(f"--arrays: {args.arrays} holds arrays this command does not know: {extra}")
+        for need in ("attrs", "cls"):
+            if need not in z.files:
+                raise DatasetError(f"--arrays: {args.arrays} has no {need!r} array")
+        arrays = {k: z[k] for k in z.files}
+    s = write_dataset(args.out, spec, overwrite=args.overwrite, source=Path(args.arrays).stem, **arrays)
+    print(f"{s.path}: {s.episodes} episodes, {s.steps} steps, {s.objects} objects of spec {spec.name!r}")
+
+
 COMMANDS = {
+    "dataset": _dataset,
     "config": _config,
     "collect": _collect,
     "model": _model,

@@ -310,3 +310,111 @@ def test_a_lockstep_actor_writes_the_episodes_a_per_episode_actor_writes(tmp_pat
     with pytest.raises(LayoutError, match="symbolic"):
         collect("daft/PushSwitch-2S-v2", out=tmp_path / "d.h5", lockstep=lock, **pixels)
     assert not list(tmp_path.glob("d.h5*"))  # refused before any work
+
+
+def free_spec():
+    """Balls that move on their own: no agent, no action, velocity → position (objects, not an env)."""
+    from envs.spec import Attribute, ObjectClass, template
+
+    t = template(
+        ("p", "v"), (), ss={"p": ["p", "v"], "v": ["v"]}, action=[], latent={}, reward=["p"], action_reward=False
+    )
+    ball = ObjectClass("ball", (Attribute("p", 2), Attribute("v", 2)), (), t)
+    return EnvSpec("balls", (ball,), action_size=0, agent_size=0, max_objects=3)
+
+
+def ball_arrays(E: int = 12, S: int = 9, M: int = 3) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    attrs = np.zeros((E, S, M, 4), np.float32)
+    attrs[:, 0, :, :2] = rng.uniform(-1, 1, (E, M, 2))
+    attrs[:, :, :, 2:] = rng.normal(0, 0.1, (E, 1, M, 2))  # constant velocity
+    for t in range(1, S):
+        attrs[:, t, :, :2] = attrs[:, t - 1, :, :2] + attrs[:, t - 1, :, 2:]
+    return attrs
+
+
+def test_your_own_arrays_become_a_dataset_a_world_model_learns_from(tmp_path):
+    """write_dataset: a spec with no agent and no actions, arrays in its layout → a file every reader
+    takes, and DAFT (relative_action switched off by itself) and a baseline lower their loss on it."""
+    import torch
+
+    from envs.datasets import write_dataset
+    from worldmodel.baselines import make_baseline
+    from worldmodel.config import DAFTConfig
+    from worldmodel.daft import DAFTWorldModel
+
+    spec = free_spec()
+    out = write_dataset(tmp_path / "balls.h5", spec, ball_arrays(), cls=np.zeros(3, int))
+    assert (out.episodes, out.steps, out.objects) == (12, 96, 3)
+    with open_dataset(tmp_path / "balls.h5", spec) as f:
+        assert f["agent"].shape == (12, 9, 0) and f["actions"].shape == (12, 8, 0)
+    ds = TrajectoryWindows(tmp_path / "balls.h5", window=5, spec=spec)
+    batch = collate([ds[i] for i in range(0, len(ds), 3)])
+    torch.manual_seed(0)
+    daft = DAFTWorldModel(spec, DAFTConfig(mlp=32, gru=32, binding_hidden=16, latent_hidden=16, interaction_hidden=16))
+    assert not daft.config.relative_action
+    for model in (daft, make_baseline("gnn", spec, hidden=32, relative=True)):
+        model.norm.fit([batch], model.tensors)
+        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+        first = None
+        for _ in range(60):
+            loss = model.loss_terms(batch)["pred"]
+            first = float(loss.detach()) if first is None else first
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        assert float(loss) < first - 0.3, (type(model).__name__, first, float(loss))
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"attrs": np.zeros((2, 5, 3, 3))}, "attrs: expected"),
+        ({"cls": np.full(3, 4)}, "class ids"),
+        ({"lengths": np.array([0] * 12)}, "lengths"),
+        ({"rewards": np.full((12, 8, 3), np.nan)}, "NaN"),
+    ],
+)
+def test_bad_arrays_are_refused_before_anything_is_written(tmp_path, change, message):
+    from envs.datasets import write_dataset
+
+    args = {"attrs": ball_arrays(), "cls": np.zeros(3, int), **change}
+    with pytest.raises(DatasetError, match=message):
+        write_dataset(tmp_path / "x.h5", free_spec(), **args)
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_spec_with_an_agent_needs_its_arrays(tmp_path):
+    from envs.datasets import write_dataset
+
+    attrs = np.zeros((2, 4, 2, SPEC.D), np.float32)
+    with pytest.raises(DatasetError, match="actions: spec 'push_switch' has 4"):
+        write_dataset(tmp_path / "x.h5", SPEC, attrs, cls=np.zeros(2, int))
+
+
+def test_the_dataset_command_writes_arrays_and_keeps_an_existing_file(tmp_path, capsys):
+    from pipelines.cli import main
+
+    np.savez(tmp_path / "balls.npz", attrs=ball_arrays(), cls=np.zeros(3, int))
+    (tmp_path / "balls.json").write_text(free_spec().to_json())
+    argv = ["dataset", "--arrays", str(tmp_path / "balls.npz"), "--spec", str(tmp_path / "balls.json")]
+    assert main([*argv, "--out", str(tmp_path / "d.h5")]) == 0
+    assert "12 episodes, 96 steps, 3 objects" in capsys.readouterr().out
+    assert main([*argv, "--out", str(tmp_path / "d.h5")]) == 2
+    assert "exists" in capsys.readouterr().err
+    np.savez(tmp_path / "odd.npz", attrs=ball_arrays(), cls=np.zeros(3, int), colour=np.zeros(3))
+    assert (
+        main(
+            [
+                "dataset",
+                "--arrays",
+                str(tmp_path / "odd.npz"),
+                "--spec",
+                str(tmp_path / "balls.json"),
+                "--out",
+                str(tmp_path / "e.h5"),
+            ]
+        )
+        == 2
+    )
+    assert "colour" in capsys.readouterr().err

@@ -113,8 +113,9 @@ class Normalizer(nn.Module):
                 s2[k] += (x**2).sum(0)
                 d2[k] += (dx**2).sum(0)
                 n[k] += x.shape[0]
-            agents.append(b.agent.reshape(-1, b.agent.shape[-1]).double())
-            agent_deltas.append((b.agent[:, 1:] - b.agent[:, :-1]).reshape(-1, b.agent.shape[-1]).double())
+            G = b.agent.shape[-1]  # 0 for a spec without an agent: its statistics stay empty
+            agents.append(b.agent.reshape(b.agent.shape[0] * b.agent.shape[1], G).double())
+            agent_deltas.append((b.agent[:, 1:] - b.agent[:, :-1]).reshape(-1 if G else 0, G).double())
             rewards.append(b.rewards[b.present.bool()[:, None].expand_as(b.rewards)].double())
         seen = (n > 0).any(-1, keepdim=True)  # a class absent from the data keeps the identity scaling
         n = n.clamp(min=1)
@@ -132,9 +133,10 @@ class Normalizer(nn.Module):
         self.delta_std.copy_(torch.where(keep, dstd.clamp(min=1e-3), 1).float())
         a = torch.cat(agents)
         da = torch.cat(agent_deltas)
-        self.agent_mean.copy_(a.mean(0).float())
-        self.agent_std.copy_(a.std(0).clamp(min=1e-3).float())
-        self.agent_delta_std.copy_(da.pow(2).mean(0).sqrt().clamp(min=1e-4).float())
+        if a.shape[-1]:  # a spec without an agent has no statistics of it
+            self.agent_mean.copy_(a.mean(0).float())
+            self.agent_std.copy_(a.std(0).clamp(min=1e-3).float())
+            self.agent_delta_std.copy_(da.pow(2).mean(0).sqrt().clamp(min=1e-4).float())
         r = torch.cat(rewards)
         self.reward_mean.copy_(r.mean().float())
         self.reward_std.copy_(r.std().clamp(min=1e-3).float())
@@ -161,6 +163,12 @@ def sample_windows(paths: list, spec: EnvSpec, seed: int = 0, windows: int = 204
         pick = np.random.default_rng(seed).permutation(len(ds))[:windows]
         batches.append(collate([ds[int(k)] for k in pick]))
     return batches
+
+
+def relative_applies(spec: EnvSpec) -> bool:
+    """Whether ``relative_action`` has anything to relate: action points, or an agent with a position. A
+    spec without an agent and without points (objects that move on their own) leaves it off."""
+    return bool(spec.action_points or spec.agent_size)
 
 
 def relative_width(spec: EnvSpec) -> int:

@@ -24,7 +24,7 @@ from einops import rearrange, repeat
 from torch import Tensor, nn
 
 from envs.spec import EnvSpec, ObjectBatch
-from worldmodel.base import Context, StepOutput, WorldModel, relative_width
+from worldmodel.base import Context, StepOutput, WorldModel, relative_applies, relative_width
 
 
 def mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
@@ -125,6 +125,7 @@ class InteractionWorldModel(WorldModel):
     ):
         super().__init__(spec)
         C, D, U, G = spec.n_classes, spec.D, spec.action_size + spec.agent_size, spec.agent_size
+        relative = relative and relative_applies(spec)  # nothing to relate without an agent or points
         self.hidden_size, self.recurrent_size, self.relative = hidden, recurrent, relative
         self.latent_size = latent_size
         self._latent_source: list[WorldModel] = []  # a plain list: the source is no submodule, nor saved

@@ -19,6 +19,7 @@ Ablations (Fig. A3) are switches of this one model: ``latents`` (I), ``factored_
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import torch
 import torch.nn.functional as F
@@ -26,7 +27,7 @@ from torch import Tensor, nn
 
 from envs.spec import EnvSpec, ObjectBatch
 from worldmodel import losses
-from worldmodel.base import Context, StepOutput, WorldModel, relative_width
+from worldmodel.base import Context, StepOutput, WorldModel, relative_applies, relative_width
 from worldmodel.config import DAFTConfig
 from worldmodel.graphs import ClassTemplateGraphs, InteractionPatterns
 
@@ -139,7 +140,10 @@ class DAFTWorldModel(WorldModel):
 
     def __init__(self, spec: EnvSpec, config: DAFTConfig | None = None):
         super().__init__(spec)
-        self.config = cfg = config or DAFTConfig()
+        cfg = config or DAFTConfig()
+        if cfg.relative_action and not relative_applies(spec):  # no agent, no action points: nothing to relate
+            cfg = replace(cfg, relative_action=False)
+        self.config = cfg
         self.set_relative_scale(cfg.relative_scale)
         t = self.tensors
         C, L, D = t.n_classes, t.n_slots, t.D

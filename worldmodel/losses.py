@@ -73,7 +73,9 @@ def reward_nll(reward: Tensor, target: Tensor, present: Tensor) -> Tensor:
 
 def agent_nll(agent: Tensor, target: Tensor) -> Tensor:
     """Not in the paper: the squared error of the agent's normalised next-state delta ``[B, T-1, G]``.
-    The paper's agent state is observed; imagination has to predict it too."""
+    The paper's agent state is observed; imagination has to predict it too. A spec without an agent: 0."""
+    if not target.shape[-1]:
+        return agent.sum() * 0.0
     return ((agent - target) ** 2).mean()
 
 

@@ -418,3 +418,22 @@ def test_the_dataset_command_writes_arrays_and_keeps_an_existing_file(tmp_path, 
         == 2
     )
     assert "colour" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_model_stage_learns_from_a_dataset_written_from_arrays(tmp_path):
+    """`daft-rl model` with `model.single` / `model.multi` naming a file that `daft-rl dataset` wrote:
+    DAFT's three steps and a baseline train and are measured, with no agent and no actions."""
+    import json
+    from pathlib import Path
+
+    from envs.datasets import write_dataset
+    from pipelines.cli import main
+
+    write_dataset(tmp_path / "run" / "data" / "balls.h5", free_spec(), ball_arrays(E=40), cls=np.zeros(3, int))
+    config = str(Path(__file__).resolve().parents[1] / "configs" / "push_switch.yaml")
+    sets = ["model.single=balls", "model.multi=[balls]", "model.baselines=[gnn]"]
+    argv = ["model", "--config", config, "--profile", "tiny", "--run-dir", str(tmp_path / "run"), "--no-progress"]
+    assert main([*argv, *(a for s in sets for a in ("--set", s))]) == 0
+    metrics = json.loads((tmp_path / "run" / "metrics" / "model.json").read_text())
+    assert set(metrics["one_step_error"]) == {"daft", "gnn"} and metrics["daft_stage"] == "2.2"

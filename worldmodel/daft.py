@@ -141,8 +141,8 @@ class DAFTWorldModel(WorldModel):
     def __init__(self, spec: EnvSpec, config: DAFTConfig | None = None):
         super().__init__(spec)
         cfg = config or DAFTConfig()
-        if cfg.relative_action and not relative_applies(spec):  # no agent, no action points: nothing to relate
-            cfg = replace(cfg, relative_action=False)
+        if not relative_applies(spec):  # no agent, no action points: nothing to relate, nothing in reach
+            cfg = replace(cfg, relative_action=False, action_reach=False)
         self.config = cfg
         self.set_relative_scale(cfg.relative_scale)
         t = self.tensors

@@ -113,6 +113,7 @@ def supervised_bound(files: list[Path], steps: int, config: DAFTConfig, window: 
     from envs.datamodule import TrajectoryDataModule
     from envs.datasets import open_dataset
     from envs.push_switch.task import SPEC
+    from experiments.identifiability import r2_table
     from worldmodel.daft import DAFTWorldModel
 
     torch.manual_seed(0)
@@ -140,12 +141,7 @@ def supervised_bound(files: list[Path], steps: int, config: DAFTConfig, window: 
                 pred.append(model.infer_latents(b)[present].numpy())
                 true.append(((b.extras["latents"] - mean) / std)[present].numpy())
                 cls.append(b.cls[present].numpy())
-        P, Y, C = np.concatenate(pred), np.concatenate(true), np.concatenate(cls)
-        out = []
-        for rows in (C >= 0, C == 0, C == 1):
-            p, y = P[rows], Y[rows]
-            out += list(1 - ((p - y) ** 2).sum(0) / ((y - y.mean(0)) ** 2).sum(0))
-        return out
+        return list(r2_table(np.concatenate(pred), np.concatenate(true), np.concatenate(cls)).values())
 
     batches, step, rows = iter(train.train_dataloader()), 0, []
     while step <= steps:

@@ -123,14 +123,14 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
         # trained, but the measurement was interrupted: measure again, train nothing
         missing_jobs: list[Job] = []
     else:
-        missing_jobs = _model_jobs(cfg, run_dir, missing, progress)
-    if cfg.model.baseline_latents and any(m in cfg.model.baselines for m in missing):
-        # the baselines read DAFT's θ̂: DAFT's chain is trained first, whether or not it is a method here
-        from pipelines.model import source_path
+        if cfg.model.baseline_latents and any(m in cfg.model.baselines for m in missing):
+            # the baselines read DAFT's θ̂: DAFT's chain is trained first, whether or not it is a method here
+            from pipelines.model import source_path
 
-        first = _model_jobs(cfg, run_dir, ["daft"], progress) if not source_path(cfg, run_dir).exists() else []
-        run_jobs(first, cfg.workers)
-        missing_jobs = [j for j in missing_jobs if j not in first]
+            if not source_path(cfg, run_dir).exists():
+                run_jobs(_model_jobs(cfg, run_dir, ["daft"], progress), cfg.workers)
+            missing = [m for m in missing if m != "daft"]
+        missing_jobs = _model_jobs(cfg, run_dir, missing, progress)
     run_jobs(missing_jobs, cfg.workers)
     measured = [m for m in methods if m in cfg.model.baselines]
     if "daft" in methods or measured:

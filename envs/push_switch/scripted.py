@@ -103,6 +103,17 @@ def _box_reach(u: np.ndarray) -> float:
     return float(np.min((BOX_HALF + FINGER_HALF) / np.maximum(np.abs(u), 1e-6)))
 
 
+def _push_start(pos: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Where the grip site waits, at push height, to push the box at ``pos`` along ``u``."""
+    return np.array([*(pos - u * (_box_reach(u) + APPROACH_GAP)), PUSH_Z])
+
+
+def _lever_contact(pivot: np.ndarray, radial: np.ndarray, tangent: np.ndarray, contact_at: float) -> np.ndarray:
+    """The grip site (xy) with the fingers against the arm ``contact_at`` from the pivot, pushing along ``tangent``."""
+    standoff = LEVER_HALF_THICKNESS + _pusher_reach(tangent)  # arm centreline to grip site at contact
+    return pivot + contact_at * radial - tangent * standoff
+
+
 def _approach(grip: np.ndarray, velocity: np.ndarray, pre: np.ndarray) -> np.ndarray:
     """Up, over, down: reach ``pre`` without sweeping through objects.
 
@@ -177,7 +188,7 @@ def push_action(
     rel = pos - grip[:2]
     along, across = float(rel @ u), float(rel[0] * u[1] - rel[1] * u[0])
     low = grip[2] < PUSH_Z + LOW
-    pre = np.array([*(pos - u * (_box_reach(u) + APPROACH_GAP)), PUSH_Z])
+    pre = _push_start(pos, u)
     if low and along > BOX_HALF and abs(across) < 0.03 + max(along - reach, 0.0):
         if abs(across) > ALIGN or along > reach + 2 * APPROACH_GAP or grip[2] > PUSH_Z + 0.004:
             return _toward(grip, pre, ARRIVE_GAIN)  # behind the box already: slide into line, staying low
@@ -228,8 +239,7 @@ def switch_action(
     err = goal - angle
     radial = np.array([np.cos(angle), np.sin(angle)])
     tangent = np.array([-radial[1], radial[0]]) * np.sign(err)  # the way the arm must move
-    standoff = LEVER_HALF_THICKNESS + _pusher_reach(tangent)  # arm centreline to grip site at contact
-    contact = pivot + contact_at * radial - tangent * standoff
+    contact = _lever_contact(pivot, radial, tangent, contact_at)
     rel = grip[:2] - contact
     behind, off = float(rel @ tangent), float(rel @ radial)
     low = grip[2] < LEVER_Z + LOW
@@ -383,7 +393,7 @@ class Probe:
             rel = pos - grip[:2]
             along, across = float(rel @ self.u), float(rel[0] * self.u[1] - rel[1] * self.u[0])
             reach = BOX_HALF + _pusher_reach(self.u)
-            pre = np.array([*(pos - self.u * (_box_reach(self.u) + APPROACH_GAP)), PUSH_Z])
+            pre = _push_start(pos, self.u)
             low = grip[2] < PUSH_Z + LOW
             if low and BOX_HALF < along <= reach + 2 * APPROACH_GAP and abs(across) <= ALIGN:
                 return np.zeros(3), True
@@ -393,8 +403,7 @@ class Probe:
         pivot, angle = row[K : K + 2], float(row[K + 3])
         radial = np.array([np.cos(angle), np.sin(angle)])
         tangent = self._lever_tangent(row)
-        standoff = LEVER_HALF_THICKNESS + _pusher_reach(tangent)
-        contact = pivot + LEVER_CONTACT * radial - tangent * standoff
+        contact = _lever_contact(pivot, radial, tangent, LEVER_CONTACT)
         rel = grip[:2] - contact
         behind, off = float(rel @ tangent), float(rel @ radial)
         if grip[2] < LEVER_Z + LOW and -3 * LEVER_GAP < behind < 0.004 and abs(off) < 0.01:

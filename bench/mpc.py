@@ -1,6 +1,6 @@
 """Planning speed: one CEM-MPC decision through each world model, one episode at a time or many at once.
 
-    python -m bench.mpc [--env daft/PushSwitch-2S-v2] [--batches 1,5,20] [--threads 1] [--repeats 3]
+    python -m bench.mpc [--env daft/PushSwitch-2S-v3] [--batches 1,5,20] [--threads 1] [--repeats 3]
         [--config configs/push_switch.yaml] [--profile cpu] [--set KEY=VALUE ...]
 
 The models are built as the config's ``model`` section builds them (DAFT at Step 2.2, with binding,
@@ -45,7 +45,7 @@ def time_decision(agent: MPCAgent, obs: Observation, repeats: int) -> float:
 
 def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--env", default="daft/PushSwitch-2S-v2")
+    ap.add_argument("--env", default="daft/PushSwitch-2S-v3")
     ap.add_argument("--batches", default="1,5,20", help="episodes planned together, comma-separated")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)

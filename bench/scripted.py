@@ -13,24 +13,25 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from envs.push_switch.scripted import scripted_action
+from envs.datasets import env_behaviour
 from envs.registry import ENV_IDS, make
 
 PREFIXES = {
-    "push_switch": ("daft/PushSwitch-", "daft/PushSwitch-v2"),
+    "push_switch": ("daft/PushSwitch-", "daft/PushSwitch-v3"),
     "stacking": ("daft/Stacking-", "daft/Stacking-v0"),
 }
 
 
 def success_rate(env_id: str, episodes: int) -> tuple[float, float]:
     env = make(env_id)
-    expert = getattr(env.unwrapped, "expert_action", None)  # an env with a stacker of its own (Stacking)
     wins, steps = [], []
     for seed in range(episodes):
         obs, _ = env.reset(seed=seed)
+        # the expert as the datasets run it: Stacking's own stacker; Push & Switch's reads the drive (v3)
+        expert = env_behaviour(env.unwrapped, "scripted", np.random.default_rng(seed))
         n = 0
         while True:
-            a = expert(obs) if expert is not None else scripted_action(obs["objects"], obs["cls"], obs["agent"])
+            a = expert(obs)
             obs, _, terminated, truncated, _ = env.step(a)
             n += 1
             if terminated or truncated:

@@ -52,7 +52,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "2p2s.h5"
         collect(
-            "daft/PushSwitch-2P2S-v2",
+            "daft/PushSwitch-2P2S-v3",
             episodes=8,
             out=path,
             policy="noisy",

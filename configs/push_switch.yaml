@@ -9,11 +9,11 @@ defaults:
   collect:
     datasets:
       # D_single (C.1.1): 400 single-object trajectories of 100 steps, boxes and switches
-      single: {env: daft/PushSwitch-Single-v2, episodes: 400, seed: 0, policy: sweep, env_kwargs: {terminate_on_success: false}}
+      single: {env: daft/PushSwitch-Single-v3, episodes: 400, seed: 0, policy: sweep, env_kwargs: {terminate_on_success: false}}
       # D_multi: 500 trajectories of 50 steps from the two training tasks, 2-Push and 2-Switch
-      multi_push: {env: daft/PushSwitch-2P-v2, episodes: 250, max_steps: 50, seed: 100000, policy: sweep,
+      multi_push: {env: daft/PushSwitch-2P-v3, episodes: 250, max_steps: 50, seed: 100000, policy: sweep,
                    env_kwargs: {terminate_on_success: false}}
-      multi_switch: {env: daft/PushSwitch-2S-v2, episodes: 250, max_steps: 50, seed: 200000, policy: sweep,
+      multi_switch: {env: daft/PushSwitch-2S-v3, episodes: 250, max_steps: 50, seed: 200000, policy: sweep,
                      env_kwargs: {terminate_on_success: false}}
   model:
     single: single  # the dataset of Step 1
@@ -43,6 +43,7 @@ defaults:
     episodes: 20
     adapt_episodes: 2
     adapt_steps: 40
+    adapt_policy: probe  # every object pushed once with one θ-blind command, then left to coast
 
 profiles:
   # tiny: seconds, for the tests (stacks on any other profile: --profile paper,tiny)
@@ -115,7 +116,7 @@ profiles:
       e2e: {graph_lr: null, gamma_uniform: 0.0, gamma_edge: 0.0, sparse_warmup: 0.0}
       # the action input is the action and the agent's state; Step 2.1 has no messages between objects
       relative_action: false
-      daft: {action_reach: false, relative_scale: 0.0, binding_interactions: false}
+      daft: {action_reach: false, relative_scale: 0.0, binding_interactions: false, messages: sum, history_dropout: 0.0}
     policy:
       # PPO on the task's reward alone, the objects' own attributes as input
       ppo: {relative: 0.0}

@@ -178,7 +178,7 @@ profiles:
       step1: {graph_lr: null, sparse_warmup: 0.0}
       step2_2: {graph_lr: null, gamma_uniform: 0.0, gamma_edge: 0.0, sparse_warmup: 0.0}
       relative_action: false
-      daft: {relative_scale: 0.0, binding_interactions: false}
+      daft: {relative_scale: 0.0, binding_interactions: false, messages: sum, history_dropout: 0.0}
     policy:
       cem: {pick_scale: 0.0}
       simulator_cem: {pick_scale: 0.0}

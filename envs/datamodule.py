@@ -18,6 +18,8 @@ class TrajectoryDataModule(L.LightningDataModule):
     """Windows of ``window`` steps from one or more files of one spec, split into train/val by episode.
 
     Splitting by episode (not by window) keeps overlapping windows of one episode out of both sets.
+    ``train_fraction`` trains on that share of each file's training episodes (at least one); the
+    held-out episodes stay the same, so models trained on less data are scored on the same windows.
     Files of different object counts mix: :func:`~envs.datasets.collate` pads objects, ``present``
     marks the real ones.
     """
@@ -32,6 +34,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         num_workers: int = 0,
         spec: EnvSpec | None = None,
         skip_success: bool = False,
+        train_fraction: float = 1.0,
     ):
         super().__init__()
         self.paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
@@ -39,6 +42,9 @@ class TrajectoryDataModule(L.LightningDataModule):
             raise DatasetError("no dataset files given")
         if not 0.0 <= val_fraction < 1.0:
             raise DatasetError(f"val_fraction must be in [0, 1), got {val_fraction}")
+        if not 0.0 < train_fraction <= 1.0:
+            raise DatasetError(f"train_fraction must be in (0, 1], got {train_fraction}")
+        self.train_fraction = train_fraction
         self.window, self.batch_size = window, batch_size
         self.val_fraction, self.seed, self.num_workers = val_fraction, seed, num_workers
         self.spec, self.skip_success = spec, skip_success
@@ -59,7 +65,9 @@ class TrajectoryDataModule(L.LightningDataModule):
             order = rng.permutation(E)
             n_val = round(E * self.val_fraction) if E > 1 else 0
             skip = self.skip_success
-            train.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[n_val:].tolist()), skip))
+            rest = order[n_val:]
+            rest = rest[: max(1, round(len(rest) * self.train_fraction))]
+            train.append(TrajectoryWindows(path, self.window, self.spec, sorted(rest.tolist()), skip))
             if n_val:
                 val.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[:n_val].tolist()), skip))
         self.train_set = ConcatDataset(train)

@@ -36,7 +36,13 @@ them from the repository root as modules::
     Does the env carry θ where Step 4 reads it? DAFT's θ-encoder architecture trained *supervised* on
     the true θ of many new envs' adaptation contexts (the adapt stage's episodes), scored by R² on
     held-out training-latent and unseen-latent envs: the ceiling of θ learned without labels.
-    ``python -m experiments.identifiability [--envs 200] [--steps 2000] [--version 2] [--set KEY=VALUE ...]``
+    ``python -m experiments.identifiability [--envs 200] [--steps 2000] [--version 3] [--set KEY=VALUE ...]``
+
+``interactions``
+    Can DAFT's dynamic interaction graph find interactions whose answer is known? Balls joined by
+    springs at random (NRI's system), DAFT trained end to end; posterior edges on held-out episodes
+    against the springs (accuracy, AUC), for pair and summed messages, with and without the
+    predictors' history dropout. ``python -m experiments.interactions [--steps 2000] [--balls 3]``
 
 ``sparse_outcomes``
     Why does a policy learned in imagination fail a sparse task (Spriteworld)? How its real episodes

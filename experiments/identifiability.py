@@ -10,7 +10,7 @@ is the ceiling of any θ the world model can learn without labels: below the tar
 change, not the model. θ̂ of an env is the mean over its context episodes, as in the adapt stage.
 
     python -m experiments.identifiability [--config configs/push_switch.yaml] [--profile cpu]
-        [--envs 200] [--steps 2000] [--version 2] [--set evaluate.adapt_steps=20 ...]
+        [--envs 200] [--steps 2000] [--version 3] [--set evaluate.adapt_steps=20 ...]
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
     ap.add_argument("--envs", type=int, default=200, help="new envs per task and latent set for training")
     ap.add_argument("--held-out", type=int, default=40, help="new envs per task and latent set scored")
     ap.add_argument("--steps", type=int, default=2000, help="supervised training steps (one env each)")
-    ap.add_argument("--version", type=int, default=2, help="the Push & Switch version (ids …-v2, …)")
+    ap.add_argument("--version", type=int, default=3, help="the Push & Switch version (ids …-v3, …)")
     add_config_options(ap)
     args = ap.parse_args(argv)
     cfg = load_config(args.config, args.profile, args.set)

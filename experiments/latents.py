@@ -61,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     add_config_options(ap)  # the DAFT settings of the encoder, and the names of the D_multi datasets
     args = ap.parse_args(argv)
     kwargs = {} if args.max_steps is None else {"max_steps": args.max_steps}
-    env = make("daft/PushSwitch-Single-v2", terminate_on_success=False, **kwargs)
+    env = make("daft/PushSwitch-Single-v3", terminate_on_success=False, **kwargs)
     train = LATENT_SETS["train"]
     mid = np.array([train["mass"][1], train["friction"][1]], float)
     ends = {0: (min(train["mass"]), max(train["mass"])), 1: (min(train["friction"]), max(train["friction"]))}

@@ -52,7 +52,7 @@ class Scene:
     def __init__(self, args: argparse.Namespace):
         cfg = load_config(args.config, args.profile, args.set)
         self.model = load_method(Path(args.run_dir), args.method)
-        self.env = make("daft/PushSwitch-2S-v2")
+        self.env = make("daft/PushSwitch-2S-v3")
         self.base = self.env.unwrapped
         latents = new_env_latents(self.env, args.seed)
         self.theta, _ = adapt(self.model, adaptation_context(self.env, latents, args.seed, cfg.evaluate))

@@ -5,7 +5,7 @@ Every candidate action sequence is played out in the env itself from a snapshot 
 learned world model (5 iterations × 200 samples, top 10 %, the plan shifted to warm-start the next
 step). What this solves, MPC through a perfect world model would; what it does not, no model helps.
 
-    python -m experiments.oracle_mpc [--envs daft/PushSwitch-2S-v2 ...] [--episodes 4] [--horizon 10]
+    python -m experiments.oracle_mpc [--envs daft/PushSwitch-2S-v3 ...] [--episodes 4] [--horizon 10]
         [--samples 200] [--iterations 5] [--reach 2] [--max-steps N]
 """
 
@@ -73,7 +73,7 @@ def episode(
 
 def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--envs", nargs="+", default=["daft/PushSwitch-2S-v2"])
+    ap.add_argument("--envs", nargs="+", default=["daft/PushSwitch-2S-v3"])
     ap.add_argument("--max-steps", type=int, help="episode length (default: the env's)")
     ap.add_argument("--episodes", type=int, default=4)
     ap.add_argument("--seed", type=int, default=500, help="episode e is reset with seed + e")

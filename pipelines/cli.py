@@ -125,6 +125,19 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--variant", choices=sorted(VARIANTS), help="an ablation of Fig. A3")
     m.add_argument("--no-progress", action="store_true", help="no progress bars")
 
+    dz = SUBPARSERS["datasize"] = sub.add_parser(
+        "datasize",
+        help="Fig. A4: DAFT trained on shares of the data; nSHD, θ R² and edge AUC against data size",
+        description="Trains DAFT's steps afresh on each share of the run directory's training episodes "
+        "(RUN_DIR/datasize/pNNN/, the same held-out episodes), measures each as `daft-rl model` does, and "
+        "writes RUN_DIR/metrics/datasize.json and RUN_DIR/figures/data_size.png.",
+    )
+    _add_run_options(dz)
+    dz.add_argument(
+        "--fractions", type=float, nargs="+", default=[0.1, 0.25, 0.5, 1.0], help="shares of the training episodes"
+    )
+    dz.add_argument("--no-progress", action="store_true", help="no progress bars")
+
     pre = SUBPARSERS["pretrain"] = sub.add_parser(
         "pretrain",
         help="pretrain the perception encoder (Slot Attention or AIR) and measure FG-ARI, classes, counts, tracks",
@@ -331,6 +344,31 @@ def _model(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         print_model_metrics(metrics)
 
 
+def _datasize(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from pipelines.config import save_config
+    from pipelines.datasize import r2_names, run_datasize
+
+    if args.config is None:
+        parser.error("--config FILE is required")
+    cfg, run_dir = _load(args)
+    save_config(cfg, run_dir / "config.yaml")
+    out = run_datasize(cfg, run_dir, tuple(args.fractions), progress=not args.no_progress)
+    table = Table(title="Fig. A4: DAFT against data size")
+    names = r2_names(out["fractions"])
+    for col in ("data", "nSHD template", "nSHD patterns", *(f"θ R² {n}" for n in names), "edge AUC", "one-step"):
+        table.add_column(col, justify="right")
+    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+    for r in out["fractions"]:
+        r2 = [fmt(r["latent_r2"].get(n)) for n in names]
+        cells = (fmt(r["nshd_template"]), fmt(r["nshd_patterns"]), *r2, fmt(r["edge_auc"]), fmt(r["one_step_error"]))
+        table.add_row(f"{100 * r['fraction']:.0f} %", *cells)
+    Console().print(table)
+    print(f"figure: {out['figure']}\nmetrics: {out['path']}")
+
+
 def print_model_metrics(metrics: dict) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -522,6 +560,7 @@ COMMANDS = {
     "config": _config,
     "collect": _collect,
     "model": _model,
+    "datasize": _datasize,
     "pretrain": _pretrain,
     "envs": _envs,
     **dict.fromkeys(("policy", "adapt", "evaluate", "report", "run", "encode"), _stage),

@@ -174,6 +174,9 @@ class ModelConfig:
     object (``WorldModel.relative_agent``); false: the agent's absolute state only, as before"""
     val_fraction: float = 0.1
     """share of each dataset's episodes held out (the metrics' windows come from them)"""
+    data_fraction: float = 1.0
+    """share of each dataset's other episodes the world models train on (Fig. A4: ``daft-rl datasize``);
+    the held-out episodes do not change with it"""
     eval_batches: int = 8
     """held-out batches for the metrics"""
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
@@ -186,6 +189,12 @@ class ModelConfig:
             raise ConfigError(f"model.baseline_latents: 'daft' or null, got {self.baseline_latents!r}")
         if (scale := self.daft.relative_scale) < 0:
             raise ConfigError(f"model.daft.relative_scale: a length must be ≥ 0 (0: the agent's spread), got {scale}")
+        if not 0.0 < self.data_fraction <= 1.0:
+            raise ConfigError(f"model.data_fraction: a share in (0, 1], got {self.data_fraction}")
+        if not 0.0 <= self.daft.history_dropout < 1.0:
+            raise ConfigError(f"model.daft.history_dropout: a probability in [0, 1), got {self.daft.history_dropout}")
+        if self.daft.messages not in ("pair", "sum"):
+            raise ConfigError(f"model.daft.messages: 'pair' or 'sum', got {self.daft.messages!r}")
 
 
 @dataclass
@@ -339,7 +348,7 @@ class PolicyConfig:
     """imagined rollouts start every this many steps of the real episodes (θ from the whole episode)"""
     starts: list[str] = field(default_factory=lambda: ["multi_push", "multi_switch"])
     """datasets whose states start the imagined rollouts"""
-    real_envs: list[str] = field(default_factory=lambda: ["daft/PushSwitch-2P-v2", "daft/PushSwitch-2S-v2"])
+    real_envs: list[str] = field(default_factory=lambda: ["daft/PushSwitch-2P-v3", "daft/PushSwitch-2S-v3"])
     """training envs of the no-imagination option, used in turn"""
     reach: float = 0.0
     """weight of the reach shaping (policy/shaping.py; not in the paper; 0: off): PPO is paid w·Φ(s′)
@@ -375,18 +384,18 @@ class EvaluateConfig:
 
     splits: list[str] = field(
         default_factory=lambda: [
-            "daft/PushSwitch-2P-v2",
-            "daft/PushSwitch-2S-v2",
-            "daft/PushSwitch-3P-v2",
-            "daft/PushSwitch-3S-v2",
-            "daft/PushSwitch-2P2S-v2",
-            "daft/PushSwitch-3P3S-v2",
-            "daft/PushSwitch-2P-L-v2",
-            "daft/PushSwitch-2S-L-v2",
-            "daft/PushSwitch-3P-L-v2",
-            "daft/PushSwitch-3S-L-v2",
-            "daft/PushSwitch-2P2S-L-v2",
-            "daft/PushSwitch-3P3S-L-v2",
+            "daft/PushSwitch-2P-v3",
+            "daft/PushSwitch-2S-v3",
+            "daft/PushSwitch-3P-v3",
+            "daft/PushSwitch-3S-v3",
+            "daft/PushSwitch-2P2S-v3",
+            "daft/PushSwitch-3P3S-v3",
+            "daft/PushSwitch-2P-L-v3",
+            "daft/PushSwitch-2S-L-v3",
+            "daft/PushSwitch-3P-L-v3",
+            "daft/PushSwitch-3S-L-v3",
+            "daft/PushSwitch-2P2S-L-v3",
+            "daft/PushSwitch-3P3S-L-v3",
         ]
     )
     """env ids; each is one column of the report"""

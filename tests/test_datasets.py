@@ -89,6 +89,21 @@ def test_datamodule_mixes_object_counts_and_splits_by_episode(multi_dataset, tmp
     assert padded and (padded[0].attrs[~padded[0].present.unsqueeze(1).expand(-1, 5, -1)] == 0).all()
 
 
+def test_a_share_of_the_data_trains_on_fewer_episodes_and_holds_out_the_same(multi_dataset):
+    """model.data_fraction (Fig. A4): fewer training episodes, the held-out ones unchanged."""
+    episodes = {}
+    for f in (1.0, 0.5):
+        dm = TrajectoryDataModule(multi_dataset, window=5, batch_size=4, val_fraction=0.25, seed=0, train_fraction=f)
+        dm.setup()
+        train = {e for e, _ in dm.train_set.datasets[0].index}
+        val = {e for e, _ in dm.val_set.datasets[0].index}
+        episodes[f] = (train, val)
+    assert episodes[0.5][1] == episodes[1.0][1]
+    assert episodes[0.5][0] < episodes[1.0][0]
+    with pytest.raises(DatasetError, match="train_fraction"):
+        TrajectoryDataModule(multi_dataset, window=5, batch_size=4, train_fraction=0.0)
+
+
 def test_pixel_files_hold_frames_and_masks(pixel_dataset):
     ds = TrajectoryWindows(pixel_dataset, window=4)
     item = ds[0]

@@ -27,6 +27,7 @@ EXPERIMENTS = (
     "lever_map",
     "latents",
     "identifiability",
+    "interactions",
     "sparse_outcomes",
 )
 BENCHMARKS = ("envs", "worldmodel", "mpc", "scripted")
@@ -130,6 +131,14 @@ def test_identifiability_scores_r2_per_latent_and_class():
     assert all(v == pytest.approx(1.0) for v in exact.values())
     mean = r2_table(np.broadcast_to(true.mean(0), true.shape), true, cls)
     assert mean["mass"] == pytest.approx(0.0) and mean["friction, boxes"] < 0  # the boxes' own mean differs
+
+
+def test_interactions_prints_a_row_per_variant(capsys):
+    from experiments import interactions
+
+    interactions.main(["--episodes", "8", "--held-out", "4", "--length", "21", "--steps", "2"])
+    out = capsys.readouterr().out
+    assert "Springs, 3 balls" in out and out.count("pair") >= 2 and out.count("sum") >= 2
 
 
 def test_bench_envs(capsys):

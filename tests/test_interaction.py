@@ -133,7 +133,6 @@ class _Decoder(nn.Module):
 def one_thread():
     """Tiny ops run faster on one thread, and two threads beside another busy process can stall badly."""
     n = torch.get_num_threads()
-    torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
 
@@ -178,3 +177,15 @@ def test_recovers_switching_springs(one_thread):
     print(f"recovery accuracy {acc:.3f}, majority base rate {base:.3f}, {steps} steps in {elapsed:.1f} s")
     assert base <= 0.65
     assert acc >= 0.8
+
+
+def test_daft_finds_known_springs_from_trajectories_alone():
+    """Known answer: balls joined by springs at random (experiments/interactions.py). DAFT trained end
+    to end for 300 steps ranks the true springs above the other pairs in its posterior edges on
+    held-out episodes (AUC ≥ 0.8; 0.5 is chance; 1,800 steps reach 0.995). Springs pull along
+    p_j − p_i, which pair messages express, and the history dropout keeps them from being read off
+    each ball's own past (without it the edges are priced off: AUC ~0.5)."""
+    from experiments.interactions import simulate, train
+
+    _, r = train(simulate(400, 40, 3, 0), simulate(100, 40, 3, 1), "pair", steps=300)
+    assert r.auc >= 0.8, r

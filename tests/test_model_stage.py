@@ -63,7 +63,9 @@ def test_tiny_run_trains_every_step_and_writes_metrics(tiny_run):
         assert 0 < g["edges"] and 0 <= g["wrong"] <= g["edges"] and g["nshd"] == pytest.approx(g["wrong"] / g["edges"])
     assert 0 <= metrics["binding_accuracy"] <= 1
     assert 0 <= metrics["edge_base_rate"] <= 1 and 0 <= metrics["edge_accuracy"] <= 1
-    assert set(metrics["latent_r2"]) == {"mass", "friction"}  # one probe per latent of the spec
+    # one probe per latent of the spec over every object, and per class where a class has enough objects
+    per_class = {f"{k}, {c}" for k in ("mass", "friction") for c in ("box", "switch")}
+    assert {"mass", "friction"} <= set(metrics["latent_r2"]) <= {"mass", "friction"} | per_class
     assert set(metrics["action_reach"]) == {"box", "switch"} and all(r > 0 for r in metrics["action_reach"].values())
     assert Path(metrics["figure"]).stat().st_size > 0
     assert json.loads(Path(metrics["path"]).read_text())["one_step_error"] == metrics["one_step_error"]
@@ -298,6 +300,25 @@ def test_cli_model_prints_the_table(tiny_run, capsys):
     assert main(["model", "--config", str(CONFIG), "--profile", "tiny", "--run-dir", str(run), "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "nSHD template box" in out and "one-step error: gnn" in out
+
+
+def test_datasize_trains_daft_on_each_share_and_draws_fig_a4(tiny_run, tmp_path, capsys):
+    """`daft-rl datasize` (Fig. A4): one sub-run per share reading the run's datasets in place, a
+    table row per share, the figure; a share outside (0, 1] is refused before any training."""
+    _, run, _ = tiny_run
+    import shutil
+
+    shutil.copytree(run / "data", tmp_path / "data")
+    args = ["datasize", "--config", str(CONFIG), "--profile", "tiny", "--run-dir", str(tmp_path), "--no-progress"]
+    assert main([*args, "--fractions", "0.5", "1"]) == 0
+    out = json.loads((tmp_path / "metrics" / "datasize.json").read_text())
+    assert [r["fraction"] for r in out["fractions"]] == [0.5, 1.0]
+    assert all(r["nshd_template"] is not None and r["latent_r2"] for r in out["fractions"])
+    assert (tmp_path / "figures" / "data_size.png").stat().st_size > 0
+    assert (tmp_path / "datasize" / "p050" / "models" / "daft" / "step2.2.pt").exists()
+    assert "50 %" in capsys.readouterr().out
+    assert main([*args, "--fractions", "1.5"]) == 2
+    assert "shares in (0, 1]" in capsys.readouterr().err
 
 
 def test_step_1_under_ddp_ends_with_the_same_weights_on_both_ranks(tiny_run, tmp_path):

@@ -272,19 +272,24 @@ def test_constant_one_hot_inputs_read_as_zero_after_normalisation():
     assert x[..., :6].std() > 0.1  # colours still tell objects apart
 
 
+@pytest.mark.parametrize("messages", ["pair", "sum"])
 @pytest.mark.parametrize("dense", [True, False])
-def test_step_2_1_lets_neighbours_inform_the_predictors_only_when_asked(dense):
+def test_step_2_1_lets_neighbours_inform_the_predictors_only_when_asked(dense, messages):
     """binding_interactions: in Step 2.1 every pair interacts, so the predictors' message weights
     learn; without it (the paper's Step 2.1) they get no gradient at all."""
     from dataclasses import replace
 
     torch.manual_seed(0)
-    model = DAFTWorldModel(toy_spec(max_objects=3), replace(SMALL, binding_interactions=dense))
+    model = DAFTWorldModel(toy_spec(max_objects=3), replace(SMALL, binding_interactions=dense, messages=messages))
     gen = torch.Generator().manual_seed(0)
     model.norm.fit([toy_batch(64, 6, gen, M=3)], model.tensors)
     WorldModelModule(model, "2.1", lr=1e-3).loss(toy_batch(16, 5, gen, M=3))["loss"].backward()
     D = model.tensors.D
-    msg_grad = model.inp.weight.grad[:, :, D + model.d_u + 1 :].abs().sum()
+    if messages == "sum":
+        msg_grad = model.inp.weight.grad[:, :, D + model.d_u + 1 :].abs().sum()
+    else:
+        grad = model.pair.l3.weight.grad  # None: not in the graph at all
+        msg_grad = torch.tensor(0.0) if grad is None else grad.abs().sum()
     assert (msg_grad > 0) == dense
 
 
@@ -581,3 +586,22 @@ def test_the_graph_metrics_score_the_true_graphs_exact_and_a_flipped_edge_as_one
     name = f"template {model.spec.classes[c].name}"
     assert flipped[name][1] == 1 and flipped[name][0] == pytest.approx(1 / flipped[name][2])
     assert all(flipped[k][1] == 0 for k in flipped if k != name)
+
+
+def test_the_latent_probe_scores_each_class_on_its_own():
+    """latent_r2: a θ that tracks the truth for boxes only scores ~1 on boxes, ≤ 0 on switches."""
+    from types import SimpleNamespace
+
+    from envs.push_switch.task import SPEC
+    from worldmodel.metrics import latent_r2
+
+    gen = torch.Generator().manual_seed(0)
+    B, M = 40, 2
+    cls = torch.tensor([[0, 1]]).expand(B, M)
+    true = torch.rand(B, M, 2, generator=gen) * torch.tensor([6.0, 0.6]) + torch.tensor([4.0, 0.4])
+    theta = torch.where(cls[..., None] == 0, true, torch.rand(B, M, 2, generator=gen))
+    model = SimpleNamespace(spec=SPEC, eval=lambda: None, infer_latents=lambda b: theta)
+    batch = SimpleNamespace(present=torch.ones(B, M), cls=cls, extras={"latents": true})
+    r2 = latent_r2(model, [batch])
+    assert r2["mass, box"] == pytest.approx(1.0) and r2["friction, box"] == pytest.approx(1.0)
+    assert r2["mass, switch"] < 0.3 and r2["friction, switch"] < 0.3

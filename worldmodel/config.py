@@ -22,6 +22,14 @@ class DAFTConfig:
     (learned weights, so the few steps in which a push reveals θ are not averaged away)"""
     interaction_hidden: int = 64
     """width of the dNRI encoder"""
+    history_dropout: float = 0.5
+    """Step 2.2 and e2e, in training: each object's predictor history (its GRU state) is cleared with this
+    probability at every step, so what θ or a neighbour does cannot be read off the object's own past
+    instead (0: the paper's predictors; then the edges are priced off and θ goes unused)"""
+    messages: str = "pair"
+    """what an interaction edge j → i carries: "pair", a learned function of both objects (and where
+    j is from i), added to i's prediction, as NRI's decoder; or "sum", A5 as printed, o_j itself
+    summed into i's predictor input, which cannot express an effect that depends on the pair"""
     tau: float = 1.0
     """temperature of the graphs' Gumbel-sigmoid samples"""
     edge_tau: float = 0.5

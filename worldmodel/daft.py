@@ -7,6 +7,13 @@ For object ``i`` of class ``c`` and its attribute slot ``l``, the predictor p_λ
 * its latent ``G_θs[c, l] ⊙ θ_i``                                      -- latent parameters
 * ``Σ_j G_inter(i, j) · (G[c, c_j, l] ⊙ o_j)``, one sum per source class -- interactions
 
+In Step 2.2 each object's GRU state is cleared at random training steps (``history_dropout``), so the
+effects of θ and of neighbours have to come through θ and the edges rather than the object's past.
+With ``messages: pair`` (the default; docs/deviations.md) an edge j → i instead carries
+``f_{c,l}(own input of i, G[c, c_j, l] ⊙ o_j, p_j − p_i)``, a learned function of the pair as in NRI's
+decoder, added to the slot's prediction after the GRU: an effect that depends on where j is from i
+(a contact) becomes expressible, and it cannot be carried by the object's own history instead.
+
 Every predictor is an MLP (64) → GRU (128) → MLP (64) (D.2.3). Their weights are stacked over
 (class, slot); objects are grouped by class and each group runs all its slots' predictors in one
 batched matmul. The only Python loop is over classes: none over objects or attributes.
@@ -27,7 +34,7 @@ from torch import Tensor, nn
 
 from envs.spec import EnvSpec, ObjectBatch
 from worldmodel import losses
-from worldmodel.base import Context, StepOutput, WorldModel, relative_applies, relative_width
+from worldmodel.base import Context, StepOutput, WorldModel, position_columns, relative_applies, relative_width
 from worldmodel.config import DAFTConfig
 from worldmodel.graphs import ClassTemplateGraphs, InteractionPatterns
 
@@ -73,6 +80,29 @@ class GroupedGRUCell(nn.Module):
         r, z = torch.sigmoid(ri + rh), torch.sigmoid(zi + zh)
         n = torch.tanh(ni + r * nh)
         return (1 - z) * n + z * h
+
+
+class PairEffects(nn.Module):
+    """The effect of sender j on receiver i's slot l, one MLP per (receiver class, slot):
+    ``z [N, L, S, in]`` (N receivers, S senders) → ``[N, L, S, out]``. The last layer starts at zero,
+    so switching interactions on (Step 2.1's dense messages, Step 2.2) starts from the prediction as it was."""
+
+    def __init__(self, C: int, L: int, d_in: int, hidden: int, d_out: int):
+        super().__init__()
+        self.l1 = GroupedLinear(C, L, d_in, hidden)
+        self.l2 = GroupedLinear(C, L, hidden, hidden)
+        self.l3 = GroupedLinear(C, L, hidden, d_out)
+        with torch.no_grad():
+            self.l3.weight.zero_()
+            self.l3.bias.zero_()
+
+    def forward(self, z: Tensor, groups: list[tuple[int, Tensor]]) -> Tensor:
+        N, L, S, _ = z.shape
+        # each (receiver, sender) pair is a row of its receiver's class
+        rows = [(c, (r[:, None] * S + torch.arange(S, device=z.device)).flatten()) for c, r in groups]
+        flat = z.transpose(1, 2).reshape(N * S, L, -1)  # [N·S, L, in]
+        h = torch.relu(self.l2(torch.relu(self.l1(flat, rows)), rows))
+        return self.l3(h, rows).reshape(N, S, L, -1).transpose(1, 2)  # [N, L, S, out]
 
 
 class ActionBinding(nn.Module):
@@ -169,9 +199,18 @@ class DAFTWorldModel(WorldModel):
         self.register_buffer("dim_slot", member.argmax(1), persistent=False)  # [Cp, D]
         self.O = int(member.sum(-1).max())
         self.L = L
-        d_in = D + self.d_act + max(self.K, 1) + self.Cp * D
+        if cfg.messages not in ("pair", "sum"):
+            raise ValueError(f"messages: 'pair' or 'sum', got {cfg.messages!r}")
         Cp = self.Cp
+        d_in = D + self.d_act + max(self.K, 1) + (Cp * D if cfg.messages == "sum" else 0)
         self.inp = GroupedLinear(Cp, L, d_in, cfg.mlp)
+        if cfg.messages == "pair":  # receiver's own input, sender's masked state, its class, where it is
+            try:
+                self.register_buffer("pair_cols", position_columns(spec, agent=False), persistent=False)
+            except ValueError:  # no common position attribute: the pair is read from the states alone
+                self.pair_cols = None
+            P = 0 if self.pair_cols is None else self.pair_cols.shape[1]
+            self.pair = PairEffects(Cp, L, 2 * D + Cp + P, cfg.mlp, self.O)
         # θ and the interaction messages are zero in Step 1, so their input weights would stay at
         # their random start until Step 2.2 and then inject noise: the θ → s edges and the edges of
         # contact steps (large, unusual neighbour states) got pruned for harming the prediction.
@@ -369,12 +408,20 @@ class DAFTWorldModel(WorldModel):
             theta = ctx.latents[:, :, None, :] * T.G_θs.sample(self.config.tau)[pc]  # [B, M, L, K]
         else:
             theta = x.new_zeros(B, M, L, max(self.K, 1))
-        msg = self._messages(x, pc, present, ctx, t_idx, feats)  # [B, M, L, Cp·D]
-        inputs = torch.cat([own, act, theta, msg], -1).reshape(N, L, -1)
+        graph = self._interactions(x, present, ctx, t_idx, feats)  # (edges, patterns) or None
+        parts = [own, act, theta]
+        if self.config.messages == "sum":
+            parts.append(self._messages(x, pc, graph))  # [B, M, L, Cp·D]
+        inputs = torch.cat(parts, -1).reshape(N, L, -1)
         h_in = torch.relu(self.inp(inputs, groups))  # [N, L, mlp]
         hidden = ctx.hidden if ctx.hidden is not None else x.new_zeros(N, L, self.config.gru)
+        p = self.config.history_dropout
+        if self.training and self.uses_step2 and p > 0 and ctx.hidden is not None:
+            hidden = hidden * (torch.rand(N, 1, 1, device=x.device) >= p).to(hidden.dtype)
         hidden = self.gru(h_in, hidden, groups)
         slot_out = self.out2(torch.relu(self.out1(hidden, groups)), groups).reshape(B, M, L, self.O)
+        if self.config.messages == "pair" and graph is not None:
+            slot_out = slot_out + self._pair_effects(x, pc, own, graph, groups)
         # lay each slot's output vector back onto its object's dims
         ds, dp = self.dim_slot[pc], self.dim_pos[pc]  # [B, M, D]
         out = torch.gather(slot_out, 2, ds[..., None].expand(-1, -1, -1, self.O))  # [B, M, D, O]
@@ -397,12 +444,16 @@ class DAFTWorldModel(WorldModel):
         r = torch.relu(self.reward1((x_next * r_mask).reshape(B * M, 1, -1), groups))
         return self.reward3(torch.relu(self.reward2(r, groups)), groups).reshape(B, M) * present
 
-    def _messages(self, x: Tensor, pc: Tensor, present: Tensor, ctx: Context, t_idx: int, feats: Tensor) -> Tensor:
-        """Σ_j G_inter(i, j)^t · (G[c_i, c_j, l] ⊙ o_j^t), one sum per source class: [B, M, L, Cp·D] (A5)."""
-        B, M, D = x.shape
+    def _interactions(
+        self, x: Tensor, present: Tensor, ctx: Context, t_idx: int, feats: Tensor
+    ) -> tuple[Tensor, Tensor] | None:
+        """This step's dynamic interaction graph G_inter^t ``[B, M, M]`` (receiver, sender) and the
+        interaction patterns ``[Cp, Cp, L, L]`` (target class, source class, target slot, source slot);
+        None where no object talks to another (Step 1, one object, the paper's Step 2.1)."""
+        M = x.shape[1]
         dense_binding = self.stage == "2.1" and self.config.binding_interactions
         if not (self.uses_step2 or dense_binding) or M == 1:
-            return x.new_zeros(B, M, self.L, self.Cp * D)
+            return None
         if dense_binding or not self.config.dynamic_interactions:
             edges = (present[:, :, None] & present[:, None, :]).to(x.dtype)
             edges = edges * (1 - torch.eye(M, device=x.device))
@@ -412,14 +463,53 @@ class DAFTWorldModel(WorldModel):
             prob, state = self.interaction.prior(feats[:, None], present, ctx.extras.get("prior_state"))
             ctx.extras["prior_state"] = state
             edges = prob[:, 0]
-        src = F.one_hot(pc, self.Cp).to(x.dtype)  # [B, M, Cp]
-        S = torch.einsum("bij,bjc,bjd->bicd", edges, src, x)  # [B, M, Cp, D] Σ over neighbours by class
         if dense_binding:  # every pattern edge: the predictors learn what a neighbour can do
             G = self.patterns.G.exists.to(x.dtype)
         else:
-            G = self.patterns.G.sample(self.config.tau)  # [Cp(target), Cp(source), L, L]
+            G = self.patterns.G.sample(self.config.tau)
+        return edges, G
+
+    def _messages(self, x: Tensor, pc: Tensor, graph: tuple[Tensor, Tensor] | None) -> Tensor:
+        """``messages: sum``: Σ_j G_inter(i, j)^t · (G[c_i, c_j, l] ⊙ o_j^t), one sum per source class,
+        the predictor's input ``[B, M, L, Cp·D]`` (A5)."""
+        B, M, D = x.shape
+        if graph is None:
+            return x.new_zeros(B, M, self.L, self.Cp * D)
+        edges, G = graph
+        src = F.one_hot(pc, self.Cp).to(x.dtype)  # [B, M, Cp]
+        S = torch.einsum("bij,bjc,bjd->bicd", edges, src, x)  # [B, M, Cp, D] Σ over neighbours by class
         mask = torch.einsum("tslj,sjd->tlsd", G, self.slot_member).clamp(max=1)[pc]  # [B, M, L, Cp, D]
         return (S[:, :, None] * mask).reshape(B, M, self.L, self.Cp * D)
+
+    def _pair_effects(
+        self, x: Tensor, pc: Tensor, own: Tensor, graph: tuple[Tensor, Tensor], groups: list[tuple[int, Tensor]]
+    ) -> Tensor:
+        """``messages: pair``: Σ_j G_inter(i, j)^t · a_ijl · f_{c_i,l}(own_il, G[c_i, c_j, l] ⊙ o_j, c_j,
+        p_j − p_i), added to the prediction of slot l ``[B, M, L, O]``. a_ijl = 1 − Π_k (1 − G[c_i, c_j,
+        l, k]) is whether any pattern edge into slot l exists: with none, j has no effect at all (the
+        receiver's own input alone would otherwise make a message of every edge)."""
+        edges, G = graph
+        B, M, _ = x.shape
+        L = self.L
+        mask = torch.einsum("tslj,sjd->tsld", G, self.slot_member).clamp(max=1)  # [Cp, Cp, L, D]
+        mask = mask[pc[:, :, None], pc[:, None, :]]  # [B, M(recv), M(send), L, D]
+        gate = (1 - (1 - G).prod(-1))[pc[:, :, None], pc[:, None, :]]  # [B, M, M, L]
+        parts = [
+            own[:, :, None].expand(-1, -1, M, -1, -1),
+            mask * x[:, None, :, None, :],
+            F.one_hot(pc, self.Cp).to(x.dtype)[:, None, :, None, :].expand(B, M, M, L, self.Cp),
+        ]
+        if self.pair_cols is not None:  # where j is from i, in units of i's class's position spread
+            cols = self.pair_cols[pc]  # [B, M, P]
+            std = self.norm.std[pc].gather(-1, cols)
+            pos = x.gather(-1, cols) * std + self.norm.mean[pc].gather(-1, cols)  # env units
+            rel = (pos[:, None, :, :] - pos[:, :, None, :]) / std[:, :, None, :]  # [B, M, M, P]
+            seen = mask.gather(-1, cols[:, None, :, None, :].expand(B, M, M, L, -1))  # j's position read
+            parts.append(rel[:, :, :, None, :] * seen)
+        z = torch.cat(parts, -1).permute(0, 1, 3, 2, 4).reshape(B * M, L, M, -1)  # [B·M, L, M(send), in]
+        eff = self.pair(z, groups).reshape(B, M, L, M, self.O)
+        w = (edges[:, :, None, :] * gate.permute(0, 1, 3, 2))[..., None]  # [B, M, L, M, 1]
+        return (eff * w).sum(3)
 
     # --------------------------------------------------------------- reading
     def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
@@ -438,6 +528,8 @@ class DAFTWorldModel(WorldModel):
                 *self.reward3.parameters(),
                 *self.agent_net.parameters(),
             ],
+            # the pair effects (messages: pair): part of the predictors, trained wherever objects interact
+            "pair": list(self.pair.parameters()) if self.config.messages == "pair" else [],
             "binding": list(self.binding.parameters()),
             "latents": [*self.latent_encoder.parameters(), T.G_θs.logits],
             "interaction": [*self.interaction.parameters(), *self.patterns.parameters()],

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 import torch
@@ -143,17 +143,29 @@ def edge_scores(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> dict[s
 
 @torch.no_grad()
 def latent_r2(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> dict[str, float]:
-    """R² of a linear probe (least squares, fitted and scored on halves) from learned θ to each true latent."""
+    """R² of a linear probe (least squares, fitted and scored on halves) from learned θ to each true
+    latent: over every object (``"mass"``), and per class (``"mass, box"``), where a latent may act on
+    one class and not on another."""
     model.eval()
-    thetas, trues = [], []
+    thetas, trues, classes = [], [], []
     for b in batches:
         present = b.present.bool()
         th = model.infer_latents(b)  # [B, M, K]
         thetas.append(th[present].numpy())
         trues.append(b.extras["latents"][present].numpy())
+        classes.append(b.cls[present].numpy())
     if not thetas:
         return {}
-    X, Y = np.concatenate(thetas), np.concatenate(trues)
+    X, Y, C = np.concatenate(thetas), np.concatenate(trues), np.concatenate(classes)
+    out = _probe_r2(X, Y, model.spec.latent_names, "")
+    for c, oc in enumerate(model.spec.classes):
+        if (C == c).any() and (C != c).any():
+            out.update(_probe_r2(X[C == c], Y[C == c], model.spec.latent_names, f", {oc.name}"))
+    return out
+
+
+def _probe_r2(X: np.ndarray, Y: np.ndarray, names: Sequence[str], suffix: str) -> dict[str, float]:
+    """A linear probe from ``X`` to each column of ``Y``, fitted on the first half, R² on the second."""
     X = np.concatenate([X, np.ones((len(X), 1))], 1)
     n = len(X) // 2
     if n < 4:
@@ -161,8 +173,8 @@ def latent_r2(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> dict[str
     coef, *_ = np.linalg.lstsq(X[:n], Y[:n], rcond=None)
     pred = X[n:] @ coef
     out = {}
-    for k, name in enumerate(model.spec.latent_names):
+    for k, name in enumerate(names):
         resid = ((Y[n:, k] - pred[:, k]) ** 2).sum()
         var = ((Y[n:, k] - Y[n:, k].mean()) ** 2).sum()
-        out[name] = float(1 - resid / var) if var > 0 else float("nan")
+        out[name + suffix] = float(1 - resid / var) if var > 0 else float("nan")
     return out

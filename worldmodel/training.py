@@ -4,8 +4,9 @@ Stage → what trains (C.1.1); everything else is frozen (``requires_grad`` off,
 parameters in use):
 
 * ``1``   -- class template graphs and predictors, on D_single (A1–A3)
-* ``2.1`` -- action binding (key, query, value) and predictors, on D_multi (A4)
-* ``2.2`` -- predictors, θ encoder and G_θs, interaction patterns, dNRI, on D_multi (A5–A8)
+* ``2.1`` -- action binding (key, query, value) and predictors (and the pair effects with
+  ``binding_interactions``), on D_multi (A4)
+* ``2.2`` -- predictors and pair effects, θ encoder and G_θs, interaction patterns, dNRI, on D_multi (A5–A8)
 * ``e2e`` -- everything at once on D_multi (Table A8)
 * ``baseline`` -- a baseline world model, all of it
 
@@ -31,9 +32,9 @@ from worldmodel.daft import DAFTWorldModel
 
 STAGE_GROUPS = {
     "1": ("template", "predictors"),
-    "2.1": ("binding", "predictors"),
-    "2.2": ("predictors", "latents", "interaction"),
-    "e2e": ("template", "predictors", "binding", "latents", "interaction"),
+    "2.1": ("binding", "predictors", "pair"),  # pair: only with binding_interactions (every pair interacts)
+    "2.2": ("predictors", "pair", "latents", "interaction"),
+    "e2e": ("template", "predictors", "pair", "binding", "latents", "interaction"),
 }
 #: options retired (no measured gain; README of commit RETIRED_IN) → the value that meant off. A
 #: checkpoint saved with one off loads; with one on it is refused, naming the key
@@ -74,7 +75,9 @@ class WorldModelModule(L.LightningModule):
         if isinstance(model, DAFTWorldModel):
             model.set_stage(stage)
             groups = model.parameter_groups()
-            owned = {id(p) for g in STAGE_GROUPS[stage] for p in groups[g]}
+            dense = model.config.binding_interactions  # Step 2.1's pairs interact only with it
+            names = [g for g in STAGE_GROUPS[stage] if g != "pair" or stage != "2.1" or dense]
+            owned = {id(p) for g in names for p in groups[g]}
             for p in model.parameters():
                 p.requires_grad_(id(p) in owned)
             # graphs forced on by an ablation stay fixed
@@ -177,6 +180,9 @@ def load_model(path: Path, spec: EnvSpec | None = None) -> tuple[WorldModel, dic
     if spec is not None and not spec.compatible(file_spec):
         raise CheckpointError(f"{path} was trained for another spec ({file_spec.name}) than {spec.name}")
     config = _without_retired(path, kind, blob.get("config", {}))
+    if kind == "daft":
+        config.setdefault("messages", "sum")  # saved before pair messages: A5's sum is what it learned
+        config.setdefault("history_dropout", 0.0)
     try:
         if kind == "daft":
             model: WorldModel = DAFTWorldModel(file_spec, DAFTConfig(**config))

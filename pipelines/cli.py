@@ -357,14 +357,17 @@ def _datasize(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None
     save_config(cfg, run_dir / "config.yaml")
     out = run_datasize(cfg, run_dir, tuple(args.fractions), progress=not args.no_progress)
     table = Table(title="Fig. A4: DAFT against data size")
-    names = r2_names(out["fractions"])
-    for col in ("data", "nSHD template", "nSHD patterns", *(f"θ R² {n}" for n in names), "edge AUC", "one-step"):
-        table.add_column(col, justify="right")
+    rows = out["fractions"]
+    table.add_column("share of the training data")
+    for r in rows:  # one column per share: narrow enough for an 80-column terminal
+        table.add_column(f"{100 * r['fraction']:.0f} %", justify="right")
     fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
-    for r in out["fractions"]:
-        r2 = [fmt(r["latent_r2"].get(n)) for n in names]
-        cells = (fmt(r["nshd_template"]), fmt(r["nshd_patterns"]), *r2, fmt(r["edge_auc"]), fmt(r["one_step_error"]))
-        table.add_row(f"{100 * r['fraction']:.0f} %", *cells)
+    table.add_row("nSHD, class template graphs", *(fmt(r["nshd_template"]) for r in rows))
+    table.add_row("nSHD, interaction patterns", *(fmt(r["nshd_patterns"]) for r in rows))
+    for n in r2_names(rows):
+        table.add_row(f"θ R² ({n})", *(fmt(r["latent_r2"].get(n)) for r in rows))
+    table.add_row("interaction edge AUC", *(fmt(r["edge_auc"]) for r in rows))
+    table.add_row("one-step error", *(fmt(r["one_step_error"]) for r in rows))
     Console().print(table)
     print(f"figure: {out['figure']}\nmetrics: {out['path']}")
 

@@ -316,7 +316,7 @@ def test_datasize_trains_daft_on_each_share_and_draws_fig_a4(tiny_run, tmp_path,
     assert all(r["nshd_template"] is not None and r["latent_r2"] for r in out["fractions"])
     assert (tmp_path / "figures" / "data_size.png").stat().st_size > 0
     assert (tmp_path / "datasize" / "p050" / "models" / "daft" / "step2.2.pt").exists()
-    assert "50 %" in capsys.readouterr().out
+    assert "50 %" in capsys.readouterr().out  # a column per share
     assert main([*args, "--fractions", "1.5"]) == 2
     assert "shares in (0, 1]" in capsys.readouterr().err
 

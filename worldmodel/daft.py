@@ -490,25 +490,30 @@ class DAFTWorldModel(WorldModel):
         receiver's own input alone would otherwise make a message of every edge)."""
         edges, G = graph
         B, M, _ = x.shape
-        L = self.L
+        L, S = self.L, M - 1
+        # each receiver's senders, itself left out: [M, M - 1]
+        idx = torch.arange(M, device=x.device)
+        others = idx.expand(M, M)[idx[:, None] != idx[None, :]].view(M, S)
+        ps = pc[:, others]  # [B, M, S] the senders' classes
         mask = torch.einsum("tslj,sjd->tsld", G, self.slot_member).clamp(max=1)  # [Cp, Cp, L, D]
-        mask = mask[pc[:, :, None], pc[:, None, :]]  # [B, M(recv), M(send), L, D]
-        gate = (1 - (1 - G).prod(-1))[pc[:, :, None], pc[:, None, :]]  # [B, M, M, L]
+        mask = mask[pc[:, :, None], ps]  # [B, M(recv), S(send), L, D]
+        gate = (1 - (1 - G).prod(-1))[pc[:, :, None], ps]  # [B, M, S, L]
         parts = [
-            own[:, :, None].expand(-1, -1, M, -1, -1),
-            mask * x[:, None, :, None, :],
-            F.one_hot(pc, self.Cp).to(x.dtype)[:, None, :, None, :].expand(B, M, M, L, self.Cp),
+            own[:, :, None].expand(-1, -1, S, -1, -1),
+            mask * x[:, others][:, :, :, None, :],
+            F.one_hot(ps, self.Cp).to(x.dtype)[:, :, :, None, :].expand(B, M, S, L, self.Cp),
         ]
         if self.pair_cols is not None:  # where j is from i, in units of i's class's position spread
             cols = self.pair_cols[pc]  # [B, M, P]
             std = self.norm.std[pc].gather(-1, cols)
             pos = x.gather(-1, cols) * std + self.norm.mean[pc].gather(-1, cols)  # env units
-            rel = (pos[:, None, :, :] - pos[:, :, None, :]) / std[:, :, None, :]  # [B, M, M, P]
-            seen = mask.gather(-1, cols[:, None, :, None, :].expand(B, M, M, L, -1))  # j's position read
+            rel = (pos[:, others] - pos[:, :, None, :]) / std[:, :, None, :]  # [B, M, S, P]
+            seen = mask.gather(-1, cols[:, others][:, :, :, None, :].expand(B, M, S, L, -1))  # j's position read
             parts.append(rel[:, :, :, None, :] * seen)
-        z = torch.cat(parts, -1).permute(0, 1, 3, 2, 4).reshape(B * M, L, M, -1)  # [B·M, L, M(send), in]
-        eff = self.pair(z, groups).reshape(B, M, L, M, self.O)
-        w = (edges[:, :, None, :] * gate.permute(0, 1, 3, 2))[..., None]  # [B, M, L, M, 1]
+        z = torch.cat(parts, -1).permute(0, 1, 3, 2, 4).reshape(B * M, L, S, -1)  # [B·M, L, S, in]
+        eff = self.pair(z, groups).reshape(B, M, L, S, self.O)
+        w = edges.gather(2, others.expand(B, M, S))  # [B, M, S] G_inter(i, j) of each sender
+        w = (w[:, :, None, :] * gate.permute(0, 1, 3, 2))[..., None]  # [B, M, L, S, 1]
         return (eff * w).sum(3)
 
     # --------------------------------------------------------------- reading

@@ -28,7 +28,7 @@ from rich.table import Table
 from envs.spec import Attribute, EnvSpec, ObjectBatch, ObjectClass, pattern, template
 from worldmodel.config import DAFTConfig
 from worldmodel.daft import DAFTWorldModel
-from worldmodel.metrics import _auc
+from worldmodel.metrics import edge_summary
 from worldmodel.training import WorldModelModule
 
 DT = 0.1  # seconds a step
@@ -160,7 +160,8 @@ def score(model: DAFTWorldModel, s: Springs, window: int, messages: str, seconds
     truth = b.extras["springs"][:, None].expand_as(prob)[:, :, off].flatten().numpy() > 0.5
     p = prob[:, :, off].flatten().numpy()
     pred = float(model.loss_terms(b)["pred"])
-    return Result(messages, float(((p > 0.5) == truth).mean()), _auc(p, truth), float((~truth).mean()), pred, seconds)
+    e = edge_summary(p, truth)
+    return Result(messages, e["accuracy"], e["auc"], e["base_rate"], pred, seconds)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

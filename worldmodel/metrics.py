@@ -137,8 +137,17 @@ def edge_scores(model: DAFTWorldModel, batches: Iterable[ObjectBatch]) -> dict[s
         truths.append(truth[pair].numpy())
     if not probs or not sum(len(t) for t in truths):
         return {"accuracy": float("nan"), "base_rate": float("nan"), "auc": float("nan")}
-    p, t = np.concatenate(probs), np.concatenate(truths)
-    return {"accuracy": float(((p > 0.5) == t).mean()), "base_rate": float((~t).mean()), "auc": _auc(p, t)}
+    return edge_summary(np.concatenate(probs), np.concatenate(truths))
+
+
+def edge_summary(prob: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    """Edge probabilities against the true edges (bool): ``accuracy`` at 0.5, ``base_rate`` (the
+    accuracy of always answering 'no edge') and ``auc``."""
+    return {
+        "accuracy": float(((prob > 0.5) == truth).mean()),
+        "base_rate": float((~truth).mean()),
+        "auc": _auc(prob, truth),
+    }
 
 
 @torch.no_grad()

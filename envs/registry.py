@@ -96,17 +96,44 @@ ENTRY_POINTS: dict[str, str] = {
 }
 
 
+def episode_limit(env_id: str, kwargs: dict[str, Any] | None = None) -> int | None:
+    """The ``max_episode_steps`` of a Push & Switch id (made with ``kwargs``), for gymnasium's TimeLimit:
+    ``max_steps`` where given, else the appendix's length of its task; None for the other benchmarks,
+    and for the bare id (its task is whatever its arguments say) unless they are given."""
+    if ENTRY_POINTS.get(env_id) != PUSH_SWITCH:
+        return None
+    from envs.push_switch.task import episode_steps
+
+    args = {**_ALL_IDS[env_id], **(kwargs or {})}
+    steps = args.get("max_steps")
+    if steps is not None:  # a bad value is the env's to name
+        return steps if isinstance(steps, int) and not isinstance(steps, bool) and steps > 0 else None
+    if not {"n_boxes", "single_object"} & set(args):
+        return None  # the bare id as registered: its layout comes with make's arguments
+    return episode_steps(args.get("n_boxes", 2), args.get("n_switches", 0), bool(args.get("single_object")))
+
+
 def register_all() -> None:
     for env_id, kwargs in _ALL_IDS.items():
         if env_id not in gym.registry:
-            gym.register(env_id, entry_point=ENTRY_POINTS[env_id], kwargs=kwargs, disable_env_checker=True)
+            gym.register(
+                env_id,
+                entry_point=ENTRY_POINTS[env_id],
+                kwargs=kwargs,
+                disable_env_checker=True,
+                max_episode_steps=episode_limit(env_id),
+            )
 
 
 def make(env_id: str, **kwargs: Any) -> gym.Env:
-    """``gymnasium.make`` for the project's ids, with an error naming the id or argument that is wrong."""
+    """``gymnasium.make`` for the project's ids, with an error naming the id or argument that is wrong;
+    gymnasium's TimeLimit follows the arguments (``max_steps``, the task's objects)."""
     if env_id not in _ALL_IDS:
         raise LayoutError(f"unknown env id {env_id!r}; known ids: {', '.join(ENV_IDS)}")
+    limit = episode_limit(env_id, kwargs)
     try:
+        if limit is not None:
+            return gym.make(env_id, max_episode_steps=limit, **kwargs)
         return gym.make(env_id, **kwargs)
     except TypeError as e:  # an unknown keyword argument
         raise LayoutError(f"bad argument for {env_id}: {e}") from e

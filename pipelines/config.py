@@ -25,7 +25,7 @@ from typing import Any, Literal
 import yaml
 
 from envs.errors import DaftError
-from policy.config import CEMSettings, PPOSettings
+from policy.config import CEMSettings, HERSettings, PPOSettings
 from worldmodel.config import DAFTConfig
 
 #: what `daft-rl model --stage` accepts: one DAFT step, all of them (+ baselines), end to end, baselines
@@ -361,6 +361,8 @@ class PolicyConfig:
     """real-env episodes per learning-curve point (0: none)"""
     ppo: PPOSettings = field(default_factory=PPOSettings)
     """PPO's settings (learner: ppo)"""
+    her: HERSettings = field(default_factory=HERSettings)
+    """the goal-conditioned learner's settings (methods ``METHOD@her``: policy/her.py)"""
     model_free: ModelFreeConfig = field(default_factory=ModelFreeConfig)
     """the budget of the ``model_free`` method (PPO on real env steps)"""
     cem: CEMSettings = field(default_factory=CEMSettings)

@@ -28,6 +28,9 @@ from pipelines.parallel import run_jobs, start_job
 from pipelines.policy import (
     REFERENCES,
     adaptation_context,
+    base_method,
+    base_methods,
+    is_her,
     load_method,
     load_policy,
     load_run_outcome,
@@ -52,11 +55,12 @@ def _write(path: Path, data: dict[str, Any]) -> None:
 
 
 def run_adapt(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, Any]:
-    """θ̂ of every object of every new env, per method (the world model is what adapts)."""
+    """θ̂ of every object of every new env, per world model (what adapts; ``daft@her`` reads ``daft``'s)."""
     run_dir = Path(run_dir)
     require_models(cfg, run_dir, cfg.policy.methods)
     out: dict[str, Any] = {}
-    for part in run_jobs([(_adapt_method, (cfg, run_dir, m)) for m in cfg.policy.methods], cfg.workers):
+    bases = base_methods(cfg.policy.methods)
+    for part in run_jobs([(_adapt_method, (cfg, run_dir, m)) for m in bases], cfg.workers):
         out.update(part)
     return out
 
@@ -99,7 +103,7 @@ def adapt_path(run_dir: Path, method: str, env_id: str, seed: int) -> Path:
 def load_adapted(cfg: Config, run_dir: Path) -> dict[str, Any]:
     """The adapt stage's results, one per (method, split, seed); a missing one names the stage to run."""
     out: dict[str, Any] = {}
-    for method in cfg.policy.methods:
+    for method in base_methods(cfg.policy.methods):
         for env_id in cfg.evaluate.splits:
             for seed in cfg.policy.seeds:
                 path = adapt_path(run_dir, method, env_id, seed)
@@ -139,7 +143,8 @@ def _evaluate_method(
     model = None
     # (horizon, split, seed): the table's, then Table A9's other planning horizons (world models, MPC)
     todo: list[tuple[int | None, str, int]] = [(None, e, s) for e in ev.splits for s in pc.seeds]
-    if pc.learner == "mpc" and method not in ("random", "simulator"):
+    plans = pc.learner == "mpc" and not is_her(method)
+    if plans and method not in ("random", "simulator"):
         todo += [(h, e, s) for h in ev.horizons if h != pc.cem.horizon for e in horizon_splits(cfg) for s in pc.seeds]
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task(f"evaluate {method}", total=len(todo))
@@ -147,7 +152,7 @@ def _evaluate_method(
             tag = "" if h is None else f"H{h}-"
             path = run_dir / "evaluate" / method / f"{tag}{slug(env_id)}-seed{seed}.json"
             if not path.exists():
-                a = adapted[f"{method}/{slug(env_id)}/seed{seed}"]
+                a = adapted[f"{base_method(method)}/{slug(env_id)}/seed{seed}"]
                 theta = None if a["theta"] is None else torch.tensor(a["theta"], dtype=torch.float32)[None]
                 latents = np.asarray(a["true_latents"])
                 env = make_env(cfg, env_id)
@@ -157,7 +162,7 @@ def _evaluate_method(
                 elif method == "simulator":  # the ceiling: CEM through the true simulator
                     planner = SimulatorPlanner(env, pc.simulator_cem or pc.cem, seed=seed)
                     r = run_episodes(env, planner.act, ev.episodes, seed, latents, None, on_reset=planner.reset)
-                elif pc.learner == "mpc":  # every episode's search in one batch (policy/mpc.py)
+                elif plans:  # every episode's search in one batch (policy/mpc.py)
                     model = model or load_method(run_dir, method, cfg)
                     cem = pc.cem if h is None else replace(pc.cem, horizon=h)
                     r = _plan(cfg, run_dir, model, cem, env, env_id, seed, latents, theta)
@@ -250,7 +255,7 @@ def aggregate_horizons(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:
     if not cfg.evaluate.horizons or pc.learner != "mpc":
         return {}
     out: dict[str, Any] = {}
-    for method in (m for m in pc.methods if m not in ("random", "simulator")):
+    for method in (m for m in pc.methods if m not in ("random", "simulator") and not is_her(m)):
         out[method] = {}
         for h in sorted({pc.cem.horizon, *cfg.evaluate.horizons}):
             key = "" if h == pc.cem.horizon else f"/H{h}"

@@ -11,6 +11,11 @@ A method is ``daft`` (the last DAFT step trained), ``daft-VARIANT`` (an ablation
 Two references need none: ``model_free``, the same PPO and network on real env steps of
 ``policy.real_envs`` (``policy.model_free`` sets its budget), and ``random``, uniform actions, which
 trains nothing.
+
+A method with the suffix ``@her`` (``daft@her``, ``gnn@her``, ``model_free@her``) is the same world model
+(or, for ``model_free@her``, the real simulator) with the goal-conditioned learner of
+:mod:`policy.her` in place of PPO (``policy.her`` sets it), so one run's table has both learners'
+rows; its policy lives in ``RUN_DIR/policies/METHOD@her/``.
 """
 
 from __future__ import annotations
@@ -30,7 +35,9 @@ from pipelines.collect import dataset_path
 from pipelines.config import VARIANTS, Config, ConfigError, EvaluateConfig, PolicyConfig
 from pipelines.encode import make_env
 from pipelines.parallel import Job, run_after, run_jobs, start_job
+from policy.config import HERSettings
 from policy.deploy import adapt, context_trajectories, run_episodes
+from policy.her import HER, EntityActor
 from policy.imagination import ImaginedEnv, RealEnv, StartPool
 from policy.networks import SetActorCritic
 from policy.ppo import PPO
@@ -42,6 +49,23 @@ from worldmodel.training import load_model
 #: methods without a world model: PPO on real env steps, uniform random actions, and (learner: mpc) CEM
 #: through the true simulator, the planner's ceiling
 REFERENCES = ("model_free", "random", "simulator")
+#: the suffix of a method learned by the goal-conditioned learner (policy/her.py) instead of PPO
+HER_SUFFIX = "@her"
+
+
+def base_method(method: str) -> str:
+    """The world model (or reference) of a method: ``daft@her`` → ``daft``."""
+    return method.removesuffix(HER_SUFFIX)
+
+
+def is_her(method: str) -> bool:
+    """Whether a method's policy is learned by the goal-conditioned learner."""
+    return method.endswith(HER_SUFFIX)
+
+
+def base_methods(methods: list[str]) -> list[str]:
+    """The distinct world models (and references) of a list of methods, in order."""
+    return list(dict.fromkeys(base_method(m) for m in methods))
 
 
 class DataStats:
@@ -57,6 +81,7 @@ def method_model(run_dir: Path, method: str, cfg: Config | None = None) -> Path:
     For DAFT with ``cfg``: Step 2.2, the last step the config asks for; without: the last step on disk.
     """
     models = Path(run_dir) / "models"
+    method = base_method(method)
     if method == "daft-e2e":
         return models / "daft" / "e2e.pt"
     if method == "daft" or method.startswith("daft-"):
@@ -77,14 +102,18 @@ def policy_dir(run_dir: Path, method: str, seed: int) -> Path:
 
 def check_methods(cfg: Config, methods: list[str]) -> None:
     baselines = cfg.model.baselines if cfg.model else []
-    for m in methods:
+    for method in methods:
+        m = base_method(method)
         ok = m in ("daft", "daft-e2e", *REFERENCES) or m in baselines
         ok = ok or (m.startswith("daft-") and m[5:] in VARIANTS)
         if not ok:
             raise ConfigError(
-                f"unknown method {m!r}; methods are daft, daft-e2e, daft-VARIANT ({', '.join(sorted(VARIANTS))}), "
-                f"a baseline of model.baselines ({', '.join(baselines)}), model_free, random or simulator"
+                f"unknown method {method!r}; methods are daft, daft-e2e, daft-VARIANT ({', '.join(sorted(VARIANTS))}), "
+                f"a baseline of model.baselines ({', '.join(baselines)}), model_free, random or simulator, "
+                f"each but random and simulator also with {HER_SUFFIX} (the goal-conditioned learner)"
             )
+        if is_her(method) and m in ("random", "simulator"):
+            raise ConfigError(f"method {method!r}: {m} learns no policy, so it has no {HER_SUFFIX} form")
         if m == "simulator" and (cfg.policy is None or cfg.policy.learner != "mpc"):
             raise ConfigError("method 'simulator' plans through the true simulator: it needs policy.learner: mpc")
 
@@ -114,7 +143,7 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
     from pipelines.model import run_model
 
     check_methods(cfg, methods)
-    methods = [m for m in methods if m not in REFERENCES]
+    methods = [m for m in base_methods(methods) if m not in REFERENCES]
     missing = [m for m in methods if not method_model(run_dir, m, cfg).exists()]
     if not missing:
         metrics = Path(run_dir) / "metrics"
@@ -143,7 +172,7 @@ def ensure_models(cfg: Config, run_dir: Path, methods: list[str], progress: bool
 def require_models(cfg: Config, run_dir: Path, methods: list[str]) -> None:
     """A stage that reads world models trains none: a missing one is an error naming the stage to run."""
     check_methods(cfg, methods)
-    for m in methods:
+    for m in base_methods(methods):
         if m in REFERENCES:
             continue
         path = method_model(run_dir, m, cfg)
@@ -155,12 +184,14 @@ def require_models(cfg: Config, run_dir: Path, methods: list[str]) -> None:
 
 def _metrics_files(cfg: Config, methods: list[str]) -> list[str]:
     """The files under ``RUN_DIR/metrics`` that measure these methods' world models."""
+    methods = base_methods(methods)
     names = ["model.json"] if "daft" in methods or any(m in cfg.model.baselines for m in methods) else []
     return names + [f"model-{m[5:]}.json" for m in methods if m.startswith("daft-") and m != "daft-e2e"]
 
 
 def load_method(run_dir: Path, method: str, cfg: Config | None = None) -> WorldModel:
     """A method's world model, in eval mode; for ``model_free`` its :class:`DataStats` (needs ``cfg``)."""
+    method = base_method(method)
     if method == "model_free":
         return data_stats(run_dir, cfg)  # type: ignore[return-value]
     from pipelines.model import load_baseline
@@ -293,9 +324,11 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     require_models(cfg, run_dir, pc.methods)
     torch.set_num_threads(cfg.model.trainer.threads)
     summary: dict[str, Any] = {}
-    if pc.learner == "mpc":
-        return {"learner": "mpc", "note": "MPC plans at evaluation time; nothing to train"}
     todo = [(m, s) for m in pc.methods for s in pc.seeds if m not in ("random", "simulator")]
+    if pc.learner == "mpc":  # CEM plans at evaluation time: only the goal-conditioned learner's policies train
+        todo = [(m, s) for m, s in todo if is_her(m)]
+        if not todo:
+            return {"learner": "mpc", "note": "MPC plans at evaluation time; nothing to train"}
     out = {(m, s): policy_dir(run_dir, m, s) for m, s in todo}
     jobs: list[Job] = [
         (_train_one, (cfg, run_dir, m, s, out[m, s], progress and cfg.workers <= 1, stop_after))
@@ -326,7 +359,8 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     check_methods(cfg, pc.methods)
     run_dir = Path(run_dir)
     shown = progress and cfg.workers <= 1
-    missing = [m for m in pc.methods if m not in REFERENCES and not method_model(run_dir, m, cfg).exists()]
+    bases = base_methods(pc.methods)
+    missing = [m for m in bases if m not in REFERENCES and not method_model(run_dir, m, cfg).exists()]
     for name in _metrics_files(cfg, missing):  # what measured the models before these are trained is stale
         (run_dir / "metrics" / name).unlink(missing_ok=True)
     order = sorted(missing, key=lambda m: m not in cfg.model.baselines)  # baselines first, else as listed
@@ -334,7 +368,7 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     for m in pc.methods:
         if m == "random":
             continue
-        after = order.index(m) if m in order else None
+        after = order.index(base_method(m)) if base_method(m) in order else None
         for s in pc.seeds:
             out = policy_dir(run_dir, m, s)
             if not (out / "policy.pt").exists():
@@ -353,10 +387,22 @@ def _train_one(
     start_job(cfg.model.trainer.threads, cfg.seed, method, seed)
     model = load_method(run_dir, method, cfg)
     torch.manual_seed(seed)  # the stream the policy net is initialised from (as before start_job existed)
-    model_free = method == "model_free"
-    if pc.imagination and not model_free:
+    model_free = base_method(method) == "model_free"
+    her = is_her(method)
+    if her:  # the goal-conditioned learner: short imagined branches, or real envs (model_free@her)
+        hs = pc.her
+        if model_free:
+            ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(hs.real_envs)]
+            source: Any = RealEnv([lambda i=i: make_env(cfg, i) for i in ids], seed)
+            n_latents = 0
+        else:
+            pool = start_pool(run_dir, model, pc)
+            source = ImaginedEnv(model, pool, hs.envs, hs.horizon, seed=seed)
+            n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
+        horizon, iterations = hs.horizon, hs.iterations
+    elif pc.imagination and not model_free:
         pool = start_pool(run_dir, model, pc)
-        source: Any = imagined_env(model, pool, pc, seed, load_run_outcome(cfg, run_dir))
+        source = imagined_env(model, pool, pc, seed, load_run_outcome(cfg, run_dir))
         n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
         horizon, iterations = pc.horizon, pc.iterations
     else:
@@ -367,10 +413,12 @@ def _train_one(
         source = RealEnv([lambda i=i: make_env(cfg, i) for i in ids], seed, potential, pc.reach)
         n_latents = 0  # no model in the loop, no θ
         horizon, iterations = (mf.horizon, mf.iterations) if model_free else (pc.horizon, pc.iterations)
-    net = make_net(model, pc, n_latents)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "learner.pt"
-    learner = PPO(net, pc.ppo, horizon, seed=seed)
+    if her:
+        learner: Any = HER(model.spec, n_latents, pc.her, horizon, model.norm, seed=seed)
+    else:
+        learner = PPO(make_net(model, pc, n_latents), pc.ppo, horizon, seed=seed)
     curve: list[dict[str, Any]] = []
     if ckpt.exists():
         try:
@@ -422,7 +470,21 @@ def _train_one(
     if isinstance(source, RealEnv):  # what a policy learned on the real env cost in env steps
         meta["env_steps"] = learner.iterations * horizon * source.n
     (out / "curve.json").write_text(json.dumps({"meta": meta, "curve": curve}, indent=2))
-    torch.save({"net": learner.net.state_dict(), "config": _net_config(pc, n_latents), "meta": meta}, out / "policy.pt")
+    config = _her_config(pc, n_latents) if her else _net_config(pc, n_latents)
+    torch.save({"net": learner.net.state_dict(), "config": config, "meta": meta}, out / "policy.pt")
+
+
+def _her_config(pc: PolicyConfig, n_latents: int) -> dict[str, Any]:
+    """What rebuilds the goal-conditioned learner's actor (policy/her.py)."""
+    h = pc.her
+    return {
+        "learner": "her",
+        "n_latents": n_latents,
+        "hidden": list(h.hidden),
+        "embed": h.embed,
+        "heads": h.heads,
+        "scale": h.scale,
+    }
 
 
 def _net_config(pc: PolicyConfig, n_latents: int) -> dict[str, Any]:
@@ -443,12 +505,19 @@ RETIRED_NET_OPTIONS: dict[str, Any] = {"goal_offset": 0.0, "value_norm": False, 
 RETIRED_SET_CONTEXT: dict[str, Any] = {"set_context": False}
 
 
-def load_policy(path: Path, model: WorldModel) -> SetActorCritic:
-    """A trained policy; its normalisation buffers come from the checkpoint."""
+def load_policy(path: Path, model: WorldModel) -> SetActorCritic | EntityActor:
+    """A trained policy (PPO's actor-critic, or the goal-conditioned learner's actor); its normalisation
+    buffers come from the checkpoint."""
     if not path.exists():
         raise CheckpointError(f"no trained policy at {path}; run `daft-rl policy` first")
     try:
         d = torch.load(path, weights_only=False)
+        if d["config"].get("learner") == "her":
+            c = d["config"]
+            settings = HERSettings(hidden=list(c["hidden"]), embed=c["embed"], heads=c["heads"], scale=c["scale"])
+            actor = EntityActor(model.spec, c["n_latents"], settings)
+            actor.load_state_dict(d["net"])
+            return actor.eval()
         c = drop_retired(path, d["config"], RETIRED_NET_OPTIONS, "policy.ppo.", "d87a75b")
         c = drop_retired(path, c, RETIRED_SET_CONTEXT, "policy.ppo.", "db558c0")
         net = SetActorCritic(

@@ -63,3 +63,53 @@ class CEMSettings:
     memory: int = 9
     """real steps the model's recurrent state is warmed up on before each search (teacher-forced, as
     in training windows); 0 starts every imagined rollout from a blank state"""
+
+
+@dataclass
+class HERSettings:
+    """The goal-conditioned learner's settings (policy/her.py): TD3 + HER over entity networks.
+
+    The TD3 values are Fujimoto et al.'s (noise 0.2, clip 0.5, delay 2); γ, τ, the relabelled share,
+    the random-action share and the action penalty are HER's on the Fetch tasks (0.98, 0.05, 0.8,
+    0.3, 1.0).
+    """
+
+    iterations: int = 100
+    """collect-and-update rounds (each: ``envs`` segments of ``horizon`` steps, then ``updates`` steps)"""
+    envs: int = 512
+    """imagined branches per iteration, each from a new real start"""
+    horizon: int = 10
+    """steps of one imagined branch (of one segment of a real episode)"""
+    updates: int = 100
+    """gradient steps per iteration"""
+    batch: int = 256
+    """transitions per gradient step"""
+    buffer: int = 20000
+    """segments the replay keeps (the oldest go first)"""
+    lr: float = 1.0e-3
+    """Adam learning rate of actor and critics"""
+    gamma: float = 0.98
+    tau: float = 0.05
+    """Polyak step of the target networks"""
+    relabel: float = 0.8
+    """share of sampled transitions whose goals are replaced by later achieved ones"""
+    noise: float = 0.2
+    """std of the exploration noise (actions in [-1, 1])"""
+    random_eps: float = 0.3
+    """share of exploring actions drawn uniformly"""
+    target_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
+    """critic steps per actor step"""
+    action_l2: float = 1.0
+    """weight of the actor's action penalty"""
+    hidden: list[int] = field(default_factory=lambda: [256, 256])
+    """MLP widths of the actor's and critics' heads"""
+    embed: int = 64
+    """token width of the entity encoders"""
+    heads: int = 4
+    """attention heads"""
+    scale: float = 0.1
+    """env units of the relative positions and goal offsets in each object's row"""
+    real_envs: int = 16
+    """real envs stepped in turn when the learner runs on the real simulator (``model_free@her``)"""

@@ -413,3 +413,42 @@ def test_the_probe_pushes_every_object_within_a_context(env_id):
         turned = np.abs(a[:, :, :, K + 3] - a[:, :1, :, K + 3]).max((0, 1))
         assert (turned > 0.05).all(), turned
     env.close()
+
+
+def test_ids_carry_their_episode_length_so_gymnasiums_time_limit_applies():
+    assert gym.make("daft/PushSwitch-2P-v3").spec.max_episode_steps == 100
+    assert gym.make("daft/PushSwitch-2S-L-v3").spec.max_episode_steps == 40
+    assert gym.make("daft/PushSwitch-3P3S-v3").spec.max_episode_steps == 210
+    assert gym.make("daft/PushSwitch-Single-v3").spec.max_episode_steps == 100
+    # the project's make follows its arguments: a dataset's max_steps, the bare id's objects
+    assert make("daft/PushSwitch-2S-v3", max_steps=50).spec.max_episode_steps == 50
+    assert make("daft/PushSwitch-v3", n_boxes=4).spec.max_episode_steps == 200
+    env = make("daft/PushSwitch-2S-v3", terminate_on_success=False)
+    env.reset(seed=0)
+    ends = [env.step(np.zeros(4))[3] for _ in range(40)]
+    assert ends == [False] * 39 + [True]
+    with pytest.raises(LayoutError, match="max_steps"):
+        make("daft/PushSwitch-2S-v3", max_steps="long")
+
+
+def test_the_goal_conditioned_view_relabels_with_compute_reward():
+    env = make("daft/PushSwitch-2P2S-v3", goal_conditioned=True)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    objects = info["objects"]["objects"]
+    ag, dg = obs["achieved_goal"].reshape(4, 3), obs["desired_goal"].reshape(4, 3)
+    assert np.allclose(ag[0], objects[0, POS]) and np.allclose(dg[0], objects[0, K + 6 : K + 9])
+    assert np.allclose(ag[2], [objects[2, K + 3], 0, 0]) and np.allclose(dg[2], [objects[2, K + 4], 0, 0])
+    assert not np.any(obs["observation"][7:].reshape(4, -1)[0, K + 6 : K + 9])  # no goal in the observation
+    obs, r, *_, info = env.step(np.zeros(4))
+    cr = env.unwrapped.compute_reward
+    assert r == cr(obs["achieved_goal"], obs["desired_goal"], info) == -1.0
+    # relabelled with what was achieved, the step is a success; half the goals met, −0.5; batched
+    assert cr(obs["achieved_goal"], obs["achieved_goal"], info) == 0.0
+    half = obs["achieved_goal"].copy().reshape(4, 3)
+    half[:2] = obs["desired_goal"].reshape(4, 3)[:2]
+    batch = np.stack([obs["achieved_goal"], half.reshape(-1)])
+    assert cr(batch, np.stack([obs["desired_goal"]] * 2), [info, info]).tolist() == [-1.0, -0.5]
+    with pytest.raises(LayoutError, match="symbolic"):
+        make("daft/PushSwitch-2P-v3", goal_conditioned=True, obs_mode="pixels")

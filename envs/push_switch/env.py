@@ -12,7 +12,7 @@ from gymnasium import spaces
 from envs.errors import LayoutError
 from envs.observation import check_rendering, observation_spaces
 from envs.push_switch.sim import ACTION_SCALE, GRIPPER_MAX_OPEN, PHYSICS, Simulation
-from envs.push_switch.task import PushSwitchTask
+from envs.push_switch.task import GOAL_WIDTH, SUCCESS_DISTANCE, PushSwitchTask
 
 WORKSPACE_LOW = np.array([-0.35, -0.35, 0.025])  # grip-site bounds: fingertips stay off the table
 WORKSPACE_HIGH = np.array([0.35, 0.35, 0.25])
@@ -48,6 +48,13 @@ class PushSwitchEnv(gym.Env):
     ``present``, ``agent`` [7]); ``pixels`` observations are a TinyRenderer image with the same
     object batch, instance masks and class labels in ``info``. ``info`` always carries per-object
     rewards, the true latents θ and the contacts of the step (gripper–object, object–object).
+
+    ``goal_conditioned=True`` speaks gymnasium-robotics' goal convention, so that hindsight relabelling
+    works with any library's (SB3's ``HerReplayBuffer``): the observation is a dict of ``observation``
+    (the agent state and every object row, goals zeroed), ``achieved_goal`` and ``desired_goal`` (per
+    object three numbers: a box's position and goal, a switch's angle and goal angle padded with
+    zeros), and the reward is :meth:`compute_reward`, minus the share of objects off their goal. The
+    object batch stays in ``info["objects"]``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 24}
@@ -67,6 +74,7 @@ class PushSwitchEnv(gym.Env):
         switch_goals: str = "stops",
         lever_stops: str = "hard",
         physics: str = "v2",
+        goal_conditioned: bool = False,
     ):
         if servo not in SERVOS:
             raise LayoutError(f"servo must be one of {SERVOS}, got {servo!r}")
@@ -75,6 +83,9 @@ class PushSwitchEnv(gym.Env):
         if physics not in PHYSICS:
             raise LayoutError(f"physics must be one of {sorted(PHYSICS)}, got {physics!r}")
         check_rendering(obs_mode, image_size, render_mode)
+        if goal_conditioned and obs_mode != "symbolic":
+            raise LayoutError("goal_conditioned observations are symbolic: obs_mode must be 'symbolic'")
+        self.goal_conditioned = bool(goal_conditioned)
         self.task = PushSwitchTask(n_boxes, n_switches, latents, single_object, max_steps, switch_goals)
         # world-model datasets keep going after success, so every trajectory has its full length
         self.terminate_on_success = bool(terminate_on_success)
@@ -85,6 +96,10 @@ class PushSwitchEnv(gym.Env):
         M = self.task.n_objects
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         self._symbolic_space, self.observation_space = observation_spaces(self.spec_, M, obs_mode, image_size)
+        if self.goal_conditioned:
+            flat = spaces.Box(-np.inf, np.inf, (self.spec_.agent_size + M * self.spec_.D,), np.float32)
+            goal = spaces.Box(-np.inf, np.inf, (M * GOAL_WIDTH,), np.float32)
+            self.observation_space = spaces.Dict({"observation": flat, "achieved_goal": goal, "desired_goal": goal})
         self._t = 0
         self._target = GRIPPER_START.copy()
         self._states: np.ndarray | None = None
@@ -139,7 +154,18 @@ class PushSwitchEnv(gym.Env):
         info = self._info(touch_gripper, touch_objects)
         terminated = success and self.terminate_on_success
         truncated = self._t >= self.task.max_steps and not terminated
+        if self.goal_conditioned:
+            reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
+            return obs, reward, terminated, truncated, info
         return obs, float(rewards.sum()), terminated, truncated, info
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None):
+        """Minus the share of objects off their goal (0: solved), for goals ``[..., M·3]`` (batched, as
+        HER relabelling calls it); an object is on its goal within the task's success distance."""
+        a = np.asarray(achieved_goal, np.float64)
+        d = np.asarray(desired_goal, np.float64)
+        dist = np.linalg.norm((a - d).reshape(*a.shape[:-1], -1, GOAL_WIDTH), axis=-1)
+        return -(dist >= SUCCESS_DISTANCE).mean(-1)
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -177,6 +203,8 @@ class PushSwitchEnv(gym.Env):
         }
 
     def _observe(self):
+        if self.goal_conditioned:
+            return self._goal_observation()
         if self.obs_mode == "symbolic":
             return self.symbolic()
         rgb, body = self.sim.render(self.image_size, self.image_size)
@@ -189,6 +217,16 @@ class PushSwitchEnv(gym.Env):
         self._last_masks = masks
         return rgb
 
+    def _goal_observation(self) -> dict[str, np.ndarray]:
+        sym = self.symbolic()
+        achieved, desired, rows = self.task.goal_vectors(sym["objects"])
+        flat = np.concatenate([sym["agent"], rows.reshape(-1)]).astype(np.float32)
+        return {
+            "observation": flat,
+            "achieved_goal": achieved.reshape(-1).astype(np.float32),
+            "desired_goal": desired.reshape(-1).astype(np.float32),
+        }
+
     def _info(self, touch_gripper: np.ndarray, touch_objects: np.ndarray) -> dict[str, Any]:
         info: dict[str, Any] = {
             "latents": self.task.layout.latents.astype(np.float32),
@@ -198,8 +236,9 @@ class PushSwitchEnv(gym.Env):
             "is_success": self.task.is_success(self._states),
             "split": self.task.split,
         }
-        if self.obs_mode == "pixels":
+        if self.obs_mode == "pixels" or self.goal_conditioned:
             info["objects"] = self.symbolic()
+        if self.obs_mode == "pixels":
             info["masks"] = self._last_masks
         return info
 

@@ -42,6 +42,7 @@ GRID = np.array([(x, y) for x in (-2, -1, 0, 1, 2) for y in (-2, -1, 0, 1, 2)], 
 JITTER = 0.015
 CAPACITY = len(GRID) - 1  # every box needs a goal cell of its own besides the occupied ones
 SUCCESS_DISTANCE = 0.05
+GOAL_WIDTH = 3  # an object's goal in the goal-conditioned view: a box's position, a switch's angle and two zeros
 GOAL_ANGLE_RANGE = (0.2, 0.6)  # |goal angle| (rad) of ``switch_goals="range"`` (v1), away from the start angle 0
 #: where a switch's goal angle lies: at one of the lever's stops, ±ANGLE_LIMIT, as in the Fetch N-Switch
 #: task the appendix's benchmark builds on (v2; a switch is flipped to one side), or anywhere in
@@ -141,6 +142,15 @@ def split_name(n_boxes: int, n_switches: int, latents: str) -> str:
     return "+".join(parts) + (f" ({'+'.join(tags)})" if tags else "")
 
 
+def episode_steps(n_boxes: int, n_switches: int, single_object: bool = False) -> int:
+    """The appendix's episode length (D.2.2): 50·N (push), 20·M (switch), 70·max(N, M) (both), 100 (D_single)."""
+    if single_object:
+        return 100
+    if n_boxes and n_switches:
+        return 70 * max(n_boxes, n_switches)
+    return 50 * n_boxes if n_boxes else 20 * n_switches
+
+
 @dataclass
 class Layout:
     """One episode's scene: per object its class, cell position, colour, goal and latents."""
@@ -199,11 +209,7 @@ class PushSwitchTask:
         """
         if self._max_steps is not None:
             return self._max_steps
-        if self.single_object:
-            return 100
-        if self.n_boxes and self.n_switches:
-            return 70 * max(self.n_boxes, self.n_switches)
-        return 50 * self.n_boxes if self.n_boxes else 20 * self.n_switches
+        return episode_steps(self.n_boxes, self.n_switches, self.single_object)
 
     @property
     def split(self) -> str:
@@ -285,6 +291,22 @@ class PushSwitchTask:
         box = np.linalg.norm(states[:, k : k + 3] - states[:, k + 6 : k + 9], axis=-1)
         switch = np.abs(states[:, k + 3] - states[:, k + 4])
         return np.where(self.layout.cls == 0, box, switch).astype(np.float32)
+
+    def goal_vectors(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Achieved and desired goals ``[M, GOAL_WIDTH]`` (a switch's angle padded with zeros), and the
+        rows with their goals zeroed, for the goal-conditioned observation."""
+        k = len(COLOURS) + len(SHAPES)
+        M = len(states)
+        achieved, desired = np.zeros((M, GOAL_WIDTH)), np.zeros((M, GOAL_WIDTH))
+        rows = states.copy()
+        for i, c in enumerate(self.layout.cls):
+            if c == 0:
+                achieved[i], desired[i] = states[i, k : k + 3], states[i, k + 6 : k + 9]
+                rows[i, k + 6 : k + 9] = 0.0
+            else:
+                achieved[i, 0], desired[i, 0] = states[i, k + 3], states[i, k + 4]
+                rows[i, k + 4] = 0.0
+        return achieved, desired, rows
 
     def is_success(self, states: np.ndarray) -> bool:
         return bool(np.all(self.goal_distances(states) < SUCCESS_DISTANCE))

@@ -31,13 +31,17 @@ defaults:
     daft: {action_reach: true, relative_scale: 0.02}
   # D.2.4: PPO on trajectories imagined by each world model from real D_multi states; one policy per method and seed
   policy:
-    methods: [daft, gnn, self_attention, deep_sets]
+    methods: [daft, gnn, self_attention, deep_sets, daft@her, gnn@her, self_attention@her, deep_sets@her, model_free@her]
     seeds: [0, 1, 2]
     iterations: 300
     envs: 256
     horizon: 20
     ppo: {lr: 0.005, entropy: 0.05, hidden: [256, 128], relative: 0.1, minibatch: 256}
     reach: 2.0  # weight of the reach shaping (policy/shaping.py), the same for every method
+    # METHOD@her: the goal-conditioned learner (policy/her.py; TD3 + HER over entity networks), the same
+    # for every world model, on imagined branches from the datasets' states and on their real steps;
+    # model_free@her: the same learner on the real simulator (docs/deviations.md)
+    her: {iterations: 300, envs: 256, horizon: 10, updates: 50, data: 0.5, bc: 1.0}
   # Step 4 and the evaluation: every split of Table A3 (training latents) and Table A8
   evaluate:
     episodes: 20
@@ -71,6 +75,7 @@ profiles:
       checkpoint_every: 1
       curve_episodes: 1
       ppo: {hidden: [16, 16], embed: 16, minibatch: 16, epochs: 2}
+      her: {iterations: 2, envs: 8, horizon: 4, updates: 2, batch: 16, buffer: 50, hidden: [16], embed: 16, heads: 2, real_envs: 2}
     evaluate: {episodes: 1, adapt_episodes: 1, adapt_steps: 6}
   # cpu: the whole pipeline on a 2-core CPU in about 15 minutes: larger learning rates, fewer steps, one seed
   cpu:

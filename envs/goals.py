@@ -86,6 +86,10 @@ class GoalColumns:
         """``[..., M]``: each object's distance from its goal (Euclidean over the goal's columns)."""
         return (self.achieved_goals(attrs, cls) - self.desired_goals(attrs, cls)).norm(dim=-1)
 
+    def object_rewards(self, attrs: Tensor, cls: Tensor, present: Tensor) -> Tensor:
+        """``[..., M]``: −1 for an object off its goal, 0 on it (and in an empty slot)."""
+        return -((self.distances(attrs, cls) >= self.threshold) & present.bool()).float()
+
     def reward(self, attrs: Tensor, cls: Tensor, present: Tensor) -> Tensor:
         """``[...]``: minus the share of present objects off their goal (0 exactly when the task is solved)."""
         off = (self.distances(attrs, cls) >= self.threshold) & present.bool()

@@ -230,9 +230,8 @@ def load_run_outcome(cfg: Config, run_dir: Path):
 
 
 # ------------------------------------------------------------------------------ pieces
-def start_pool(run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
-    """Real start states from the ``starts`` datasets' episodes, every ``start_stride`` steps, with θ as
-    ``model`` reads it."""
+def start_episodes(run_dir: Path, pc: PolicyConfig) -> list[ObjectBatch]:
+    """The ``starts`` datasets' episodes (each cut to its dataset's shortest), in batches of 256."""
     episodes = []
     for name in pc.starts:
         path = dataset_path(run_dir, name)
@@ -241,7 +240,13 @@ def start_pool(run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
         ds = TrajectoryWindows(path, window=shortest)
         for k in range(0, len(ds), 256):
             episodes.append(collate([ds[i] for i in range(k, min(k + 256, len(ds)))]))
-    return StartPool(model, episodes, pc.start_stride)
+    return episodes
+
+
+def start_pool(run_dir: Path, model: WorldModel, pc: PolicyConfig) -> StartPool:
+    """Real start states from the ``starts`` datasets' episodes, every ``start_stride`` steps, with θ as
+    ``model`` reads it."""
+    return StartPool(model, start_episodes(run_dir, pc), pc.start_stride)
 
 
 def imagined_env(model: WorldModel, pool: StartPool, pc: PolicyConfig, seed: int, outcome=None) -> ImaginedEnv:
@@ -417,6 +422,11 @@ def _train_one(
     ckpt = out / "learner.pt"
     if her:
         learner: Any = HER(model.spec, n_latents, pc.her, horizon, model.norm, seed=seed)
+        if pc.her.data:  # the datasets' real trajectories, θ read off each as the imagined starts have it
+            episodes = start_episodes(run_dir, pc)
+            with torch.no_grad():
+                thetas = [model.context_latents(ep) if n_latents else None for ep in episodes]
+            learner.add_data(episodes, thetas)
     else:
         learner = PPO(make_net(model, pc, n_latents), pc.ppo, horizon, seed=seed)
     curve: list[dict[str, Any]] = []
@@ -447,6 +457,8 @@ def _train_one(
                         writer.add_scalar(k, v, it)
                 if it % pc.checkpoint_every == 0 or it == iterations:
                     point: dict[str, Any] = {"iteration": it, "reward": stats["reward"]}
+                    if isinstance(source, RealEnv):  # real env steps so far (imagination takes none)
+                        point["env_steps"] = it * horizon * source.n
                     if probe is not None:
                         point["success"] = probe(learner.net)
                         for env_id, sr in point["success"].items():

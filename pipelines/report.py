@@ -44,7 +44,7 @@ def run_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
         else "dense reward summed over steps: minus the goal distances (Stacking: + 1 per block in place)"
     )
     horizons = _horizons_table(cfg, evaluated.get("horizons", {}))
-    _write_tables(run_dir, title, table, splits, what, horizons)
+    _write_tables(run_dir, title, table, splits, what, horizons + steps_lines(run_dir, list(table)))
     figures = [_success_figure(table, splits, run_dir / "figures" / "success.png", title)]
     curves = _curves_figure(cfg, run_dir, run_dir / "figures" / "curves.png")
     if curves is not None:
@@ -59,19 +59,22 @@ def _write_tables(
     run_dir: Path, title: str, table: dict[str, Any], splits: list[str], what: str, more: list[str]
 ) -> None:
     """``report.md`` (success, then mean return, then ``more``) and ``report.csv``: settings down, methods
-    across, as the appendix's tables (A3, A8); a method without a setting's cell shows "–"."""
-    methods = list(table)
-    head = ["| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
-    lines = [f"# {title}", "", *head]
-    for sp in splits:
-        lines.append(f"| {sp} | " + " | ".join(_cell(table[m][sp]) if sp in table[m] else "–" for m in methods) + " |")
-    # the return shows what success hides: whether a policy moves objects toward their goals at all
-    # (evaluations written before returns were aggregated have none: the table is then left out)
-    if all("return_mean" in table[m][sp] for m in methods for sp in splits if sp in table[m]):
-        lines += ["", f"Mean episode return ({what})", "", *head]
+    across, as the appendix's tables (A3, A8), one table per learner (PPO and MPC's methods, then the
+    goal-conditioned learner's ``METHOD@her``); a method without a setting's cell shows "–"."""
+    lines = [f"# {title}"]
+    for heading, methods in learner_groups(list(table)):
+        head = ["| setting | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+        lines += ["", *([heading, ""] if heading else []), *head]
         for sp in splits:
-            cells = (_cell(table[m][sp], "return_", 1) if sp in table[m] else "–" for m in methods)
+            cells = (_cell(table[m][sp]) if sp in table[m] else "–" for m in methods)
             lines.append(f"| {sp} | " + " | ".join(cells) + " |")
+        # the return shows what success hides: whether a policy moves objects toward their goals at all
+        # (evaluations written before returns were aggregated have none: the table is then left out)
+        if all("return_mean" in table[m][sp] for m in methods for sp in splits if sp in table[m]):
+            lines += ["", f"Mean episode return ({what})", "", *head]
+            for sp in splits:
+                cells = (_cell(table[m][sp], "return_", 1) if sp in table[m] else "–" for m in methods)
+                lines.append(f"| {sp} | " + " | ".join(cells) + " |")
     (run_dir / "report.md").write_text("\n".join(lines + more) + "\n")
     with open(run_dir / "report.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -91,6 +94,30 @@ def _write_tables(
                         r["seeds"],
                     ]
                 )
+
+
+def learner_groups(methods: list[str]) -> list[tuple[str, list[str]]]:
+    """The methods of a table by learner: the config's own (PPO or MPC), then ``METHOD@her`` under a
+    heading of its own; a group without methods is left out."""
+    from pipelines.policy import is_her
+
+    groups = [("", [m for m in methods if not is_her(m)])]
+    groups.append(
+        ("Goal-conditioned learner (TD3 + HER over entity networks, policy/her.py)", [m for m in methods if is_her(m)])
+    )
+    return [(h, ms) for h, ms in groups if ms]
+
+
+def steps_lines(run_dir: Path, methods: list[str]) -> list[str]:
+    """The real env steps each method learned from: the run's datasets (every world model's, and the
+    goal-conditioned learner's replayed trajectories), its own steps on the real env, and evaluation's."""
+    s = _env_steps(run_dir)
+    lines = ["", "## Real env steps", "", "Data: the run's datasets; learning: each policy's own steps on the real env"]
+    lines += ["(model_free, model_free@her; imagination takes none); evaluation: the episodes of these tables.", ""]
+    lines += ["| method | data | learning | evaluation |", "|---|---|---|---|"]
+    for m in methods:
+        lines.append(f"| {m} | {s['data']:,} | {s['learning'].get(m, 0):,} | {s['evaluation'].get(m, 0):,} |")
+    return lines
 
 
 def _written(title: str, table: dict, splits: list[str], run_dir: Path, figures: list[str]) -> dict[str, Any]:
@@ -229,6 +256,9 @@ def _success_figure(table: dict[str, Any], splits: list[str], path: Path, title:
 
 
 def _curves_figure(cfg: Config, run_dir: Path, path: Path) -> str | None:
+    """Learning curves: real-env success against the real env steps a policy learned from (the datasets'
+    and its own), against iterations, and each learner's training signal (PPO: imagined reward per
+    step; the goal-conditioned learner: the share of its segments that end solved)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -237,17 +267,23 @@ def _curves_figure(cfg: Config, run_dir: Path, path: Path) -> str | None:
     curves = sorted((run_dir / "policies").glob("*/seed*/curve.json"))
     if not curves:
         return None
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
-    for c in curves:
-        d = json.loads(c.read_text())
+    data = _env_steps(run_dir)["data"]
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(14, 3.8))
+    for curve in curves:
+        d = json.loads(curve.read_text())
         label = f"{d['meta']['method']} s{d['meta']['seed']}"
         it = [p["iteration"] for p in d["curve"]]
-        a.plot(it, [p["reward"] for p in d["curve"]], label=label)
+        c.plot(it, [p["reward"] for p in d["curve"]], label=label)
         if d["curve"] and "success" in d["curve"][0]:
-            b.plot(it, [sum(p["success"].values()) / len(p["success"]) for p in d["curve"]], label=label)
-    a.set(xlabel="PPO iteration", ylabel="imagined reward per step", title="reward in imagination")
-    b.set(xlabel="PPO iteration", ylabel="success", title="real-env success (training tasks)", ylim=(0, 1.05))
-    a.legend(fontsize=7)
+            sr = [sum(p["success"].values()) / len(p["success"]) for p in d["curve"]]
+            b.plot(it, sr, label=label)
+            steps = [data + p.get("env_steps", 0) for p in d["curve"]]
+            a.plot(steps, sr, marker="o" if len(set(steps)) == 1 else None, ms=3, label=label)
+    a.set(xlabel="real env steps (datasets + own)", ylabel="success", title="success against real env steps")
+    a.set(xscale="log", ylim=(-0.02, 1.05))
+    b.set(xlabel="iteration", ylabel="success", title="real-env success (training tasks)", ylim=(-0.02, 1.05))
+    c.set(xlabel="iteration", ylabel="training signal", title="imagined reward (PPO) / solved segments (HER)")
+    a.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -258,15 +294,15 @@ def print_report(report: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=report["title"])
-    t.add_column("setting")
-    methods = list(report["table"])
-    for m in methods:
-        t.add_column(m, justify="right")
-    for s in report["splits"]:
-        t.add_row(s, *(_cell(report["table"][m][s]) for m in methods))
     console = Console()
-    console.print(t)
+    for heading, methods in learner_groups(list(report["table"])):
+        t = Table(title=f"{report['title']}{': ' + heading if heading else ''}")
+        t.add_column("setting")
+        for m in methods:
+            t.add_column(m, justify="right")
+        for s in report["splits"]:
+            t.add_row(s, *(_cell(report["table"][m][s]) for m in methods))
+        console.print(t)
     console.print(f"table: {report['markdown']} (and .csv); figures: {', '.join(report['figures'])}")
 
 

@@ -93,6 +93,12 @@ class HERSettings:
     """Polyak step of the target networks"""
     relabel: float = 0.8
     """share of sampled transitions whose goals are replaced by later achieved ones"""
+    data: float = 0.0
+    """share of every batch drawn from real trajectories (the world models' datasets: ``policy.starts``)"""
+    factored: bool = True
+    """one value per object for its own reward (the task's is their sum, A1) rather than one of the set"""
+    bc: float = 0.0
+    """weight of Q-filtered behaviour cloning on those trajectories' relabelled steps (Nair et al. 2018)"""
     noise: float = 0.2
     """std of the exploration noise (actions in [-1, 1])"""
     random_eps: float = 0.3

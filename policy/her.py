@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from envs.goals import GoalColumns
-from envs.spec import EnvSpec
+from envs.spec import EnvSpec, ObjectBatch
 from policy.config import HERSettings
 from policy.imagination import Source
 from policy.networks import Observation, pad_slots
@@ -94,11 +94,15 @@ class EntityEncoder(nn.Module):
         alpha = score.masked_fill(~keep[:, None, None, :], float("-inf")).softmax(-1)
         return self.out(torch.einsum("bhts,bshd->bthd", alpha, v).reshape(B, T, E))
 
-    def forward(self, x: Tensor, g: Tensor, present: Tensor) -> Tensor:
-        h = torch.cat([self.agent(g)[:, None], self.obj(x)], 1)  # [B, 1 + M, E]
+    def encode(self, x: Tensor, g: Tensor, present: Tensor) -> Tensor:
+        """The tokens after the attention block: ``[B, 1 + M, E]``, the agent's first."""
+        h = torch.cat([self.agent(g)[:, None], self.obj(x)], 1)
         keep = torch.cat([torch.ones_like(present[:, :1]), present], 1)  # the agent token is always there
         h = h + self.attend(self.norm1(h), keep)
-        h = h + self.ff(self.norm2(h))
+        return h + self.ff(self.norm2(h))
+
+    def forward(self, x: Tensor, g: Tensor, present: Tensor) -> Tensor:
+        h = self.encode(x, g, present)
         objs = h[:, 1:] * present[..., None]
         mean = objs.sum(1) / present.sum(1, keepdim=True).clamp(min=1)
         return torch.cat([h[:, 0], mean], -1)
@@ -135,10 +139,16 @@ class EntityActor(nn.Module):
 
 
 class EntityCritic(nn.Module):
-    """Twin Q(s, g, a) over an object set; the action joins the agent token and every object token."""
+    """Twin Q(s, g, a) over an object set; the action joins the agent token and every object token.
+
+    ``factored``: one value per object, Q_i, read off that object's token beside the agent's, for its own
+    reward (on its goal or not): the task's reward is the objects' sum (A1), so its value is the sum of
+    theirs, and each object's success is a learning signal of its own. Otherwise one Q of the pooled set.
+    """
 
     def __init__(self, spec: EnvSpec, n_latents: int, s: HERSettings, norm: Any = None):
         super().__init__()
+        self.factored = s.factored
         self.tokens = ObjectTokens(spec, n_latents, norm, s.scale)
         A = spec.action_size
         self.encoders = nn.ModuleList(
@@ -147,12 +157,20 @@ class EntityCritic(nn.Module):
         self.qs = nn.ModuleList(head(2 * s.embed, s.hidden, 1) for _ in range(2))
 
     def forward(self, obs: Observation, action: Tensor) -> tuple[Tensor, Tensor]:
+        """Q1, Q2: ``[B, M]`` per object (factored; 0 in empty slots), else ``[B]``."""
         x, g = self.tokens(obs)
         present = obs.present.bool()
         x = torch.cat([x, action[:, None].expand(-1, x.shape[1], -1)], -1)
         g = torch.cat([g, action], -1)
-        q1, q2 = (q(enc(x, g, present)).squeeze(-1) for enc, q in zip(self.encoders, self.qs))
-        return q1, q2
+        if not self.factored:
+            q1, q2 = (q(enc(x, g, present)).squeeze(-1) for enc, q in zip(self.encoders, self.qs))
+            return q1, q2
+        out = []
+        for enc, q in zip(self.encoders, self.qs):
+            h = enc.encode(x, g, present)
+            pair = torch.cat([h[:, :1].expand(-1, h.shape[1] - 1, -1), h[:, 1:]], -1)
+            out.append(q(pair).squeeze(-1) * present)
+        return out[0], out[1]
 
 
 # ------------------------------------------------------------------------------ replay
@@ -205,6 +223,37 @@ class SegmentBuffer:
         self.cursor = int((self.cursor + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
 
+    def add_episodes(self, episodes: ObjectBatch, latents: Tensor | None = None) -> None:
+        """Real trajectories (``attrs [E, T, M, D]``, ``actions [E, T, A]``; transition t is s^t, a^t →
+        s^{t+1}) cut into segments of ``H`` transitions, each segment one episode; ``latents [E, M, K]``
+        as a model reads them off each trajectory."""
+        T = episodes.attrs.shape[1]
+        E = episodes.attrs.shape[0]
+        for t0 in range(0, T - self.H, self.H):
+            states, nexts = [], []
+            for t in range(t0, t0 + self.H):
+                states.append(
+                    Observation(
+                        episodes.attrs[:, t],
+                        episodes.cls.long(),
+                        episodes.present.bool(),
+                        episodes.agent[:, t],
+                        latents,
+                    )
+                )
+                nexts.append(
+                    Observation(
+                        episodes.attrs[:, t + 1],
+                        episodes.cls.long(),
+                        episodes.present.bool(),
+                        episodes.agent[:, t + 1],
+                        latents,
+                    )
+                )
+            ended = torch.zeros(self.H, E, dtype=torch.bool)
+            ended[-1] = True
+            self.add(states, episodes.actions[:, t0 : t0 + self.H].transpose(0, 1).float(), nexts, ended)
+
     def indices(self, batch: int, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
         """``batch`` transitions (segment i, step t) and for each a step t ≤ t' ≤ end of its own episode,
         whose s′ is what the objects achieved (HER's *future*)."""
@@ -217,7 +266,8 @@ class SegmentBuffer:
     def sample(
         self, batch: int, relabel: float, goals: GoalColumns, generator: torch.Generator
     ) -> tuple[Observation, Tensor, Observation, Tensor]:
-        """``batch`` transitions (s, a, s′, r), a share ``relabel`` of them with hindsight goals."""
+        """``batch`` transitions (s, a, s′, r), a share ``relabel`` of them with hindsight goals; ``r [B, M]``
+        is each object's reward at s′ (−1 off its goal, 0 on it or an empty slot)."""
         i, t, future = self.indices(batch, generator)
         cls, present = self.cls[i], self.present[i]
         attrs, next_attrs = self.attrs[i, t], self.next_attrs[i, t]
@@ -229,7 +279,7 @@ class SegmentBuffer:
         lat = None if self.latents is None else self.latents[i]
         s = Observation(attrs, cls, present, self.agent[i, t], lat)
         s2 = Observation(next_attrs, cls, present, self.next_agent[i, t], lat)
-        return s, self.actions[i, t], s2, goals.reward(next_attrs, cls, present)
+        return s, self.actions[i, t], s2, goals.object_rewards(next_attrs, cls, present)
 
     def state_dict(self) -> dict[str, Any]:
         n = self.size
@@ -267,6 +317,7 @@ class HER:
         self.goals = self.net.tokens.goals
         self.generator = torch.Generator().manual_seed(seed)
         self.buffer: SegmentBuffer | None = None
+        self.data: SegmentBuffer | None = None  # real trajectories (the datasets), sampled beside the source's
         self.iterations = self.updates = 0
         self.n_latents = n_latents
         self._obs: Observation | None = None
@@ -307,17 +358,52 @@ class HER:
         return {"success": float((self.goals.reward(last.attrs, last.cls, last.present) == 0).float().mean())}
 
     # --------------------------------------------------------------- update
-    def update(self) -> dict[str, float]:
-        assert self.buffer is not None
+    def add_data(self, episodes: list[ObjectBatch], latents: list[Tensor | None]) -> None:
+        """Real trajectories to learn from beside the source's segments (a share ``data`` of every batch):
+        the world models' datasets, whose contacts a random start rarely meets."""
+        b0 = episodes[0]
+        K = 0 if latents[0] is None else latents[0].shape[-1]
+        M = max(self.spec.max_objects, *(ep.attrs.shape[2] for ep in episodes))
+        n = sum(ep.attrs.shape[0] * ((ep.attrs.shape[1] - 1) // self.horizon) for ep in episodes)
+        self.data = SegmentBuffer(
+            max(n, 1), self.horizon, M, b0.attrs.shape[-1], b0.agent.shape[-1], b0.actions.shape[-1], K
+        )
+        for ep, lat in zip(episodes, latents):
+            self.data.add_episodes(ep, lat)
+
+    def _batch(self) -> tuple[Observation, Tensor, Observation, Tensor, int]:
+        """A batch of transitions: the first ``n_data`` (a share ``data``) from the real trajectories, the
+        rest from the source's."""
         s, g = self.s, self.generator
-        obs, a, nxt, r = self.buffer.sample(s.batch, s.relabel, self.goals, g)
+        n_data = round(s.batch * s.data) if self.data is not None and self.data.size else 0
+        parts = []
+        if n_data:
+            parts.append(self.data.sample(n_data, s.relabel, self.goals, g))
+        if s.batch - n_data:
+            assert self.buffer is not None
+            parts.append(self.buffer.sample(s.batch - n_data, s.relabel, self.goals, g))
+        if len(parts) == 1:
+            return (*parts[0], n_data)
+        (o1, a1, n1, r1), (o2, a2, n2, r2) = parts
+        return Observation.cat([o1, o2]), torch.cat([a1, a2]), Observation.cat([n1, n2]), torch.cat([r1, r2]), n_data
+
+    def update(self) -> dict[str, float]:
+        s, g = self.s, self.generator
+        obs, a, nxt, r, n_data = self._batch()
         with torch.no_grad():
             noise = (torch.randn(a.shape, generator=g) * s.target_noise).clamp(-s.noise_clip, s.noise_clip)
             a2 = (self.actor_target(nxt) + noise).clamp(-1, 1)
             q1t, q2t = self.critic_target(nxt, a2)
+            present = obs.present.float()
+            if not s.factored:  # the task's reward: minus the share of objects off their goal
+                r = r.sum(-1) / present.sum(-1).clamp(min=1)
             y = (r + s.gamma * torch.minimum(q1t, q2t)).clamp(-1.0 / (1.0 - s.gamma), 0.0)
         q1, q2 = self.critic(obs, a)
-        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        if s.factored:  # each object's TD error, over the objects present
+            critic_loss = (((q1 - y) ** 2 + (q2 - y) ** 2) * present).sum() / present.sum().clamp(min=1)
+            q1 = q1.sum(-1) / present.sum(-1).clamp(min=1)  # the task's value, for the filter and the log
+        else:
+            critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
         self.critic_opt.zero_grad()
         critic_loss.backward()
         self.critic_opt.step()
@@ -325,7 +411,19 @@ class HER:
         self.updates += 1
         if self.updates % s.policy_delay == 0:
             mu = self.net(obs)
-            actor_loss = -self.critic(obs, mu)[0].mean() + s.action_l2 * (mu**2).mean()
+            q_mu = self.critic(obs, mu)[0]
+            if s.factored:
+                q_mu = q_mu.sum(-1) / obs.present.float().sum(-1).clamp(min=1)
+            actor_loss = -q_mu.mean() + s.action_l2 * (mu**2).mean()
+            if s.bc and n_data:
+                # Q-filtered behaviour cloning (Nair et al. 2018) on the real trajectories' relabelled
+                # steps: a recorded action is imitated where the critic rates it above the actor's own
+                with torch.no_grad():
+                    better = q1[:n_data] > q_mu[:n_data]
+                err = ((mu[:n_data] - a[:n_data]) ** 2).sum(-1)
+                bc = (err * better).sum() / better.sum().clamp(min=1)
+                actor_loss = actor_loss + s.bc * bc
+                out["bc_share"] = better.float().mean().item()
             self.actor_opt.zero_grad()
             actor_loss.backward()
             self.actor_opt.step()

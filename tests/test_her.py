@@ -9,6 +9,7 @@ import torch
 
 from envs.goals import GoalColumns
 from envs.push_switch.task import SPEC
+from envs.spec import ObjectBatch
 from policy.config import HERSettings
 from policy.her import HER, EntityActor, SegmentBuffer
 from policy.networks import Observation
@@ -26,21 +27,21 @@ class CarryBox:
 
     episodic = True
 
-    def __init__(self, n: int, seed: int):
-        self.n, self.g = n, torch.Generator().manual_seed(seed)
+    def __init__(self, n: int, seed: int, objects: int = 1):
+        self.n, self.g, self.M = n, torch.Generator().manual_seed(seed), objects  # boxes after the first stay put
 
     def _obs(self) -> Observation:
         return Observation(
             self.attrs.clone(),
-            torch.zeros(self.n, 1, dtype=torch.long),
-            torch.ones(self.n, 1, dtype=torch.bool),
+            torch.zeros(self.n, self.M, dtype=torch.long),
+            torch.ones(self.n, self.M, dtype=torch.bool),
             self.agent.clone(),
         )
 
     def reset(self) -> Observation:
-        self.attrs = torch.zeros(self.n, 1, SPEC.D)
-        self.attrs[:, 0, POS : POS + 2] = torch.rand(self.n, 2, generator=self.g) * 0.3 - 0.15
-        self.attrs[:, 0, GOAL : GOAL + 2] = torch.rand(self.n, 2, generator=self.g) * 0.3 - 0.15
+        self.attrs = torch.zeros(self.n, self.M, SPEC.D)
+        self.attrs[..., POS : POS + 2] = torch.rand(self.n, self.M, 2, generator=self.g) * 0.3 - 0.15
+        self.attrs[..., GOAL : GOAL + 2] = torch.rand(self.n, self.M, 2, generator=self.g) * 0.3 - 0.15
         self.agent = torch.zeros(self.n, SPEC.agent_size)
         self.agent[:, :3] = self.attrs[:, 0, POS : POS + 3]
         return self._obs()
@@ -106,8 +107,8 @@ def test_relabelled_goals_are_what_the_same_episode_achieved_later_and_the_rewar
         assert later and all(t <= u <= int(buf.end[i, t]) for u in later)  # this episode, now or later
     # s and s′ carry the same goal, and the reward is minus the share of objects off it at s′
     assert torch.equal(goals.desired_goals(s.attrs, s.cls), goals.desired_goals(s2.attrs, s2.cls))
-    off = (goals.distances(s2.attrs, s2.cls) >= goals.threshold).float().mean(-1)
-    assert torch.allclose(r, -off)
+    off = (goals.distances(s2.attrs, s2.cls) >= goals.threshold).float()
+    assert torch.equal(r, -off)
 
 
 def test_a_relabelled_goal_never_comes_from_another_episode_or_an_earlier_step():
@@ -168,6 +169,9 @@ HER_CHANGES = [
     ("gamma", 0.5),
     ("tau", 0.5),
     ("relabel", 0.0),
+    ("data", 0.75),
+    ("factored", False),
+    ("bc", 1.0),
     ("noise", 0.9),
     ("random_eps", 1.0),
     ("target_noise", 0.0),
@@ -186,10 +190,36 @@ def test_every_her_setting_has_a_test_below():
     assert [f.name for f in fields(HERSettings) if f.name not in budgets] == [k for k, _ in HER_CHANGES]
 
 
+def carried(n: int, T: int, seed: int, objects: int = 1) -> ObjectBatch:
+    """Real-looking trajectories of the toy task under random actions, as a dataset holds them."""
+    env = CarryBox(n, seed, objects)
+    g = torch.Generator().manual_seed(seed)
+    states, agents, actions = [], [], []
+    obs = env.reset()
+    for _ in range(T):
+        a = torch.rand(n, 4, generator=g) * 2 - 1
+        states.append(obs.attrs)
+        agents.append(obs.agent)
+        actions.append(a)
+        obs, *_ = env.step(a)
+    states.append(obs.attrs)
+    agents.append(obs.agent)
+    actions.append(torch.zeros(n, 4))
+    return ObjectBatch(
+        torch.stack(states, 1),
+        obs.cls,
+        obs.present,
+        torch.stack(actions, 1),
+        torch.zeros(n, T + 1, 1),
+        torch.stack(agents, 1),
+    )
+
+
 def _after_two_iterations(s: HERSettings) -> list[torch.Tensor]:
     torch.manual_seed(0)
-    learner = HER(SPEC.with_max_objects(1), 0, s, s.horizon, seed=0)
-    env = CarryBox(s.envs, 0)
+    learner = HER(SPEC.with_max_objects(2), 0, s, s.horizon, seed=0)
+    learner.add_data([carried(8, 12, 5, objects=2)], [None])
+    env = CarryBox(s.envs, 0, objects=2)  # a second box: a value per object differs from the set's
     for _ in range(2):
         learner.iteration(env)
     return [*learner.net.state_dict().values(), *learner.critic.state_dict().values()]
@@ -197,6 +227,6 @@ def _after_two_iterations(s: HERSettings) -> list[torch.Tensor]:
 
 @pytest.mark.parametrize("field, value", HER_CHANGES)
 def test_every_her_setting_changes_what_the_learner_learns(field, value):
-    base = HERSettings(envs=8, horizon=6, updates=4, batch=32, buffer=100, hidden=[32], embed=32, heads=2)
+    base = HERSettings(envs=8, horizon=6, updates=4, batch=32, buffer=100, hidden=[32], embed=32, heads=2, data=0.25)
     a, b = _after_two_iterations(base), _after_two_iterations(replace(base, **{field: value}))
     assert len(a) != len(b) or any(x.shape != y.shape or not torch.equal(x, y) for x, y in zip(a, b))

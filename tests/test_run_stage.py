@@ -135,6 +135,32 @@ def test_an_interrupted_policy_stage_resumes_to_the_same_metrics(modelled, tmp_p
     assert strip(ta) == strip(tb)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["daft@her", "model_free@her"])
+def test_an_interrupted_goal_conditioned_learner_resumes_to_the_same_policy(modelled, tmp_path, method):
+    sets = [f"policy.methods=[{method}]", "policy.her.iterations=3", "policy.checkpoint_every=2", "policy.her.data=0.5"]
+    cfg = load_config(CONFIG, "tiny", sets)
+    clean = _copy(modelled, tmp_path / "clean")
+    cut = _copy(modelled, tmp_path / "cut")
+    run_policy(cfg, clean, progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        run_policy(cfg, cut, progress=False, stop_after=2)
+    learner = torch.load(cut / "policies" / method / "seed0" / "learner.pt", weights_only=False)
+    assert learner["learner"]["iterations"] == 2 and learner["learner"]["buffer"]["size"] > 0  # the replay is kept
+    run_policy(cfg, cut, progress=False)
+    a = json.loads((clean / "policies" / method / "seed0" / "curve.json").read_text())
+    b = json.loads((cut / "policies" / method / "seed0" / "curve.json").read_text())
+    assert [p["iteration"] for p in b["curve"]] == [p["iteration"] for p in a["curve"]] == [2, 3]
+    if method == "model_free@her":
+        # real episodes restart after a resume (the simulators' states are not kept), so only the part
+        # before the cut is the same; its real env steps are iterations × horizon × envs
+        assert a["curve"][0] == b["curve"][0]
+        assert a["meta"]["env_steps"] == b["meta"]["env_steps"] == 3 * 4 * 2 == a["curve"][-1]["env_steps"]
+    else:  # imagined branches restart every iteration anyway: the resumed run is the same run
+        assert a["curve"] == b["curve"]
+        assert _same_weights(clean / f"policies/{method}/seed0/policy.pt", cut / f"policies/{method}/seed0/policy.pt")
+
+
 @pytest.mark.parametrize(
     "override, message",
     [

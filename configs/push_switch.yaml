@@ -90,6 +90,7 @@ profiles:
       seeds: [0]
       iterations: 150
       ppo: {lr: 1.0e-3, entropy: 0.0}
+      her: {iterations: 30}
     evaluate: {episodes: 10}
   # cpu-long: twice the cpu profile's world-model budget and the paper's three policy seeds
   cpu-long:
@@ -104,6 +105,7 @@ profiles:
       seeds: [0, 1, 2]
       iterations: 300
       ppo: {lr: 1.0e-3, entropy: 0.0}
+      her: {iterations: 100}
     evaluate: {episodes: 20}
   # paper: the appendix's settings wherever it gives them — every departure of `defaults` that the appendix
   # decides reverted (docs/deviations.md); where it is silent (windows, minibatch, γ) the defaults stay

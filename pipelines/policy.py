@@ -484,6 +484,8 @@ def _train_one(
     (out / "curve.json").write_text(json.dumps({"meta": meta, "curve": curve}, indent=2))
     config = _her_config(pc, n_latents) if her else _net_config(pc, n_latents)
     torch.save({"net": learner.net.state_dict(), "config": config, "meta": meta}, out / "policy.pt")
+    if her:  # its resume point holds the replay (tens to hundreds of MB), of no use once the policy is done
+        ckpt.unlink(missing_ok=True)
 
 
 def _her_config(pc: PolicyConfig, n_latents: int) -> dict[str, Any]:

@@ -30,7 +30,7 @@ EXPERIMENTS = (
     "interactions",
     "sparse_outcomes",
 )
-BENCHMARKS = ("envs", "worldmodel", "mpc", "scripted")
+BENCHMARKS = ("envs", "worldmodel", "mpc", "scripted", "learners")
 
 
 @pytest.fixture(scope="module")
@@ -162,6 +162,14 @@ def test_bench_mpc(capsys):
     sets = ["--set", "policy.cem.samples=4", "--set", "policy.cem.iterations=1", "--set", "policy.cem.horizon=2"]
     mpc.main(["--batches", "1,2", "--repeats", "1", *TINY, *sets])
     assert "one CEM decision" in capsys.readouterr().out
+
+
+def test_bench_learners(capsys):
+    from bench import learners
+
+    learners.main(["--batches", "4", "--repeats", "1", *TINY])
+    out = capsys.readouterr().out
+    assert "imagined through daft" in out and "TD3 + HER" in out
 
 
 def test_bench_scripted(capsys):

@@ -148,6 +148,7 @@ def test_an_interrupted_goal_conditioned_learner_resumes_to_the_same_policy(mode
     learner = torch.load(cut / "policies" / method / "seed0" / "learner.pt", weights_only=False)
     assert learner["learner"]["iterations"] == 2 and learner["learner"]["buffer"]["size"] > 0  # the replay is kept
     run_policy(cfg, cut, progress=False)
+    assert not (cut / "policies" / method / "seed0" / "learner.pt").exists()  # the replay goes once it is done
     a = json.loads((clean / "policies" / method / "seed0" / "curve.json").read_text())
     b = json.loads((cut / "policies" / method / "seed0" / "curve.json").read_text())
     assert [p["iteration"] for p in b["curve"]] == [p["iteration"] for p in a["curve"]] == [2, 3]

@@ -21,9 +21,9 @@ import torch
 from rich.console import Console
 from rich.table import Table
 
+from bench.common import add_run_arguments, setup
 from envs.registry import make
 from envs.spec import ObjectBatch
-from pipelines.config import load_config
 from pipelines.model import daft_config
 from pipelines.policy import make_net
 from policy.her import HER
@@ -48,15 +48,9 @@ def _median(f, repeats: int) -> float:
 def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batches", default="256,1024", help="imagined branches stepped together, comma-separated")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--config", default="configs/push_switch.yaml")
-    ap.add_argument("--profile", default="cpu")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
+    add_run_arguments(ap, repeats=5)
     args = ap.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(0)
-    cfg = load_config(args.config, args.profile, args.set)
+    cfg = setup(args)
     mc, pc = cfg.model, cfg.policy
     batches = [int(b) for b in args.batches.split(",")]
     env = make(pc.real_envs[0])

@@ -21,8 +21,8 @@ import torch
 from rich.console import Console
 from rich.table import Table
 
+from bench.common import add_run_arguments, setup
 from envs.registry import make
-from pipelines.config import load_config
 from pipelines.model import daft_config
 from policy.imagination import observation
 from policy.mpc import MPCAgent
@@ -47,15 +47,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="daft/PushSwitch-2S-v3")
     ap.add_argument("--batches", default="1,5,20", help="episodes planned together, comma-separated")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--config", default="configs/push_switch.yaml")
-    ap.add_argument("--profile", default="cpu")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides (policy.cem.*)")
+    add_run_arguments(ap, repeats=3)
     args = ap.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(0)
-    cfg = load_config(args.config, args.profile, args.set)
+    cfg = setup(args)
     mc, pc = cfg.model, cfg.policy
     batches = [int(b) for b in args.batches.split(",")]
     env = make(args.env)

@@ -125,6 +125,7 @@ profiles:
       relative_action: false
       daft: {action_reach: false, relative_scale: 0.0, binding_interactions: false, messages: sum, history_dropout: 0.0}
     policy:
-      # PPO on the task's reward alone, the objects' own attributes as input
+      # PPO alone (D.2.4), on the task's reward alone, the objects' own attributes as input
+      methods: [daft, gnn, self_attention, deep_sets]
       ppo: {relative: 0.0}
       reach: 0.0

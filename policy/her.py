@@ -15,7 +15,13 @@ off-policy with relabelled goals and attention over objects. This one:
   achieved at a later step of the same episode (HER's *future*), and the reward is recomputed from the
   goals: minus the share of objects off their goal (:class:`~envs.goals.GoalColumns`).
 * **TD3** (twin critics, target policy smoothing, delayed actor, Polyak targets), targets clipped to
-  the reward's range [−1/(1−γ), 0], no terminal states (a goal-conditioned task is continuing).
+  the reward's range [−1/(1−γ), 0], no terminal states (a goal-conditioned task is continuing);
+  with ``factored`` one value per object for its own reward (the task's reward is their sum, A1).
+* **the datasets** (``add_data``): the world models' real trajectories, relabelled like the rest, are
+  a share ``data`` of every batch, and the actor imitates their actions where the critic rates them
+  above its own (``bc``, Q-filtered cloning): a random start rarely meets a contact, the data do.
+
+docs/deviations.md (rows 51–53) gives what each part changed, measured.
 """
 
 from __future__ import annotations

@@ -90,7 +90,7 @@ profiles:
       seeds: [0]
       iterations: 150
       ppo: {lr: 1.0e-3, entropy: 0.0}
-      her: {iterations: 30}
+      her: {iterations: 20}
     evaluate: {episodes: 10}
   # cpu-long: twice the cpu profile's world-model budget and the paper's three policy seeds
   cpu-long:

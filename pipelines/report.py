@@ -294,7 +294,7 @@ def print_report(report: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = Console()
+    console = Console(width=max(Console().width, 120))  # whole tables in a log file too
     for heading, methods in learner_groups(list(report["table"])):
         t = Table(title=f"{report['title']}{': ' + heading if heading else ''}")
         t.add_column("setting")
@@ -479,7 +479,7 @@ def print_tasks_report(report: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = Console()
+    console = Console(width=max(Console().width, 120))  # whole tables in a log file too
     methods = report["methods"]
     tasks = list(report["tables"])
     for name, split, what in TASK_TABLES:

@@ -14,7 +14,7 @@ from envs.errors import DaftError
 from pipelines.cli import main
 from pipelines.config import ConfigError, load_config
 from pipelines.evaluate import slug
-from pipelines.policy import run_policy
+from pipelines.policy import base_method, base_methods, is_her, run_policy
 from pipelines.run import run_all
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,10 +61,11 @@ def test_tiny_run_writes_every_stage_and_the_table(modelled, tmp_path):
     for method in pc.methods:
         assert list(table[method]) == splits
         curve = json.loads((run / "policies" / method / "seed0" / "curve.json").read_text())
-        assert [p["iteration"] for p in curve["curve"]] == list(range(1, pc.iterations + 1))  # checkpoint_every 1
+        iterations = pc.her.iterations if is_her(method) else pc.iterations
+        assert [p["iteration"] for p in curve["curve"]] == list(range(1, iterations + 1))  # checkpoint_every 1
         for point in curve["curve"]:
             assert list(point["success"]) == pc.real_envs and all(0 <= v <= 1 for v in point["success"].values())
-        assert curve["meta"]["n_latents"] == (2 if method == "daft" else 0)  # θ: DAFT's mass and friction
+        assert curve["meta"]["n_latents"] == (2 if base_method(method) == "daft" else 0)  # θ: DAFT's mass, friction
         assert list((run / "policies" / method / "tensorboard").rglob("events.*"))
         for env_id in ev.splits:
             name = f"{slug(env_id)}-seed0.json"
@@ -75,9 +76,9 @@ def test_tiny_run_writes_every_stage_and_the_table(modelled, tmp_path):
             cell = table[method][r["split"]]
             assert (cell["mean"], cell["std"], cell["seeds"]) == (r["success"], 0.0, 1)  # one seed
             assert cell["return_mean"] == r["return"] and r["length"] >= 1
-            a = json.loads((run / "adapt" / method / name).read_text())
+            a = json.loads((run / "adapt" / base_method(method) / name).read_text())  # daft@her reads daft's
             assert a["env"] == env_id and all(len(m) == 2 for m in a["true_latents"])  # mass, friction per object
-            if method == "daft":  # θ̂ per object of the new env, two latents each
+            if base_method(method) == "daft":  # θ̂ per object of the new env, two latents each
                 assert len(a["theta"]) == len(a["true_latents"]) and all(len(t) == 2 for t in a["theta"])
             else:
                 assert a["theta"] is None
@@ -225,7 +226,8 @@ def test_a_stage_runs_no_other_stage_and_names_the_one_missing(modelled, tmp_pat
     assert plan("adapt") == ["collect", "model", "adapt"] and plan("pretrain") == ["collect", "pretrain"]
     # a stage command runs what its stage needs first: adapt on the modelled run trains no policy
     code = main(["adapt", "--config", str(CONFIG), "--profile", "tiny", "--run-dir", str(run), "--no-progress"])
-    n = len(cfg.policy.methods) * len(cfg.evaluate.splits) * len(cfg.policy.seeds)
+    # one adaptation per world model: daft and daft@her share it
+    n = len(base_methods(cfg.policy.methods)) * len(cfg.evaluate.splits) * len(cfg.policy.seeds)
     assert code == 0 and len(list((run / "adapt").rglob("*.json"))) == n
     assert not (run / "policies").exists()
 
@@ -304,7 +306,7 @@ def test_mpc_learner_plans_through_each_world_model(modelled, tmp_path):
 
 def test_ppo_without_imagination_and_without_curve_probes(modelled, tmp_path):
     """policy.imagination=false: PPO on real env steps, so the policy reads no θ; policy.curve_episodes=0:
-    the learning curve has the imagined reward alone."""
+    the learning curve has the reward and the real env steps so far, no success probe."""
     run = _copy(modelled, tmp_path / "real")
     sets = [
         "policy.imagination=false",
@@ -315,7 +317,9 @@ def test_ppo_without_imagination_and_without_curve_probes(modelled, tmp_path):
     out = run_all(load_config(CONFIG, "tiny", sets), run, progress=False)
     curve = json.loads((run / "policies" / "daft" / "seed0" / "curve.json").read_text())
     assert curve["meta"]["n_latents"] == 0
-    assert [sorted(p) for p in curve["curve"]] == [["iteration", "reward"]] * 2
+    assert [sorted(p) for p in curve["curve"]] == [["env_steps", "iteration", "reward"]] * 2
+    pc = load_config(CONFIG, "tiny", sets).policy
+    assert [p["env_steps"] for p in curve["curve"]] == [k * pc.horizon * pc.envs for k in (1, 2)]  # real steps so far
     assert torch.load(run / "policies" / "daft" / "seed0" / "policy.pt", weights_only=False)["config"]["n_latents"] == 0
     assert out["evaluate"]["table"]["daft"]["3-P (L+O)"]["seeds"] == 1
 

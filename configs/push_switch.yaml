@@ -74,6 +74,8 @@ profiles:
       start_stride: 5
       checkpoint_every: 1
       curve_episodes: 1
+      # the goal-conditioned learner through one world model and on the real simulator: both of its sources
+      methods: [daft, gnn, self_attention, deep_sets, daft@her, model_free@her]
       ppo: {hidden: [16, 16], embed: 16, minibatch: 16, epochs: 2}
       her: {iterations: 2, envs: 8, horizon: 4, updates: 2, batch: 16, buffer: 50, hidden: [16], embed: 16, heads: 2, real_envs: 2}
     evaluate: {episodes: 1, adapt_episodes: 1, adapt_steps: 6}

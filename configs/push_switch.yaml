@@ -79,7 +79,7 @@ profiles:
       ppo: {hidden: [16, 16], embed: 16, minibatch: 16, epochs: 2}
       her: {iterations: 2, envs: 8, horizon: 4, updates: 2, batch: 16, buffer: 50, hidden: [16], embed: 16, heads: 2, real_envs: 2}
     evaluate: {episodes: 1, adapt_episodes: 1, adapt_steps: 6}
-  # cpu: the whole pipeline on a 2-core CPU in about 15 minutes: larger learning rates, fewer steps, one seed
+  # cpu: the whole pipeline on a 2-core CPU in about 18 minutes: larger learning rates, fewer steps, one seed
   cpu:
     workers: 2
     model:

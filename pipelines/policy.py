@@ -396,12 +396,14 @@ def _train_one(
     her = is_her(method)
     if her:  # the goal-conditioned learner: short imagined branches, or real envs (model_free@her)
         hs = pc.her
+        # the datasets' episodes, read once: the imagined starts and, with ``data``, the replayed trajectories
+        episodes = start_episodes(run_dir, pc) if hs.data or not model_free else []
         if model_free:
             ids = [pc.real_envs[k % len(pc.real_envs)] for k in range(hs.real_envs)]
             source: Any = RealEnv([lambda i=i: make_env(cfg, i) for i in ids], seed)
             n_latents = 0
         else:
-            pool = start_pool(run_dir, model, pc)
+            pool = StartPool(model, episodes, pc.start_stride)
             source = ImaginedEnv(model, pool, hs.envs, hs.horizon, seed=seed)
             n_latents = 0 if pool.obs.latents is None else pool.obs.latents.shape[-1]
         horizon, iterations = hs.horizon, hs.iterations
@@ -423,7 +425,6 @@ def _train_one(
     if her:
         learner: Any = HER(model.spec, n_latents, pc.her, horizon, model.norm, seed=seed)
         if pc.her.data:  # the datasets' real trajectories, θ read off each as the imagined starts have it
-            episodes = start_episodes(run_dir, pc)
             with torch.no_grad():
                 thetas = [model.context_latents(ep) if n_latents else None for ep in episodes]
             learner.add_data(episodes, thetas)

@@ -233,29 +233,15 @@ class SegmentBuffer:
         """Real trajectories (``attrs [E, T, M, D]``, ``actions [E, T, A]``; transition t is s^t, a^t →
         s^{t+1}) cut into segments of ``H`` transitions, each segment one episode; ``latents [E, M, K]``
         as a model reads them off each trajectory."""
-        T = episodes.attrs.shape[1]
-        E = episodes.attrs.shape[0]
+        E, T = episodes.attrs.shape[:2]
+        cls, present = episodes.cls.long(), episodes.present.bool()
+
+        def at(t: int) -> Observation:
+            return Observation(episodes.attrs[:, t], cls, present, episodes.agent[:, t], latents)
+
         for t0 in range(0, T - self.H, self.H):
-            states, nexts = [], []
-            for t in range(t0, t0 + self.H):
-                states.append(
-                    Observation(
-                        episodes.attrs[:, t],
-                        episodes.cls.long(),
-                        episodes.present.bool(),
-                        episodes.agent[:, t],
-                        latents,
-                    )
-                )
-                nexts.append(
-                    Observation(
-                        episodes.attrs[:, t + 1],
-                        episodes.cls.long(),
-                        episodes.present.bool(),
-                        episodes.agent[:, t + 1],
-                        latents,
-                    )
-                )
+            states = [at(t) for t in range(t0, t0 + self.H)]
+            nexts = [at(t + 1) for t in range(t0, t0 + self.H)]
             ended = torch.zeros(self.H, E, dtype=torch.bool)
             ended[-1] = True
             self.add(states, episodes.actions[:, t0 : t0 + self.H].transpose(0, 1).float(), nexts, ended)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
+import zlib
 from collections.abc import Sequence
+from pathlib import Path
 
 import lightning as L
 import numpy as np
@@ -14,10 +17,40 @@ from envs.errors import DatasetError
 from envs.spec import EnvSpec
 
 
+def episode_split(
+    path: str | os.PathLike, n_episodes: int, val_fraction: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(training, held-out) episode indices of one dataset file, the training ones in drawn order.
+
+    The permutation is seeded by the run's seed and the file's name alone, so the normaliser, every
+    world model (whatever other files it reads beside this one), the reward head and every held-out
+    figure hold out the same episodes of a file. (Drawn from one stream over a model's list of files,
+    a baseline that reads D_single first held out other D_multi episodes than DAFT's Step 2.)
+    """
+    order = np.random.default_rng([seed, zlib.crc32(Path(path).stem.encode())]).permutation(n_episodes)
+    n_val = round(n_episodes * val_fraction) if n_episodes > 1 else 0
+    return order[n_val:], np.sort(order[:n_val])
+
+
+def write_splits(paths: Sequence[str | os.PathLike], val_fraction: float, seed: int, out: Path) -> dict:
+    """Record every file's held-out episodes in ``out`` (JSON), for a run directory: what no model trained on."""
+    record: dict = {"seed": seed, "val_fraction": val_fraction, "held_out": {}}
+    for path in paths:
+        with open_dataset(path) as f:
+            E = int(f.attrs["n_episodes"])
+        record["held_out"][Path(path).stem] = episode_split(path, E, val_fraction, seed)[1].tolist()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(f".{os.getpid()}.tmp")  # parallel model jobs write the same record
+    tmp.write_text(json.dumps(record, indent=1))
+    tmp.replace(out)
+    return record
+
+
 class TrajectoryDataModule(L.LightningDataModule):
     """Windows of ``window`` steps from one or more files of one spec, split into train/val by episode.
 
-    Splitting by episode (not by window) keeps overlapping windows of one episode out of both sets.
+    Splitting by episode (not by window) keeps overlapping windows of one episode out of both sets;
+    each file's split is :func:`episode_split`'s, the same in every module that reads the file.
     ``train_fraction`` trains on that share of each file's training episodes (at least one); the
     held-out episodes stay the same, so models trained on less data are scored on the same windows.
     Files of different object counts mix: :func:`~envs.datasets.collate` pads objects, ``present``
@@ -54,7 +87,6 @@ class TrajectoryDataModule(L.LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is not None:
             return
-        rng = np.random.default_rng(self.seed)
         train, val = [], []
         for path in self.paths:
             with open_dataset(path, self.spec) as f:
@@ -62,14 +94,12 @@ class TrajectoryDataModule(L.LightningDataModule):
                 E = int(f.attrs["n_episodes"])
             if self.spec is None:
                 self.spec = spec
-            order = rng.permutation(E)
-            n_val = round(E * self.val_fraction) if E > 1 else 0
+            rest, held = episode_split(path, E, self.val_fraction, self.seed)
             skip = self.skip_success
-            rest = order[n_val:]
             rest = rest[: max(1, round(len(rest) * self.train_fraction))]
             train.append(TrajectoryWindows(path, self.window, self.spec, sorted(rest.tolist()), skip))
-            if n_val:
-                val.append(TrajectoryWindows(path, self.window, self.spec, sorted(order[:n_val].tolist()), skip))
+            if len(held):
+                val.append(TrajectoryWindows(path, self.window, self.spec, held.tolist(), skip))
         self.train_set = ConcatDataset(train)
         self.val_set = ConcatDataset(val) if val else None
 

@@ -21,7 +21,7 @@ import lightning as L
 import numpy as np
 import torch
 
-from envs.datamodule import TrajectoryDataModule
+from envs.datamodule import TrajectoryDataModule, write_splits
 from envs.datasets import file_spec
 from envs.errors import DaftError
 from pipelines.collect import dataset_path, require_datasets
@@ -137,6 +137,10 @@ def run_model(
     require_datasets(run_dir, [mc.single, *mc.multi], "model")
     torch.set_num_threads(mc.trainer.threads)
     spec = _check_datasets(cfg, run_dir, [mc.single, *mc.multi])
+    # the held-out episodes of every dataset, the same for every model and figure: on record in the run
+    write_splits(
+        [dataset_path(run_dir, n) for n in (mc.single, *mc.multi)], mc.val_fraction, cfg.seed, splits_path(run_dir)
+    )
     name = "daft" + (f"-{variant}" if variant else "")
     mdir = run_dir / "models" / name
     path = {s: mdir / f"step{s}.pt" for s in ("1", "2.1", "2.2")}
@@ -351,6 +355,11 @@ def _figure(model: DAFTWorldModel, run_dir: Path, variant: str | None) -> Path:
         labels[key] = (box.attribute_names(), box.attribute_names())
     name = "graphs" + (f"-{variant}" if variant else "") + ".png"
     return heatmaps(figs_l, figs_t, labels, run_dir / "figures" / name, f"learned vs true graphs ({model.stage})")
+
+
+def splits_path(run_dir: Path) -> Path:
+    """``RUN_DIR/data/splits.json``: each dataset's held-out episodes (:func:`envs.datamodule.episode_split`)."""
+    return Path(run_dir) / "data" / "splits.json"
 
 
 def outcome_path(run_dir: Path) -> Path:

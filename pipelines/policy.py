@@ -215,7 +215,7 @@ def data_stats(run_dir: Path, cfg: Config | None) -> DataStats:
     specs = [file_spec(p) for p in paths]
     spec = specs[0].with_max_objects(max(s.max_objects for s in specs))
     norm = Normalizer(spec)
-    norm.fit(sample_windows(paths, spec, cfg.seed), SpecTensors(spec))
+    norm.fit(sample_windows(paths, spec, cfg.seed, val_fraction=cfg.model.val_fraction), SpecTensors(spec))
     return DataStats(spec, norm)
 
 

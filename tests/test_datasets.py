@@ -104,6 +104,32 @@ def test_a_share_of_the_data_trains_on_fewer_episodes_and_holds_out_the_same(mul
         TrajectoryDataModule(multi_dataset, window=5, batch_size=4, train_fraction=0.0)
 
 
+def test_no_held_out_episode_is_in_any_models_training_windows(multi_dataset, tmp_path):
+    """One split per file: a model that reads another file first (a baseline: D_single, then D_multi)
+    holds out the same episodes of each file as a model that reads it alone, and the record says which."""
+    from envs.datamodule import write_splits
+    from worldmodel.outcome import transitions
+
+    other = tmp_path / "single.h5"
+    collect("daft/PushSwitch-Single-v2", episodes=6, out=other, seed=0, progress=False)
+    alone = TrajectoryDataModule(multi_dataset, window=5, batch_size=4, val_fraction=0.5, seed=2)
+    both = TrajectoryDataModule([other, multi_dataset], window=5, batch_size=4, val_fraction=0.5, seed=2)
+    alone.setup(), both.setup()
+    held = {e for e, _ in alone.val_set.datasets[0].index}
+    assert held and held == {e for e, _ in both.val_set.datasets[1].index}
+    for dm in (alone, both):
+        for d in dm.train_set.datasets:
+            if d.path == multi_dataset:
+                assert not {e for e, _ in d.index} & held
+    record = write_splits([other, multi_dataset], 0.5, 2, tmp_path / "splits.json")
+    assert set(record["held_out"][multi_dataset.stem]) == held
+    # the reward head's held-out steps are the same episodes' (4 episodes of equal length: 2 held out)
+    spec = alone.spec
+    val, _ = transitions([multi_dataset], spec, "val", 0.5, 2)
+    train, _ = transitions([multi_dataset], spec, "train", 0.5, 2)
+    assert val.attrs.shape[0] == train.attrs.shape[0]
+
+
 def test_pixel_files_hold_frames_and_masks(pixel_dataset):
     ds = TrajectoryWindows(pixel_dataset, window=4)
     item = ds[0]

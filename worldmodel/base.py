@@ -150,16 +150,23 @@ class Normalizer(nn.Module):
         return (agent - self.agent_mean) / self.agent_std
 
 
-def sample_windows(paths: list, spec: EnvSpec, seed: int = 0, windows: int = 2048) -> list[ObjectBatch]:
-    """Up to ``windows`` two-step windows of each file, one batch a file: enough for :meth:`Normalizer.fit`
-    where no world model's statistics are at hand (the reward head, a model-free policy)."""
+def sample_windows(
+    paths: list, spec: EnvSpec, seed: int = 0, windows: int = 2048, val_fraction: float = 0.1
+) -> list[ObjectBatch]:
+    """Up to ``windows`` two-step windows of each file's training episodes, one batch a file: enough for
+    :meth:`Normalizer.fit` where no world model's statistics are at hand (the reward head, a model-free
+    policy); the held-out episodes are :func:`envs.datamodule.episode_split`'s, as the models'."""
     import numpy as np
 
-    from envs.datasets import TrajectoryWindows, collate
+    from envs.datamodule import episode_split
+    from envs.datasets import TrajectoryWindows, collate, open_dataset
 
     batches = []
     for path in paths:
-        ds = TrajectoryWindows(path, window=2, spec=spec)
+        with open_dataset(path, spec) as f:
+            E = int(f.attrs["n_episodes"])
+        train = sorted(episode_split(path, E, val_fraction, seed)[0].tolist())
+        ds = TrajectoryWindows(path, window=2, spec=spec, episodes=train)
         pick = np.random.default_rng(seed).permutation(len(ds))[:windows]
         batches.append(collate([ds[int(k)] for k in pick]))
     return batches

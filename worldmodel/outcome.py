@@ -78,10 +78,11 @@ class OutcomeModel(nn.Module):
 # ------------------------------------------------------------------------------ data
 def transitions(paths: list[Path], spec: EnvSpec, episodes: str = "train", val_fraction: float = 0.1, seed: int = 0):
     """Every step of the files' ``episodes`` ("train", "val" or "all") as (state after the step, success,
-    failure); the held-out split is the world model's (envs.datamodule: a seeded permutation per file)."""
+    failure); the held-out split is the world model's (:func:`envs.datamodule.episode_split`)."""
+    from envs.datamodule import episode_split
+
     attrs, agent, cls, present, succ, fail = [], [], [], [], [], []
     M = spec.max_objects
-    rng = np.random.default_rng(seed)  # one stream over the files, as the datamodule draws its split
     for path in paths:
         with h5py.File(path, "r") as f:
             if "successes" not in f:
@@ -90,9 +91,8 @@ def transitions(paths: list[Path], spec: EnvSpec, episodes: str = "train", val_f
                     "collect it again to train a reward and termination head"
                 )
             E = len(f["length"])
-            order = rng.permutation(E)
-            n_val = round(E * val_fraction) if E > 1 else 0
-            pick = {"train": order[n_val:], "val": order[:n_val], "all": order}[episodes]
+            rest, held = episode_split(path, E, val_fraction, seed)
+            pick = {"train": rest, "val": held, "all": np.arange(E)}[episodes]
             length = f["length"][:]
             a, g, c, p = f["attrs"][:], f["agent"][:], f["cls"][:], f["present"][:]
             s, fl = f["successes"][:], f["failures"][:]
@@ -160,7 +160,7 @@ def train_outcome(
     torch.manual_seed(seed)
     state, labels = transitions(paths, spec, "train", val_fraction, seed)
     model = OutcomeModel(spec, hidden)
-    model.norm.fit(sample_windows(paths, spec, seed), model.tensors)
+    model.norm.fit(sample_windows(paths, spec, seed, val_fraction=val_fraction), model.tensors)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     g = torch.Generator().manual_seed(seed)
     success = torch.nonzero(labels[:, 0] > 0).squeeze(-1)

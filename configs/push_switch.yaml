@@ -29,9 +29,12 @@ defaults:
     # GNN, self-attention and deep sets on D_multi
     baseline: {steps: 20000, lr: 2.5e-5, batch_size: 100, window: 10}
     daft: {action_reach: true, relative_scale: 0.02}
-  # D.2.4: PPO on trajectories imagined by each world model from real D_multi states; one policy per method and seed
+  # METHOD@options: object-indexed options planned through each world model, and through the true simulator
+  # (the ceiling), at evaluation time (policy/options.py). D.2.4: PPO on trajectories imagined by each world
+  # model from real D_multi states; one policy per method and seed
   policy:
-    methods: [daft, gnn, self_attention, deep_sets, daft@her, gnn@her, self_attention@her, deep_sets@her, model_free@her]
+    methods: [daft@options, gnn@options, self_attention@options, deep_sets@options, simulator@options,
+              daft, gnn, self_attention, deep_sets, daft@her, gnn@her, self_attention@her, deep_sets@her, model_free@her]
     seeds: [0, 1, 2]
     iterations: 300
     envs: 256
@@ -75,7 +78,7 @@ profiles:
       checkpoint_every: 1
       curve_episodes: 1
       # the goal-conditioned learner through one world model and on the real simulator: both of its sources
-      methods: [daft, gnn, self_attention, deep_sets, daft@her, model_free@her]
+      methods: [daft@options, daft, gnn, self_attention, deep_sets, daft@her, model_free@her]
       ppo: {hidden: [16, 16], embed: 16, minibatch: 16, epochs: 2}
       her: {iterations: 2, envs: 8, horizon: 4, updates: 2, batch: 16, buffer: 50, hidden: [16], embed: 16, heads: 2, real_envs: 2}
     evaluate: {episodes: 1, adapt_episodes: 1, adapt_steps: 6}

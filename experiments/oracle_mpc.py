@@ -1,12 +1,14 @@
-"""CEM-MPC with the true simulator as its model: the planner's ceiling on Push & Switch.
+"""The planners with the true simulator as their model: their ceiling on Push & Switch.
 
-Every candidate action sequence is played out in the env itself from a snapshot of the episode
-(`PushSwitchEnv.snapshot` / `restore`), with the settings `policy.learner=mpc` uses through a
-learned world model (5 iterations × 200 samples, top 10 %, the plan shifted to warm-start the next
-step). What this solves, MPC through a perfect world model would; what it does not, no model helps.
+Every candidate is played out in the (unwrapped) env itself from a snapshot of the episode
+(`PushSwitchEnv.snapshot` / `restore`). ``--controller cem``: CEM over raw actions with the settings
+`policy.learner=mpc` uses through a learned world model (5 iterations × 200 samples, top 10 %, the
+plan shifted to warm-start the next step); ``--controller options``: the object-indexed options of
+`policy/options.py`, the planner of the ``METHOD@options`` rows. What a planner solves here, it
+would through a perfect world model; what it does not, no model helps.
 
-    python -m experiments.oracle_mpc [--envs daft/PushSwitch-2S-v3 ...] [--episodes 4] [--horizon 10]
-        [--samples 200] [--iterations 5] [--reach 2] [--max-steps N]
+    python -m experiments.oracle_mpc [--controller cem|options] [--envs daft/PushSwitch-2S-v3 ...]
+        [--episodes 4] [--horizon 10] [--samples 200] [--iterations 5] [--reach 2] [--max-steps N]
 """
 
 from __future__ import annotations
@@ -22,7 +24,9 @@ from rich.table import Table
 
 from envs.registry import make
 from policy.config import CEMSettings
+from policy.imagination import observation
 from policy.mpc import cem
+from policy.options import OptionAgent, SimulatorRollouts
 from policy.shaping import ReachPotential
 
 
@@ -34,13 +38,29 @@ def reach_potential(base, potential: ReachPotential) -> float:
     return float(potential(t["objects"], t["cls"], t["present"], t["agent"], rewards))
 
 
+def options_episode(env_id: str, seed: int, max_steps: int | None = None) -> tuple[bool, float, int]:
+    """One episode of object-indexed options planned through the simulator: success, return, steps."""
+    env = make(env_id) if max_steps is None else make(env_id, max_steps=max_steps)
+    obs, _ = env.reset(seed=seed)
+    agent = OptionAgent(SimulatorRollouts(env))
+    total, steps = 0.0, 0
+    while True:
+        obs, r, terminated, truncated, info = env.step(agent.act(observation(obs))[0].numpy())
+        total, steps = total + r, steps + 1
+        if terminated or truncated:
+            env.close()
+            return bool(info["is_success"]), total, steps
+
+
 def episode(
     env_id: str, seed: int, settings: CEMSettings, reach: float = 0.0, max_steps: int | None = None
 ) -> tuple[bool, float, int]:
-    """One episode planned through the simulator: success, return, steps.
+    """One episode planned by CEM through the simulator: success, return, steps.
 
     ``reach`` > 0 adds the reach shaping ``policy.reach`` adds to MPC through a model; undiscounted
     over a plan it comes to ``reach`` × Φ(s_H) up to a constant, which is what is added here.
+    Candidates step the unwrapped env: through gymnasium's TimeLimit they would count as real steps,
+    and the first real step would end the episode.
     """
     env = make(env_id) if max_steps is None else make(env_id, max_steps=max_steps)
     base = env.unwrapped
@@ -56,7 +76,8 @@ def episode(
             for sequence in actions.numpy():
                 base.restore(snap)
                 values.append(
-                    sum(env.step(a)[1] for a in sequence) + (reach * reach_potential(base, potential) if reach else 0.0)
+                    sum(base.step(a)[1] for a in sequence)
+                    + (reach * reach_potential(base, potential) if reach else 0.0)
                 )
             return torch.tensor(values)
 
@@ -73,6 +94,7 @@ def episode(
 
 def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--controller", choices=("cem", "options"), default="cem")
     ap.add_argument("--envs", nargs="+", default=["daft/PushSwitch-2S-v3"])
     ap.add_argument("--max-steps", type=int, help="episode length (default: the env's)")
     ap.add_argument("--episodes", type=int, default=4)
@@ -84,13 +106,18 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = ap.parse_args(argv)
     settings = CEMSettings(horizon=args.horizon, samples=args.samples, iterations=args.iterations)
     title = f"CEM-MPC through the true simulator (horizon {args.horizon}, {args.samples} samples, reach {args.reach:g})"
+    if args.controller == "options":
+        title = "Object-indexed options planned through the true simulator (policy/options.py)"
     table = Table(title=title)
     table.add_column("setting", no_wrap=True)
     for col in ("episodes", "success", "mean return", "mean steps", "s / episode"):
         table.add_column(col, justify="right")
     for env_id in args.envs:
         t0 = time.perf_counter()
-        runs = [episode(env_id, args.seed + e, settings, args.reach, args.max_steps) for e in range(args.episodes)]
+        if args.controller == "options":
+            runs = [options_episode(env_id, args.seed + e, args.max_steps) for e in range(args.episodes)]
+        else:
+            runs = [episode(env_id, args.seed + e, settings, args.reach, args.max_steps) for e in range(args.episodes)]
         wins, returns, steps = zip(*runs, strict=True)
         table.add_row(
             make(env_id).unwrapped.task.split,

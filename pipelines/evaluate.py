@@ -31,6 +31,7 @@ from pipelines.policy import (
     base_method,
     base_methods,
     is_her,
+    is_options,
     load_method,
     load_policy,
     load_run_outcome,
@@ -41,6 +42,7 @@ from pipelines.policy import (
 from policy.config import CEMSettings
 from policy.deploy import adapt, run_episodes, run_episodes_together
 from policy.mpc import MPCAgent, SimulatorPlanner
+from policy.options import ModelRollouts, OptionAgent, OptionSettings, SimulatorRollouts
 
 
 def slug(env_id: str) -> str:
@@ -143,7 +145,7 @@ def _evaluate_method(
     model = None
     # (horizon, split, seed): the table's, then Table A9's other planning horizons (world models, MPC)
     todo: list[tuple[int | None, str, int]] = [(None, e, s) for e in ev.splits for s in pc.seeds]
-    plans = pc.learner == "mpc" and not is_her(method)
+    plans = pc.learner == "mpc" and not is_her(method) and not is_options(method)
     if plans and method not in ("random", "simulator"):
         todo += [(h, e, s) for h in ev.horizons if h != pc.cem.horizon for e in horizon_splits(cfg) for s in pc.seeds]
     with Progress(disable=not progress, transient=True) as bar:
@@ -159,6 +161,14 @@ def _evaluate_method(
                 t0 = time.perf_counter()
                 if method == "random":  # the floor: uniform actions
                     r = run_episodes(env, random_actor(env, seed), ev.episodes, seed, latents, None)
+                elif is_options(method):  # object-indexed options through the model, or the simulator
+                    if base_method(method) == "simulator":
+                        rollouts = SimulatorRollouts(env)
+                    else:
+                        model = model or load_method(run_dir, method, cfg)
+                        rollouts = ModelRollouts(model, theta, OptionSettings().memory)
+                    agent = OptionAgent(rollouts)
+                    r = run_episodes(env, agent.act, ev.episodes, seed, latents, None, on_reset=agent.reset)
                 elif method == "simulator":  # the ceiling: CEM through the true simulator
                     planner = SimulatorPlanner(env, pc.simulator_cem or pc.cem, seed=seed)
                     r = run_episodes(env, planner.act, ev.episodes, seed, latents, None, on_reset=planner.reset)
@@ -255,7 +265,7 @@ def aggregate_horizons(cfg: Config, results: dict[str, Any]) -> dict[str, Any]:
     if not cfg.evaluate.horizons or pc.learner != "mpc":
         return {}
     out: dict[str, Any] = {}
-    for method in (m for m in pc.methods if m not in ("random", "simulator") and not is_her(m)):
+    for method in (m for m in pc.methods if m not in ("random", "simulator") and not is_her(m) and not is_options(m)):
         out[method] = {}
         for h in sorted({pc.cem.horizon, *cfg.evaluate.horizons}):
             key = "" if h == pc.cem.horizon else f"/H{h}"

@@ -16,6 +16,10 @@ A method with the suffix ``@her`` (``daft@her``, ``gnn@her``, ``model_free@her``
 (or, for ``model_free@her``, the real simulator) with the goal-conditioned learner of
 :mod:`policy.her` in place of PPO (``policy.her`` sets it), so one run's table has both learners'
 rows; its policy lives in ``RUN_DIR/policies/METHOD@her/``.
+
+A method with the suffix ``@options`` (``daft@options``, ``gnn@options``, ``simulator@options``) plans
+object-indexed options through that world model (or the true simulator: the ceiling) at evaluation
+time (:mod:`policy.options`, Push & Switch); it trains nothing here.
 """
 
 from __future__ import annotations
@@ -51,11 +55,18 @@ from worldmodel.training import load_model
 REFERENCES = ("model_free", "random", "simulator")
 #: the suffix of a method learned by the goal-conditioned learner (policy/her.py) instead of PPO
 HER_SUFFIX = "@her"
+#: the suffix of a method that plans object-indexed options through its model (policy/options.py)
+OPTIONS_SUFFIX = "@options"
 
 
 def base_method(method: str) -> str:
-    """The world model (or reference) of a method: ``daft@her`` → ``daft``."""
-    return method.removesuffix(HER_SUFFIX)
+    """The world model (or reference) of a method: ``daft@her`` → ``daft``, ``gnn@options`` → ``gnn``."""
+    return method.removesuffix(HER_SUFFIX).removesuffix(OPTIONS_SUFFIX)
+
+
+def is_options(method: str) -> bool:
+    """Whether a method plans object-indexed options at evaluation time (nothing to train)."""
+    return method.endswith(OPTIONS_SUFFIX)
 
 
 def is_her(method: str) -> bool:
@@ -114,6 +125,12 @@ def check_methods(cfg: Config, methods: list[str]) -> None:
             )
         if is_her(method) and m in ("random", "simulator"):
             raise ConfigError(f"method {method!r}: {m} learns no policy, so it has no {HER_SUFFIX} form")
+        if is_options(method):
+            if m in ("random", "model_free"):
+                raise ConfigError(f"method {method!r}: options are planned through a model, and {m} has none")
+            if cfg.benchmark != "push_switch":
+                raise ConfigError(f"method {method!r}: object-indexed options are Push & Switch's (policy/options.py)")
+            continue
         if m == "simulator" and (cfg.policy is None or cfg.policy.learner != "mpc"):
             raise ConfigError("method 'simulator' plans through the true simulator: it needs policy.learner: mpc")
 
@@ -329,7 +346,7 @@ def run_policy(cfg: Config, run_dir: Path, progress: bool = True, stop_after: in
     require_models(cfg, run_dir, pc.methods)
     torch.set_num_threads(cfg.model.trainer.threads)
     summary: dict[str, Any] = {}
-    todo = [(m, s) for m in pc.methods for s in pc.seeds if m not in ("random", "simulator")]
+    todo = [(m, s) for m in pc.methods for s in pc.seeds if m not in ("random", "simulator") and not is_options(m)]
     if pc.learner == "mpc":  # CEM plans at evaluation time: only the goal-conditioned learner's policies train
         todo = [(m, s) for m, s in todo if is_her(m)]
         if not todo:
@@ -371,7 +388,7 @@ def run_models_and_policies(cfg: Config, run_dir: Path, progress: bool = True) -
     order = sorted(missing, key=lambda m: m not in cfg.model.baselines)  # baselines first, else as listed
     jobs: list[tuple[Job, int | None]] = [(_model_jobs(cfg, run_dir, [m], shown)[0], None) for m in order]
     for m in pc.methods:
-        if m == "random":
+        if m == "random" or is_options(m):  # nothing to train
             continue
         after = order.index(base_method(m)) if base_method(m) in order else None
         for s in pc.seeds:

@@ -70,6 +70,18 @@ def test_oracle_mpc_plans_through_the_simulator(capsys):
     assert "CEM-MPC through the true simulator" in out and "2-S" in out
 
 
+def test_an_oracle_episode_runs_past_its_first_step():
+    """Candidates step the unwrapped env: through gymnasium's TimeLimit (40 steps on 2-S) the 48
+    candidates of the first search were counted as real steps and ended the episode at step 1."""
+    from experiments import oracle_mpc
+    from policy.config import CEMSettings
+
+    settings = CEMSettings(horizon=1, samples=48, iterations=1)
+    _, _, steps = oracle_mpc.episode("daft/PushSwitch-2S-v3", 500, settings, max_steps=3)
+    assert steps == 3
+    assert oracle_mpc.options_episode("daft/PushSwitch-2S-v3", 500, max_steps=3)[2] == 3
+
+
 def test_sparse_outcomes_reads_a_spriteworld_run(tmp_path, capsys):
     from experiments import sparse_outcomes
     from pipelines.run import run_all

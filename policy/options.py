@@ -1,0 +1,236 @@
+"""Object-indexed options for Push & Switch, planned through a model: which object, how hard, how long.
+
+CEM over raw 4-D actions fails this task even with the true simulator as its model: independent
+noise per step averages v3's spring-force push away, and a 10-step horizon ends before most pushes
+pay. The literature's answer for pushing is a higher-level action space: act on one object, and let
+the state give the low-level approach. An option here is
+
+* the object: the next unfinished one, by the scripted expert's rule (boxes nearest first, a box
+  whose goal another box holds parked beside it, then the switches);
+* the approach, from the state alone (no model, nothing touched): the expert's up-over-down path
+  to the point behind the box on the line to its goal (around objects in the way), or to the lever
+  arm's side — :mod:`envs.push_switch.scripted` with no θ and no drive;
+* the push, which the planner chooses: a constant command of ``level`` (action units, along the
+  push direction) held for ``steps`` steps, then ``coast`` steps of rest while the object slides.
+  Under v3's impedance drive a constant command is a constant force, so how far an object goes is
+  θ's doing (mass and friction), and that is what the model must know.
+
+Every (level, steps) pair is one candidate; its ``steps + coast`` actions are imagined through the
+model in one batched rollout, and the candidate whose last step leaves the objects nearest their
+goals (the model's own per-object reward, A1) is executed, open loop. Then the next decision reads
+the new real state. Through the true simulator (:class:`SimulatorRollouts`) the same planner is the
+ceiling of the table's row; through a world model (:class:`ModelRollouts`) it is that model's row.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from envs.push_switch import scripted as S
+from policy.networks import Observation
+from worldmodel.base import Context, State, WorldModel
+
+
+@dataclass(frozen=True)
+class OptionSettings:
+    """The push's candidates: every level × steps pair, each followed by ``coast`` steps of rest."""
+
+    levels: tuple[float, ...] = (0.06, 0.1, 0.15, 0.22, 0.3, 0.4, 0.55, 0.75, 1.0)
+    """push commands, in action units along the push (× 0.05 m of servo offset: v3's force)"""
+    steps: tuple[int, ...] = (2, 4, 6, 9)
+    """steps the command is held"""
+    coast: int = 4
+    """steps of rest after it, so the imagined end is where the object stops"""
+    memory: int = 9
+    """real steps a recurrent model's state is warmed up on before each decision (as MPC's)"""
+
+
+class Rollouts(Protocol):
+    """What an option is scored through: the summed per-object reward after each candidate sequence."""
+
+    def final_reward(self, obs: Observation, actions: Tensor) -> Tensor: ...  # [N, H, A] -> [N]
+
+
+class SimulatorRollouts:
+    """The true simulator as the model: each candidate played out from a snapshot of the env (the
+    unwrapped env, so a TimeLimit wrapper counts real steps only)."""
+
+    def __init__(self, env):
+        self.base = env.unwrapped
+
+    def observe(self, obs, action) -> None:  # the simulator needs no history
+        pass
+
+    def reset(self) -> None:
+        pass
+
+    def final_reward(self, obs: Observation, actions: Tensor) -> Tensor:
+        base = self.base
+        snap = base.snapshot()
+        out = []
+        for seq in actions.numpy():
+            base.restore(snap)
+            for a in seq:
+                _, r, *_ = base.step(a)
+            out.append(r)
+        base.restore(snap)
+        base.release(snap)
+        return torch.tensor(out)
+
+
+class ModelRollouts:
+    """A world model as the model: every candidate imagined in one batched rollout from the real state,
+    the recurrent state warmed up on the last real steps, with θ̂ where the model reads it."""
+
+    def __init__(self, model: WorldModel, latents: Tensor | None, memory: int = 9):
+        self.model, self.latents = model.eval(), latents
+        self.memory: deque[tuple[State, Tensor]] = deque(maxlen=memory)
+
+    def reset(self) -> None:
+        self.memory.clear()
+
+    def observe(self, obs: Observation, action: Tensor) -> None:
+        if self.memory.maxlen:
+            self.memory.append((State(obs.attrs, obs.cls, obs.present, obs.agent), action[None]))
+
+    @torch.no_grad()
+    def final_reward(self, obs: Observation, actions: Tensor) -> Tensor:
+        model, N = self.model, actions.shape[0]
+        ctx: Context = model.start_context(self.latents)
+        for s, a in self.memory:
+            _, _, ctx = model.predict(s, a, ctx)
+        hidden = ctx.hidden
+        tile = State(*(x.repeat_interleave(N, 0) for x in (obs.attrs, obs.cls, obs.present, obs.agent)))
+        lat = None if self.latents is None else self.latents.repeat_interleave(N, 0)
+        ctx = model.start_context(lat)
+        if hidden is not None:  # [rows, ...] of the one real state, one copy per candidate
+            ctx.hidden = hidden.repeat(N, *([1] * (hidden.dim() - 1)))
+        _, rewards, _ = model.rollout(tile, actions.float(), ctx)
+        return (rewards[:, -1] * tile.present).sum(-1)
+
+
+def _target(objects: np.ndarray, cls: np.ndarray, grip: np.ndarray) -> tuple[int, np.ndarray | None] | None:
+    """The object to act on and, for a box, the point to push it to (the expert's choice), or None: done."""
+    K = S.K
+    boxes = [i for i, c in enumerate(cls) if c == 0 and not S._box_done(objects[i])]
+    free = [i for i in boxes if S._occupant(objects, cls, i) is None]
+    if free:
+        i = min(free, key=lambda b: float(np.linalg.norm(objects[b, K : K + 2] - grip[:2])))
+        return i, objects[i, K + 6 : K + 8]
+    if boxes:
+        i = boxes[0]
+        j = S._occupant(objects, cls, i)
+        return i, S._park_point(objects[j, K + 6 : K + 8], objects[i, K + 6 : K + 8])
+    for i, (row, c) in enumerate(zip(objects, cls, strict=True)):
+        if c == 1 and abs(row[K + 3] - row[K + 4]) >= S.SUCCESS_DISTANCE * S.DONE_FRACTION:
+            return i, None
+    return None
+
+
+def _box_ready(agent: np.ndarray, pos: np.ndarray, via: np.ndarray) -> tuple[bool, np.ndarray]:
+    """Whether the fingers are low, behind the box and on the line to ``via``; and the push direction."""
+    grip = agent[:3]
+    d = via - pos
+    u = d / max(float(np.linalg.norm(d)), 1e-9)
+    reach = S.BOX_HALF + S._pusher_reach(u)
+    rel = pos - grip[:2]
+    along, across = float(rel @ u), float(rel[0] * u[1] - rel[1] * u[0])
+    low = abs(grip[2] - S.PUSH_Z) < 0.006
+    ready = low and abs(across) < S.ALIGN and S.BOX_HALF < along < reach + 3 * S.APPROACH_GAP
+    return ready and float(np.linalg.norm(agent[3:5])) < S.SETTLED, u
+
+
+def _lever_ready(agent: np.ndarray, switch: np.ndarray) -> tuple[bool, np.ndarray]:
+    """Whether the fingers wait at the lever arm's side, and the direction that turns it toward its goal."""
+    K, grip = S.K, agent[:3]
+    pivot, angle, goal = switch[K : K + 2], float(switch[K + 3]), float(switch[K + 4])
+    radial = np.array([np.cos(angle), np.sin(angle)])
+    tangent = np.array([-radial[1], radial[0]]) * np.sign(goal - angle)
+    contact = S._lever_contact(pivot, radial, tangent, S.LEVER_CONTACT)
+    rel = grip[:2] - contact
+    behind, off = float(rel @ tangent), float(rel @ radial)
+    low = abs(grip[2] - S.LEVER_Z) < 0.006
+    return low and -3 * S.LEVER_GAP < behind < 0.004 and abs(off) < 0.01, tangent
+
+
+class OptionAgent:
+    """Acts in a Push & Switch episode by object-indexed options, each push planned through ``rollouts``.
+
+    ``act(obs)`` returns one action ``[1, 4]``: an approach step read off the state, or the next step
+    of the push chosen at the last decision. ``reset`` at each new episode.
+    """
+
+    def __init__(self, rollouts: Rollouts, settings: OptionSettings | None = None):
+        self.rollouts, self.s = rollouts, settings or OptionSettings()
+        self.queue: list[np.ndarray] = []
+        self.decisions = 0
+
+    def reset(self) -> None:
+        self.queue = []
+        self.rollouts.reset()
+
+    def candidates(self, direction: np.ndarray, dz: float) -> Tensor:
+        """``[N, H, 4]``: every (level, steps) push along ``direction``, padded with rest to one length."""
+        s = self.s
+        H = max(s.steps) + s.coast
+        rest = np.array([0.0, 0.0, 0.0, S.CLOSED])
+        out = np.tile(rest, (len(s.levels) * len(s.steps), H, 1))
+        for k, (level, n) in enumerate((lv, n) for lv in s.levels for n in s.steps):
+            out[k, :n, :2] = direction * level
+            out[k, :n, 2] = dz
+        return torch.from_numpy(out.astype(np.float32))
+
+    def decide(self, obs: Observation, direction: np.ndarray, dz: float) -> None:
+        """Score every push, queue the best one's steps (the push and its rest)."""
+        cand = self.candidates(direction, dz)
+        best = int(self.rollouts.final_reward(obs, cand).argmax())
+        n = self.s.steps[best % len(self.s.steps)]
+        self.queue = [a for a in cand[best, : n + self.s.coast].numpy()]
+        self.decisions += 1
+
+    @torch.no_grad()
+    def act(self, obs: Observation) -> Tensor:
+        action = self._act(obs)
+        self.rollouts.observe(obs, torch.from_numpy(action))
+        return torch.from_numpy(action)[None]
+
+    def _act(self, obs: Observation) -> np.ndarray:
+        if self.queue:
+            return self.queue.pop(0).astype(np.float32)
+        objects = obs.attrs[0].numpy()
+        cls, agent = obs.cls[0].numpy(), obs.agent[0].numpy()
+        keep = obs.present[0].numpy().astype(bool)
+        objects, cls = objects[keep], cls[keep]
+        choice = _target(objects, cls, agent)
+        if choice is None:  # everything is on its goal: hold still
+            return np.array([0.0, 0.0, 0.0, S.CLOSED], np.float32)
+        i, goal = choice
+        K = S.K
+        if goal is not None:  # a box: around what is in the way, then along the line to the goal
+            pos = objects[i, K : K + 2]
+            via = S._waypoint(pos, goal, S._obstacles(objects, cls, i))
+            ready, u = _box_ready(agent, pos, via)
+            if not ready:
+                return np.append(S._approach(agent[:3], agent[3:6], S._push_start(pos, u)), S.CLOSED).astype(np.float32)
+            self.decide(obs, u, (S.PUSH_Z - agent[2]) / S.ACTION_SCALE)
+        else:
+            ready, tangent = _lever_ready(agent, objects[i])
+            if not ready:
+                return np.append(self._lever_approach(agent, objects[i]), S.CLOSED).astype(np.float32)
+            self.decide(obs, tangent, (S.LEVER_Z - agent[2]) / S.ACTION_SCALE)
+        return self.queue.pop(0).astype(np.float32)
+
+    @staticmethod
+    def _lever_approach(agent: np.ndarray, switch: np.ndarray) -> np.ndarray:
+        K = S.K
+        pivot, angle, goal = switch[K : K + 2], float(switch[K + 3]), float(switch[K + 4])
+        radial = np.array([np.cos(angle), np.sin(angle)])
+        tangent = np.array([-radial[1], radial[0]]) * np.sign(goal - angle)
+        contact = S._lever_contact(pivot, radial, tangent, S.LEVER_CONTACT)
+        return S._approach(agent[:3], agent[3:6], np.array([*(contact - tangent * S.LEVER_GAP), S.LEVER_Z]))

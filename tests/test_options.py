@@ -1,0 +1,78 @@
+"""Object-indexed options (policy/options.py) and the planners' ceiling through the true simulator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from envs.registry import make
+from policy.imagination import observation
+from policy.options import ModelRollouts, OptionAgent, OptionSettings, SimulatorRollouts
+
+
+class Recording(SimulatorRollouts):
+    """The simulator's rollouts, keeping each decision's best predicted final reward."""
+
+    best: list[float]
+
+    def final_reward(self, obs, actions):
+        scores = super().final_reward(obs, actions)
+        self.best = [*getattr(self, "best", []), float(scores.max())]
+        return scores
+
+
+def test_an_executed_push_ends_where_its_plan_through_the_simulator_said():
+    env = make("daft/PushSwitch-2P-v3")
+    obs, _ = env.reset(seed=501)
+    rollouts = Recording(env)
+    agent = OptionAgent(rollouts)
+    agent.reset()
+    for _ in range(60):  # the approach, read off the state; then the first decision
+        obs, r, *_ = env.step(agent.act(observation(obs))[0].numpy())
+        if agent.decisions:
+            break
+    assert agent.decisions == 1, "the fingers never got behind a box"
+    while agent.queue:
+        obs, r, *_ = env.step(agent.act(observation(obs))[0].numpy())
+    assert r == pytest.approx(rollouts.best[0], abs=1e-4)
+    # the push moved the box it was planned for toward its goal
+    env.close()
+
+
+def test_options_through_the_simulator_solve_two_boxes():
+    env = make("daft/PushSwitch-2P-v3")
+    obs, _ = env.reset(seed=500)
+    agent = OptionAgent(SimulatorRollouts(env))
+    for _ in range(100):
+        obs, _, terminated, truncated, info = env.step(agent.act(observation(obs))[0].numpy())
+        if terminated or truncated:
+            break
+    assert info["is_success"]
+    env.close()
+
+
+def test_candidates_push_along_the_direction_then_rest():
+    s = OptionSettings(levels=(0.1, 0.5), steps=(1, 3), coast=2)
+    agent = OptionAgent(SimulatorRollouts(make("daft/PushSwitch-2P-v3")), s)
+    cand = agent.candidates(np.array([0.6, 0.8]), 0.1)
+    assert cand.shape == (4, 5, 4)
+    np.testing.assert_allclose(cand[3, :3, :2].numpy(), [[0.3, 0.4]] * 3, atol=1e-6)
+    assert (cand[3, 3:, :3] == 0).all() and (cand[0, 1:, :3] == 0).all() and (cand[..., 3] == -1).all()
+
+
+def test_model_rollouts_score_every_candidate_in_one_batch():
+    """Through a world model: one reward per candidate, the recurrent state warmed on real steps."""
+    from worldmodel.baselines import make_baseline
+    from envs.push_switch.task import SPEC
+
+    env = make("daft/PushSwitch-2P-v3")
+    obs, _ = env.reset(seed=0)
+    model = make_baseline("gnn", SPEC.with_max_objects(2), hidden=16)
+    rollouts = ModelRollouts(model, None, memory=2)
+    o = observation(obs)
+    rollouts.observe(o, torch.zeros(4))
+    cand = OptionAgent(rollouts).candidates(np.array([1.0, 0.0]), 0.0)
+    scores = rollouts.final_reward(o, cand)
+    assert scores.shape == (cand.shape[0],) and torch.isfinite(scores).all()
+    env.close()

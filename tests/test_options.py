@@ -63,8 +63,8 @@ def test_candidates_push_along_the_direction_then_rest():
 
 def test_model_rollouts_score_every_candidate_in_one_batch():
     """Through a world model: one reward per candidate, the recurrent state warmed on real steps."""
-    from worldmodel.baselines import make_baseline
     from envs.push_switch.task import SPEC
+    from worldmodel.baselines import make_baseline
 
     env = make("daft/PushSwitch-2P-v3")
     obs, _ = env.reset(seed=0)

@@ -8,6 +8,10 @@ The models are built as the config's ``model`` section builds them (DAFT at Step
 the weights. CEM settings are the config's ``policy.cem`` (5 iterations × 200 samples × horizon 10
 by default). ``E`` episodes planned together (``MPCAgent.act_batch``) make one rollout of E × 200
 candidates per CEM iteration; the table gives milliseconds per decision per episode.
+
+A second table times one decision of the object-indexed options (``METHOD@options``, policy/options.py):
+every candidate push imagined through each model in one rollout, and played out through the true
+simulator (the ``simulator@options`` row) from a snapshot.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from pipelines.model import daft_config
 from policy.imagination import observation
 from policy.mpc import MPCAgent
 from policy.networks import Observation
+from policy.options import ModelRollouts, OptionAgent, SimulatorRollouts
 from worldmodel.baselines import make_baseline
 from worldmodel.daft import DAFTWorldModel
 
@@ -79,6 +84,35 @@ def main(argv: Sequence[str] | None = None) -> None:
             row.append(f"{1000 * time_decision(agent, obs, args.repeats) / E:.0f}")
         table.add_row(*row)
     Console().print(table)
+    Console().print(options_table(args.env, models, spec, states[0], args.repeats))
+
+
+def options_table(env_id: str, models: dict, spec, state: dict, repeats: int) -> Table:
+    """ms per options decision (every candidate push scored) through each model and the simulator."""
+    env = make(env_id)
+    env.reset(seed=0)
+    obs = observation(env.unwrapped.symbolic())
+    K = len(spec.latent_names)
+    sources = {
+        n: ModelRollouts(m, torch.zeros(1, spec.max_objects, K) if n == "daft" else None) for n, m in models.items()
+    }
+    sources["simulator"] = SimulatorRollouts(env)
+    agent = OptionAgent(sources["simulator"])
+    cand = agent.candidates(torch.tensor([1.0, 0.0]).numpy(), 0.0)
+    table = Table(title=f"one options decision on {env_id}: {cand.shape[0]} pushes × {cand.shape[1]} steps; ms")
+    table.add_column("model")
+    table.add_column("ms per decision", justify="right")
+    for name, rollouts in sources.items():
+        times = []
+        for i in range(repeats + 1):
+            rollouts.reset()
+            t0 = time.perf_counter()
+            rollouts.final_reward(obs, cand)
+            if i:
+                times.append(time.perf_counter() - t0)
+        table.add_row(name, f"{1000 * sorted(times)[len(times) // 2]:.0f}")
+    env.close()
+    return table
 
 
 if __name__ == "__main__":

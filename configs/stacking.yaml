@@ -61,8 +61,12 @@ defaults:
   # D.2.4: "we follow all the MPC hyper-parameter settings in [17]" (OP3): CEM, 5 iterations × 200 samples, top
   # 10 %, one pick-and-place planned at a time, scored by the model's predicted reward (minus each block's goal
   # distance after the step, plus 1 for each block in place)
+  # METHOD@options first: one pick-and-place at a time, the pick a block that can move, the place its goal
+  # (± 6 mm) or a free cell, every candidate imagined through the model, two steps deep where no single step
+  # puts a block in place (policy/options.py); simulator@options plans through the true simulator (the ceiling)
   policy:
-    methods: [daft, gnn, self_attention, deep_sets, simulator, random]
+    methods: [daft@options, gnn@options, self_attention@options, deep_sets@options, simulator@options,
+              daft, gnn, self_attention, deep_sets, simulator, random]
     learner: mpc
     seeds: [0, 1, 2]
     cem: {horizon: 1, iterations: 5, samples: 200, elite_fraction: 0.1, init_std: 0.6, min_std: 0.05, memory: 4, pick_scale: 0.2}
@@ -116,7 +120,7 @@ profiles:
       eval_batches: 2
       daft: {mlp: 16, gru: 16, binding_hidden: 16, latent_hidden: 16, interaction_hidden: 16}
     policy:
-      methods: [daft, gnn, simulator, random]
+      methods: [daft@options, daft, gnn, simulator, random]
       seeds: [0]
       cem: {iterations: 2, samples: 16}
       simulator_cem: {iterations: 1, samples: 4}

@@ -42,7 +42,7 @@ from pipelines.policy import (
 from policy.config import CEMSettings
 from policy.deploy import adapt, run_episodes, run_episodes_together
 from policy.mpc import MPCAgent, SimulatorPlanner
-from policy.options import ModelRollouts, OptionAgent, OptionSettings, SimulatorRollouts
+from policy.options import ModelRollouts, OptionSettings, SimulatorRollouts, option_agent
 
 
 def slug(env_id: str) -> str:
@@ -161,13 +161,15 @@ def _evaluate_method(
                 t0 = time.perf_counter()
                 if method == "random":  # the floor: uniform actions
                     r = run_episodes(env, random_actor(env, seed), ev.episodes, seed, latents, None)
-                elif is_options(method):  # object-indexed options through the model, or the simulator
+                elif is_options(
+                    method
+                ):  # object-indexed options through the model, or the simulator (policy/options.py)
                     if base_method(method) == "simulator":
                         rollouts = SimulatorRollouts(env)
                     else:
                         model = model or load_method(run_dir, method, cfg)
                         rollouts = ModelRollouts(model, theta, OptionSettings().memory)
-                    agent = OptionAgent(rollouts)
+                    agent = option_agent(cfg.benchmark, rollouts)
                     r = run_episodes(env, agent.act, ev.episodes, seed, latents, None, on_reset=agent.reset)
                 elif method == "simulator":  # the ceiling: CEM through the true simulator
                     planner = SimulatorPlanner(env, pc.simulator_cem or pc.cem, seed=seed)

@@ -234,3 +234,115 @@ class OptionAgent:
         tangent = np.array([-radial[1], radial[0]]) * np.sign(goal - angle)
         contact = S._lever_contact(pivot, radial, tangent, S.LEVER_CONTACT)
         return S._approach(agent[:3], agent[3:6], np.array([*(contact - tangent * S.LEVER_GAP), S.LEVER_Z]))
+
+
+# ------------------------------------------------------------------------------ Stacking
+@dataclass(frozen=True)
+class PlaceSettings:
+    """Stacking's candidates: every block that can move, placed at a state-anchored point."""
+
+    jitter: float = 0.006
+    """m: the goal is also tried this far off in ±x and ±y (where a block lands depends on its mass)"""
+    free_cells: int = 2
+    """free grid cells per block (away from every block and goal): where a block that is in the way goes"""
+    gain: float = 0.5
+    """a first step whose imagined reward gains less than this (Stacking pays 1 per block in place) is
+    planned two steps deep: the second step puts a block in place, the first may clear its way"""
+
+
+class PlaceAgent:
+    """Acts in a Stacking episode one pick-and-place at a time, each planned through ``rollouts``.
+
+    The pick is a block (OP3's object-centric action mode), at its position; only a block that is not
+    already in place (with every block under it in its goal stack) and has nothing on top of it can be
+    picked. The place is one of a few points read off the state: the block's goal (and ± ``jitter``
+    about it), or a free cell of the table. Every candidate is imagined one step ahead; where none puts
+    a block in place, every pair (a candidate, then a block put on its goal) is imagined two steps
+    ahead, so clearing a goal that another block covers is found. The best first step is executed.
+    """
+
+    def __init__(self, rollouts: Rollouts, settings: PlaceSettings | None = None):
+        from envs.stacking import scripted as T
+        from envs.stacking.sim import WORKSPACE
+
+        self.rollouts, self.s, self.T, self.scale = rollouts, settings or PlaceSettings(), T, WORKSPACE
+        self.decisions = 0
+
+    def reset(self) -> None:
+        self.rollouts.reset()
+
+    def _geometry(self, objects: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        """Positions, goals, and the blocks that may be picked: not in place, nothing on top."""
+        T = self.T
+        pos, goal = objects[:, T.K : T.K + 3].astype(np.float64), objects[:, T.K + 7 : T.K + 10].astype(np.float64)
+        done = np.linalg.norm(pos - goal, axis=1) < T.SUCCESS_DISTANCE
+        same = np.linalg.norm(goal[:, None, :2] - goal[None, :, :2], axis=-1) < 1e-6
+        below = same & (goal[None, :, 2] < goal[:, None, 2] - 1e-6)
+        placed = [bool(done[i] and done[below[i]].all()) for i in range(len(pos))]
+        movable = [
+            i for i in range(len(pos)) if not placed[i] and T._topmost(pos, pos[i], pos[i, 2] + T.BLOCK_HALF, i) < 0
+        ]
+        return pos, goal, movable
+
+    def _places(self, pos: np.ndarray, goal: np.ndarray, i: int) -> list[np.ndarray]:
+        j = self.s.jitter
+        out = [goal[i, :2] + d for d in ((0, 0), (j, 0), (-j, 0), (0, j), (0, -j))]
+        taken = np.concatenate([pos[:, :2], goal[:, :2]])
+        free = [c for c in self.T.GRID if np.min(np.linalg.norm(taken - c, axis=1)) > self.T.CLEAR]
+        free.sort(key=lambda c: float(np.linalg.norm(c - pos[i, :2])))
+        return out + free[: self.s.free_cells]
+
+    def _action(self, pick: np.ndarray, place: np.ndarray) -> np.ndarray:
+        return np.clip(np.concatenate([pick[:2], place[:2]]) / self.scale, -1.0, 1.0).astype(np.float32)
+
+    def candidates(self, objects: np.ndarray) -> np.ndarray:
+        """``[N, 4]`` one-step pick-and-places of every movable block (empty: nothing can move)."""
+        pos, goal, movable = self._geometry(objects)
+        out = [self._action(pos[i], p) for i in movable for p in self._places(pos, goal, i)]
+        return np.stack(out) if out else np.zeros((0, 4), np.float32)
+
+    def pairs(self, objects: np.ndarray, first: np.ndarray) -> np.ndarray:
+        """``[N, 2, 4]``: each first step, then each block that can then move put on its goal."""
+        T = self.T
+        pos, goal, _ = self._geometry(objects)
+        out = []
+        for a in first:
+            pick, place = a[:2] * self.scale, a[2:] * self.scale
+            i = int(np.argmin(np.linalg.norm(pos[:, :2] - pick, axis=1)))
+            after = objects.copy()
+            under = [j for j in range(len(pos)) if j != i and np.linalg.norm(pos[j, :2] - place) < T.NEAR]
+            z = max((pos[j, 2] for j in under), default=-T.BLOCK_HALF) + 2 * T.BLOCK_HALF
+            after[i, T.K : T.K + 3] = [place[0], place[1], z]
+            apos, agoal, movable = self._geometry(after)
+            out += [np.stack([a, self._action(apos[j], agoal[j])]) for j in movable]
+        return np.stack(out) if out else np.zeros((0, 2, 4), np.float32)
+
+    @torch.no_grad()
+    def act(self, obs: Observation) -> Tensor:
+        keep = obs.present[0].numpy().astype(bool)
+        objects = obs.attrs[0].numpy()[keep]
+        first = self.candidates(objects)
+        if not len(first):  # every block in place: a pick on an empty spot changes nothing
+            action = self._action(np.full(2, self.scale), np.full(2, self.scale))
+        else:
+            noop = self._action(np.full(2, self.scale), np.full(2, self.scale))[None]
+            scores = self.rollouts.final_reward(obs, torch.from_numpy(np.concatenate([noop, first]))[:, None])
+            gain, best = float(scores[1:].max() - scores[0]), int(scores[1:].argmax())
+            action = first[best]
+            if gain < self.s.gain:
+                two = self.pairs(objects, first)
+                if len(two):
+                    action = two[int(self.rollouts.final_reward(obs, torch.from_numpy(two)).argmax()), 0]
+        self.decisions += 1
+        a = torch.from_numpy(np.asarray(action, np.float32))
+        self.rollouts.observe(obs, a)
+        return a[None]
+
+
+def option_agent(benchmark: str, rollouts: Rollouts) -> OptionAgent | PlaceAgent:
+    """The options of a benchmark: pushes (Push & Switch) or pick-and-places (Stacking)."""
+    if benchmark == "push_switch":
+        return OptionAgent(rollouts)
+    if benchmark == "stacking":
+        return PlaceAgent(rollouts)
+    raise ValueError(f"no object-indexed options for the {benchmark!r} benchmark (push_switch, stacking)")

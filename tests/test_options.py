@@ -76,3 +76,57 @@ def test_model_rollouts_score_every_candidate_in_one_batch():
     scores = rollouts.final_reward(o, cand)
     assert scores.shape == (cand.shape[0],) and torch.isfinite(scores).all()
     env.close()
+
+
+# ------------------------------------------------------------------------------ Stacking
+def _stacking(n: int = 4, seed: int = 500):
+    env = make(f"daft/Stacking-{n}B-v0")
+    obs, _ = env.reset(seed=seed)
+    return env, obs
+
+
+def test_every_stacking_pick_grasps_the_block_it_names():
+    from policy.options import PlaceAgent
+
+    env, obs = _stacking()
+    base = env.unwrapped
+    agent = PlaceAgent(SimulatorRollouts(env))
+    cand = agent.candidates(obs["objects"])
+    pos = obs["objects"][:, 8:11]
+    snap = base.snapshot()
+    for a in cand[::3]:
+        base.restore(snap)
+        named = int(np.argmin(np.linalg.norm(pos[:, :2] - a[:2] * agent.scale, axis=1)))
+        *_, info = base.step(a)
+        assert info["contacts_gripper"][named] and info["contacts_gripper"].sum() == 1
+    base.restore(snap)
+    base.release(snap)
+    env.close()
+
+
+def test_blocks_in_place_or_buried_leave_the_choice():
+    from policy.options import PlaceAgent
+
+    env, obs = _stacking()
+    agent = PlaceAgent(SimulatorRollouts(env))
+    objects = obs["objects"].copy()
+    objects[0, 8:11] = objects[0, 15:18]  # block 0 on its goal (a bottom block's goal is on the table)…
+    objects[0, 10] = objects[0, 17] = 0.025
+    objects[2, 8:10] = objects[1, 8:10]  # … and block 2 stands on block 1
+    objects[2, 10] = objects[1, 10] + 0.05
+    _, _, movable = agent._geometry(objects)
+    assert 0 not in movable and 1 not in movable and 2 in movable and 3 in movable
+    env.close()
+
+
+def test_places_through_the_simulator_stack_four_blocks():
+    from policy.options import PlaceAgent
+
+    env, obs = _stacking()
+    agent = PlaceAgent(SimulatorRollouts(env))
+    for _ in range(8):
+        obs, _, terminated, truncated, info = env.step(agent.act(observation(obs))[0].numpy())
+        if terminated or truncated:
+            break
+    assert info["is_success"]
+    env.close()

@@ -304,7 +304,7 @@ class PlaceAgent:
     def pairs(self, objects: np.ndarray, first: np.ndarray) -> np.ndarray:
         """``[N, 2, 4]``: each first step, then each block that can then move put on its goal."""
         T = self.T
-        pos, goal, _ = self._geometry(objects)
+        pos, _, _ = self._geometry(objects)
         out = []
         for a in first:
             pick, place = a[:2] * self.scale, a[2:] * self.scale

@@ -46,7 +46,11 @@ class OptionSettings:
     steps: tuple[int, ...] = (2, 4, 6, 9)
     """steps the command is held"""
     coast: int = 4
-    """steps of rest after it, so the imagined end is where the object stops"""
+    """steps of rest after it, imagined so the scored end is where the object stops (not executed: the
+    next decision reads the real state as soon as the push ends)"""
+    step_cost: float = 0.002
+    """subtracted from a candidate's score per step held (reward units: m or rad), so of pushes that end
+    alike the shortest is taken: the episode's steps are the budget (20 per switch on 2-S)"""
     memory: int = 9
     """real steps a recurrent model's state is warmed up on before each decision (as MPC's)"""
 
@@ -170,6 +174,7 @@ class OptionAgent:
         self.rollouts, self.s = rollouts, settings or OptionSettings()
         self.queue: list[np.ndarray] = []
         self.decisions = 0
+        self.predicted: float | None = None
 
     def reset(self) -> None:
         self.queue = []
@@ -189,9 +194,12 @@ class OptionAgent:
     def decide(self, obs: Observation, direction: np.ndarray, dz: float) -> None:
         """Score every push, queue the best one's steps (the push and its rest)."""
         cand = self.candidates(direction, dz)
-        best = int(self.rollouts.final_reward(obs, cand).argmax())
+        held = torch.tensor([float(n) for _ in self.s.levels for n in self.s.steps])
+        scores = self.rollouts.final_reward(obs, cand)
+        best = int((scores - self.s.step_cost * held).argmax())
+        self.predicted = float(scores[best])  # the reward the model says the push and its rest end with
         n = self.s.steps[best % len(self.s.steps)]
-        self.queue = [a for a in cand[best, : n + self.s.coast].numpy()]
+        self.queue = list(cand[best, :n].numpy())
         self.decisions += 1
 
     @torch.no_grad()

@@ -11,32 +11,21 @@ from policy.imagination import observation
 from policy.options import ModelRollouts, OptionAgent, OptionSettings, SimulatorRollouts
 
 
-class Recording(SimulatorRollouts):
-    """The simulator's rollouts, keeping each decision's best predicted final reward."""
-
-    best: list[float]
-
-    def final_reward(self, obs, actions):
-        scores = super().final_reward(obs, actions)
-        self.best = [*getattr(self, "best", []), float(scores.max())]
-        return scores
-
-
 def test_an_executed_push_ends_where_its_plan_through_the_simulator_said():
     env = make("daft/PushSwitch-2P-v3")
     obs, _ = env.reset(seed=501)
-    rollouts = Recording(env)
-    agent = OptionAgent(rollouts)
+    agent = OptionAgent(SimulatorRollouts(env))
     agent.reset()
     for _ in range(60):  # the approach, read off the state; then the first decision
         obs, r, *_ = env.step(agent.act(observation(obs))[0].numpy())
         if agent.decisions:
             break
     assert agent.decisions == 1, "the fingers never got behind a box"
-    while agent.queue:
+    while agent.queue:  # the push, then the rest its plan imagined after it
         obs, r, *_ = env.step(agent.act(observation(obs))[0].numpy())
-    assert r == pytest.approx(rollouts.best[0], abs=1e-4)
-    # the push moved the box it was planned for toward its goal
+    for _ in range(agent.s.coast):
+        obs, r, *_ = env.step(np.array([0.0, 0.0, 0.0, -1.0], np.float32))
+    assert r == pytest.approx(agent.predicted, abs=1e-4)
     env.close()
 
 

@@ -14,7 +14,7 @@ from envs.errors import DaftError
 from pipelines.cli import main
 from pipelines.config import ConfigError, load_config
 from pipelines.evaluate import slug
-from pipelines.policy import base_method, base_methods, is_her, run_policy
+from pipelines.policy import base_method, base_methods, is_her, is_options, run_policy
 from pipelines.run import run_all
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,13 +60,16 @@ def test_tiny_run_writes_every_stage_and_the_table(modelled, tmp_path):
     assert {"2-P", "2-S", "3-P (O)", "2-P+2-S (L+S)", "3-P+3-S (L+O+S)"} <= set(splits)
     for method in pc.methods:
         assert list(table[method]) == splits
-        curve = json.loads((run / "policies" / method / "seed0" / "curve.json").read_text())
-        iterations = pc.her.iterations if is_her(method) else pc.iterations
-        assert [p["iteration"] for p in curve["curve"]] == list(range(1, iterations + 1))  # checkpoint_every 1
-        for point in curve["curve"]:
-            assert list(point["success"]) == pc.real_envs and all(0 <= v <= 1 for v in point["success"].values())
-        assert curve["meta"]["n_latents"] == (2 if base_method(method) == "daft" else 0)  # θ: DAFT's mass, friction
-        assert list((run / "policies" / method / "tensorboard").rglob("events.*"))
+        if is_options(method):  # planned at evaluation time: no policy, no curve
+            assert not (run / "policies" / method).exists()
+        else:
+            curve = json.loads((run / "policies" / method / "seed0" / "curve.json").read_text())
+            iterations = pc.her.iterations if is_her(method) else pc.iterations
+            assert [p["iteration"] for p in curve["curve"]] == list(range(1, iterations + 1))  # checkpoint_every 1
+            for point in curve["curve"]:
+                assert list(point["success"]) == pc.real_envs and all(0 <= v <= 1 for v in point["success"].values())
+            assert curve["meta"]["n_latents"] == (2 if base_method(method) == "daft" else 0)  # θ: DAFT's mass, friction
+            assert list((run / "policies" / method / "tensorboard").rglob("events.*"))
         for env_id in ev.splits:
             name = f"{slug(env_id)}-seed0.json"
             r = json.loads((run / "evaluate" / method / name).read_text())
@@ -84,6 +87,7 @@ def test_tiny_run_writes_every_stage_and_the_table(modelled, tmp_path):
                 assert a["theta"] is None
     md = (run / "report.md").read_text()
     assert "| 3-S (L+O) |" in md and "deep_sets" in md
+    assert md.index("Object-indexed options") < md.index("| daft | gnn")  # the planner's table first
     with open(run / "report.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == len(splits) * len(pc.methods)
@@ -200,7 +204,8 @@ def test_every_shipped_config_with_a_policy_runs_its_tiny_profile(modelled, tmp_
             assert (run / "figures" / "episodes.png").exists(), path
         if cfg.evaluate.horizons:  # Table A9: each world model planned at each horizon on its splits
             horizons = out["evaluate"]["horizons"]
-            assert set(horizons) == set(cfg.policy.methods) - {"random", "simulator"}, path
+            planned = {m for m in cfg.policy.methods if is_options(m)}  # options have no CEM horizon
+            assert set(horizons) == set(cfg.policy.methods) - {"random", "simulator"} - planned, path
             assert all(len(h) == len({cfg.policy.cem.horizon, *cfg.evaluate.horizons}) for h in horizons.values())
             assert "## Table A9" in (run / "report.md").read_text(), path
 

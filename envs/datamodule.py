@@ -41,7 +41,9 @@ def write_splits(paths: Sequence[str | os.PathLike], val_fraction: float, seed: 
         record["held_out"][Path(path).stem] = episode_split(path, E, val_fraction, seed)[1].tolist()
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(f".{os.getpid()}.tmp")  # parallel model jobs write the same record
-    tmp.write_text(json.dumps(record, indent=1))
+    lines = [f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in record["held_out"].items()]
+    head = f'{{"seed": {seed}, "val_fraction": {val_fraction}, "held_out": {{\n'
+    tmp.write_text(head + ",\n".join(lines) + "\n}}\n")  # one line a dataset
     tmp.replace(out)
     return record
 

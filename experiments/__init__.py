@@ -5,9 +5,10 @@ them from the repository root as modules::
     python -m experiments.NAME [--help]
 
 ``oracle_mpc``
-    What is the planner's ceiling? CEM-MPC with the policy stage's settings, every candidate played
-    out in the true simulator (from a snapshot): what it cannot solve, no world model would let it.
-    ``python -m experiments.oracle_mpc [--envs ID ...] [--episodes 4] [--horizon 10] [--samples 200] [--reach W]``
+    What is a planner's ceiling? CEM-MPC with the policy stage's settings, or the object-indexed
+    options of ``METHOD@options``, every candidate played out in the true simulator (from a snapshot):
+    what it cannot solve, no world model would let it. ``python -m experiments.oracle_mpc
+    [--controller cem|options] [--envs ID ...] [--episodes 4] [--horizon 10] [--samples 200] [--reach W]``
 
 ``ppo_probe``
     What does PPO in imagination do in the real env as it trains? Every ``--every`` iterations: the

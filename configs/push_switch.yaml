@@ -92,6 +92,10 @@ profiles:
       e2e: {steps: 600, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
       baseline: {steps: 500, lr: 1.0e-3}
     policy:
+      # the goal-conditioned learner through DAFT and on the real simulator only (its three baseline rows
+      # solved nothing at 817d9f0 and cost ~2.5 min): room for the options rows within the 20 minutes
+      methods: [daft@options, gnn@options, self_attention@options, deep_sets@options, simulator@options,
+                daft, gnn, self_attention, deep_sets, daft@her, model_free@her]
       seeds: [0]
       iterations: 150
       ppo: {lr: 1.0e-3, entropy: 0.0}

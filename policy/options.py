@@ -48,6 +48,10 @@ class OptionSettings:
     coast: int = 4
     """steps of rest after it, imagined so the scored end is where the object stops (not executed: the
     next decision reads the real state as soon as the push ends)"""
+    replan: int = 2
+    """> 0: after this many steps of a push, plan it again from the real state (the same object and
+    way; stopping now among the candidates), as MPC replans, so a model's error in a push's first
+    steps is corrected before it adds up; 0: a push runs as planned"""
     step_cost: float = 0.002
     """subtracted from a candidate's score per step held (reward units: m or rad), so of pushes that end
     alike the shortest is taken: the episode's steps are the budget (20 per switch on 2-S)"""
@@ -175,31 +179,36 @@ class OptionAgent:
         self.queue: list[np.ndarray] = []
         self.decisions = 0
         self.predicted: float | None = None
+        self.pushing: tuple[int, bool] | None = None  # the object a push under way acts on, and whether a box
+        self.pushed = 0  # its steps since it was last planned
 
     def reset(self) -> None:
-        self.queue = []
+        self.queue, self.pushing = [], None
         self.rollouts.reset()
 
-    def candidates(self, direction: np.ndarray, dz: float) -> Tensor:
+    def candidates(self, direction: np.ndarray, dz: float, steps: tuple[int, ...] | None = None) -> Tensor:
         """``[N, H, 4]``: every (level, steps) push along ``direction``, padded with rest to one length."""
-        s = self.s
+        s, steps = self.s, steps or self.s.steps
         H = max(s.steps) + s.coast
         rest = np.array([0.0, 0.0, 0.0, S.CLOSED])
-        out = np.tile(rest, (len(s.levels) * len(s.steps), H, 1))
-        for k, (level, n) in enumerate((lv, n) for lv in s.levels for n in s.steps):
+        out = np.tile(rest, (len(s.levels) * len(steps), H, 1))
+        for k, (level, n) in enumerate((lv, n) for lv in s.levels for n in steps):
             out[k, :n, :2] = direction * level
             out[k, :n, 2] = dz
         return torch.from_numpy(out.astype(np.float32))
 
-    def decide(self, obs: Observation, direction: np.ndarray, dz: float) -> None:
-        """Score every push, queue the best one's steps (the push and its rest)."""
-        cand = self.candidates(direction, dz)
-        held = torch.tensor([float(n) for _ in self.s.levels for n in self.s.steps])
+    def decide(self, obs: Observation, direction: np.ndarray, dz: float, again: bool = False) -> None:
+        """Score every push, queue the best one's steps (its rest is imagined, not executed); ``again``:
+        a push under way planned anew, stopping now among the candidates."""
+        steps = (0, *self.s.steps) if again else self.s.steps
+        cand = self.candidates(direction, dz, steps)
+        held = torch.tensor([float(n) for _ in self.s.levels for n in steps])
         scores = self.rollouts.final_reward(obs, cand)
         best = int((scores - self.s.step_cost * held).argmax())
         self.predicted = float(scores[best])  # the reward the model says the push and its rest end with
-        n = self.s.steps[best % len(self.s.steps)]
+        n = steps[best % len(steps)]
         self.queue = list(cand[best, :n].numpy())
+        self.pushed = 0
         self.decisions += 1
 
     @torch.no_grad()
@@ -209,12 +218,16 @@ class OptionAgent:
         return torch.from_numpy(action)[None]
 
     def _act(self, obs: Observation) -> np.ndarray:
-        if self.queue:
-            return self.queue.pop(0).astype(np.float32)
         objects = obs.attrs[0].numpy()
         cls, agent = obs.cls[0].numpy(), obs.agent[0].numpy()
         keep = obs.present[0].numpy().astype(bool)
         objects, cls = objects[keep], cls[keep]
+        if self.queue and self.s.replan and self.pushed >= self.s.replan and self.pushing is not None:
+            self._again(obs, objects, cls, agent)
+        if self.queue:
+            self.pushed += 1
+            return self.queue.pop(0).astype(np.float32)
+        self.pushing = None
         choice = _target(objects, cls, agent)
         if choice is None:  # everything is on its goal: hold still
             return np.array([0.0, 0.0, 0.0, S.CLOSED], np.float32)
@@ -232,7 +245,28 @@ class OptionAgent:
             if not ready:
                 return np.append(self._lever_approach(agent, objects[i]), S.CLOSED).astype(np.float32)
             self.decide(obs, tangent, (S.LEVER_Z - agent[2]) / S.ACTION_SCALE)
+        self.pushing = (i, goal is not None)
+        if not self.queue:  # the model says no push helps: rest a step, then decide again
+            return np.array([0.0, 0.0, 0.0, S.CLOSED], np.float32)
+        self.pushed += 1
         return self.queue.pop(0).astype(np.float32)
+
+    def _again(self, obs: Observation, objects: np.ndarray, cls: np.ndarray, agent: np.ndarray) -> None:
+        """Plan the push under way anew from the real state, along the way it now points."""
+        i, box = self.pushing
+        K = S.K
+        if box:
+            choice = _target(objects, cls, agent)
+            if choice is None or choice[0] != i:
+                self.queue = []
+                return
+            pos = objects[i, K : K + 2]
+            via = S._waypoint(pos, choice[1], S._obstacles(objects, cls, i))
+            d = via - pos
+            self.decide(obs, d / max(float(np.linalg.norm(d)), 1e-9), (S.PUSH_Z - agent[2]) / S.ACTION_SCALE, True)
+        else:
+            _, tangent = _lever_ready(agent, objects[i])
+            self.decide(obs, tangent, (S.LEVER_Z - agent[2]) / S.ACTION_SCALE, True)
 
     @staticmethod
     def _lever_approach(agent: np.ndarray, switch: np.ndarray) -> np.ndarray:

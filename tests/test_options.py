@@ -119,3 +119,16 @@ def test_places_through_the_simulator_stack_four_blocks():
             break
     assert info["is_success"]
     env.close()
+
+
+def test_a_push_under_way_is_planned_again_from_the_real_state():
+    env = make("daft/PushSwitch-2P-v3")
+    obs, _ = env.reset(seed=501)
+    agent = OptionAgent(SimulatorRollouts(env), OptionSettings(replan=2))
+    while not agent.decisions:
+        obs, *_ = env.step(agent.act(observation(obs))[0].numpy())
+    first = len(agent.queue) + 1  # the push's steps, one of them taken
+    for _ in range(2):
+        obs, *_ = env.step(agent.act(observation(obs))[0].numpy())
+    assert first <= 3 or agent.decisions == 2  # after two steps of a longer push, a second decision
+    env.close()

@@ -34,7 +34,8 @@ defaults:
   # model from real D_multi states; one policy per method and seed
   policy:
     methods: [daft@options, gnn@options, self_attention@options, deep_sets@options, simulator@options,
-              daft, gnn, self_attention, deep_sets, daft@her, gnn@her, self_attention@her, deep_sets@her, model_free@her]
+              daft, gnn, self_attention, deep_sets, random, daft@her, gnn@her, self_attention@her, deep_sets@her,
+              model_free@her]
     seeds: [0, 1, 2]
     iterations: 300
     envs: 256
@@ -95,7 +96,7 @@ profiles:
       # the goal-conditioned learner through DAFT and on the real simulator only (its three baseline rows
       # solved nothing at 817d9f0 and cost ~2.5 min): room for the options rows within the 20 minutes
       methods: [daft@options, gnn@options, self_attention@options, deep_sets@options, simulator@options,
-                daft, gnn, self_attention, deep_sets, daft@her, model_free@her]
+                daft, gnn, self_attention, deep_sets, random, daft@her, model_free@her]
       seeds: [0]
       iterations: 150
       ppo: {lr: 1.0e-3, entropy: 0.0}

@@ -98,12 +98,15 @@ def _write_tables(
 
 def learner_groups(methods: list[str]) -> list[tuple[str, list[str]]]:
     """The methods of a table by controller: the planner over object-indexed options (``METHOD@options``)
-    first where the run has it, then the config's learner (PPO or MPC), then ``METHOD@her``, each under
-    a heading of its own; a group without methods is left out."""
+    first where the run has it (with ``random`` beside it too), then the config's learner (PPO or MPC),
+    then ``METHOD@her``, each under a heading of its own; a group without methods is left out."""
     from pipelines.policy import is_her, is_options
 
     planned = [m for m in methods if is_options(m)]
-    groups = [("Object-indexed options planned through each model (policy/options.py)", planned)] if planned else []
+    floor = ["random"] if planned and "random" in methods else []  # every table with its floor
+    groups = (
+        [("Object-indexed options planned through each model (policy/options.py)", planned + floor)] if planned else []
+    )
     own = "policy.learner (PPO in imagination, D.2.4; or CEM-MPC)" if planned else ""
     groups += [(own, [m for m in methods if not is_her(m) and not is_options(m)])]
     groups.append(

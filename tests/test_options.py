@@ -29,16 +29,20 @@ def test_an_executed_push_ends_where_its_plan_through_the_simulator_said():
     env.close()
 
 
-def test_options_through_the_simulator_solve_two_boxes():
-    env = make("daft/PushSwitch-2P-v3")
-    obs, _ = env.reset(seed=500)
-    agent = OptionAgent(SimulatorRollouts(env))
-    for _ in range(100):
+def _solves(env, obs, agent, steps: int) -> bool:
+    """Whether ``agent`` ends the episode of ``env`` solved within ``steps`` steps."""
+    for _ in range(steps):
         obs, _, terminated, truncated, info = env.step(agent.act(observation(obs))[0].numpy())
         if terminated or truncated:
             break
-    assert info["is_success"]
     env.close()
+    return bool(info["is_success"])
+
+
+def test_options_through_the_simulator_solve_two_boxes():
+    env = make("daft/PushSwitch-2P-v3")
+    obs, _ = env.reset(seed=500)
+    assert _solves(env, obs, OptionAgent(SimulatorRollouts(env)), 100)
 
 
 def test_candidates_push_along_the_direction_then_rest():
@@ -112,13 +116,7 @@ def test_places_through_the_simulator_stack_four_blocks():
     from policy.options import PlaceAgent
 
     env, obs = _stacking()
-    agent = PlaceAgent(SimulatorRollouts(env))
-    for _ in range(8):
-        obs, _, terminated, truncated, info = env.step(agent.act(observation(obs))[0].numpy())
-        if terminated or truncated:
-            break
-    assert info["is_success"]
-    env.close()
+    assert _solves(env, obs, PlaceAgent(SimulatorRollouts(env)), 8)
 
 
 def test_a_push_under_way_is_planned_again_from_the_real_state():

@@ -62,8 +62,8 @@ defaults:
   # 10 %, one pick-and-place planned at a time, scored by the model's predicted reward (minus each block's goal
   # distance after the step, plus 1 for each block in place)
   # METHOD@options first: one pick-and-place at a time, the pick a block that can move, the place its goal
-  # (± 6 mm) or a free cell, every candidate imagined through the model, two steps deep where no single step
-  # puts a block in place (policy/options.py); simulator@options plans through the true simulator (the ceiling)
+  # (± 6 mm) or a free cell, every candidate imagined one step ahead through the model (policy/options.py);
+  # simulator@options plans through the true simulator (the ceiling)
   policy:
     methods: [daft@options, gnn@options, self_attention@options, deep_sets@options, simulator@options,
               daft, gnn, self_attention, deep_sets, simulator, random]

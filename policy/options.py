@@ -287,9 +287,6 @@ class PlaceSettings:
     """m: the goal is also tried this far off in ±x and ±y (where a block lands depends on its mass)"""
     free_cells: int = 2
     """free grid cells per block (away from every block and goal): where a block that is in the way goes"""
-    gain: float = 0.5
-    """a first step whose imagined reward gains less than this (Stacking pays 1 per block in place) is
-    planned two steps deep: the second step puts a block in place, the first may clear its way"""
 
 
 class PlaceAgent:
@@ -298,9 +295,10 @@ class PlaceAgent:
     The pick is a block (OP3's object-centric action mode), at its position; only a block that is not
     already in place (with every block under it in its goal stack) and has nothing on top of it can be
     picked. The place is one of a few points read off the state: the block's goal (and ± ``jitter``
-    about it), or a free cell of the table. Every candidate is imagined one step ahead; where none puts
-    a block in place, every pair (a candidate, then a block put on its goal) is imagined two steps
-    ahead, so clearing a goal that another block covers is found. The best first step is executed.
+    about it), or a free cell of the table. Every candidate is imagined one step ahead (OP3's horizon)
+    and the best is executed. A second step (every candidate, then a block on its goal, where no single
+    step put one in place) was tried and dropped: the simulator stacked 8 blocks without it, and
+    through the learned models it cost 2 blocks from 0.8 to 0.0–0.4 (docs/experiments.md, 2026-12-25).
     """
 
     def __init__(self, rollouts: Rollouts, settings: PlaceSettings | None = None):
@@ -343,22 +341,6 @@ class PlaceAgent:
         out = [self._action(pos[i], p) for i in movable for p in self._places(pos, goal, i)]
         return np.stack(out) if out else np.zeros((0, 4), np.float32)
 
-    def pairs(self, objects: np.ndarray, first: np.ndarray) -> np.ndarray:
-        """``[N, 2, 4]``: each first step, then each block that can then move put on its goal."""
-        T = self.T
-        pos, _, _ = self._geometry(objects)
-        out = []
-        for a in first:
-            pick, place = a[:2] * self.scale, a[2:] * self.scale
-            i = int(np.argmin(np.linalg.norm(pos[:, :2] - pick, axis=1)))
-            after = objects.copy()
-            under = [j for j in range(len(pos)) if j != i and np.linalg.norm(pos[j, :2] - place) < T.NEAR]
-            z = max((pos[j, 2] for j in under), default=-T.BLOCK_HALF) + 2 * T.BLOCK_HALF
-            after[i, T.K : T.K + 3] = [place[0], place[1], z]
-            apos, agoal, movable = self._geometry(after)
-            out += [np.stack([a, self._action(apos[j], agoal[j])]) for j in movable]
-        return np.stack(out) if out else np.zeros((0, 2, 4), np.float32)
-
     @torch.no_grad()
     def act(self, obs: Observation) -> Tensor:
         keep = obs.present[0].numpy().astype(bool)
@@ -367,14 +349,7 @@ class PlaceAgent:
         if not len(first):  # every block in place: a pick on an empty spot changes nothing
             action = self._action(np.full(2, self.scale), np.full(2, self.scale))
         else:
-            noop = self._action(np.full(2, self.scale), np.full(2, self.scale))[None]
-            scores = self.rollouts.final_reward(obs, torch.from_numpy(np.concatenate([noop, first]))[:, None])
-            gain, best = float(scores[1:].max() - scores[0]), int(scores[1:].argmax())
-            action = first[best]
-            if gain < self.s.gain:
-                two = self.pairs(objects, first)
-                if len(two):
-                    action = two[int(self.rollouts.final_reward(obs, torch.from_numpy(two)).argmax()), 0]
+            action = first[int(self.rollouts.final_reward(obs, torch.from_numpy(first)[:, None]).argmax())]
         self.decisions += 1
         a = torch.from_numpy(np.asarray(action, np.float32))
         self.rollouts.observe(obs, a)

@@ -93,8 +93,8 @@ profiles:
       e2e: {steps: 600, lr: 1.0e-3, graph_lr: 1.0e-2, gamma_kl: 0.1, gamma_sparse: 0.003, gamma_edge: 0.1}
       baseline: {steps: 500, lr: 1.0e-3}
     policy:
-      # the goal-conditioned learner through DAFT and on the real simulator only (its three baseline rows
-      # solved nothing at 817d9f0 and cost ~2.5 min): room for the options rows within the 20 minutes
+      # the goal-conditioned learner through DAFT and on the real simulator only, to leave time for the
+      # options rows (docs/experiments.md, 2026-12-25)
       methods: [daft@options, gnn@options, self_attention@options, deep_sets@options, simulator@options,
                 daft, gnn, self_attention, deep_sets, random, daft@her, model_free@her]
       seeds: [0]

@@ -166,8 +166,8 @@ profiles:
       step2_2: {steps: 300, lr: 1.0e-3, graph_lr: 1.0e-2}
       baseline: {steps: 500, lr: 1.0e-3}
     policy:
-      # CEM through the true simulator (the `simulator` row: 0.2 / 0.0 on 8 blocks at 3 × 48 samples, 711 s a
-      # split) is left to `--set`: simulator@options is the ceiling here, at about 12 s an 8-block episode
+      # CEM through the true simulator (the `simulator` row, the costliest of the evaluation: docs/results-stacking.md)
+      # is left to `--set`: simulator@options is the ceiling here
       methods: [daft@options, gnn@options, self_attention@options, deep_sets@options, simulator@options,
                 daft, gnn, self_attention, deep_sets, random]
       seeds: [0]

@@ -154,13 +154,19 @@ def _box_ready(agent: np.ndarray, pos: np.ndarray, via: np.ndarray) -> tuple[boo
     return ready and float(np.linalg.norm(agent[3:5])) < S.SETTLED, u
 
 
-def _lever_ready(agent: np.ndarray, switch: np.ndarray) -> tuple[bool, np.ndarray]:
-    """Whether the fingers wait at the lever arm's side, and the direction that turns it toward its goal."""
-    K, grip = S.K, agent[:3]
+def _lever_side(switch: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The lever arm's radial and the tangent that turns it toward its goal, and where the fingers push it."""
+    K = S.K
     pivot, angle, goal = switch[K : K + 2], float(switch[K + 3]), float(switch[K + 4])
     radial = np.array([np.cos(angle), np.sin(angle)])
     tangent = np.array([-radial[1], radial[0]]) * np.sign(goal - angle)
-    contact = S._lever_contact(pivot, radial, tangent, S.LEVER_CONTACT)
+    return radial, tangent, S._lever_contact(pivot, radial, tangent, S.LEVER_CONTACT)
+
+
+def _lever_ready(agent: np.ndarray, switch: np.ndarray) -> tuple[bool, np.ndarray]:
+    """Whether the fingers wait at the lever arm's side, and the direction that turns it toward its goal."""
+    grip = agent[:3]
+    radial, tangent, contact = _lever_side(switch)
     rel = grip[:2] - contact
     behind, off = float(rel @ tangent), float(rel @ radial)
     low = abs(grip[2] - S.LEVER_Z) < 0.006
@@ -270,11 +276,7 @@ class OptionAgent:
 
     @staticmethod
     def _lever_approach(agent: np.ndarray, switch: np.ndarray) -> np.ndarray:
-        K = S.K
-        pivot, angle, goal = switch[K : K + 2], float(switch[K + 3]), float(switch[K + 4])
-        radial = np.array([np.cos(angle), np.sin(angle)])
-        tangent = np.array([-radial[1], radial[0]]) * np.sign(goal - angle)
-        contact = S._lever_contact(pivot, radial, tangent, S.LEVER_CONTACT)
+        _, tangent, contact = _lever_side(switch)
         return S._approach(agent[:3], agent[3:6], np.array([*(contact - tangent * S.LEVER_GAP), S.LEVER_Z]))
 
 

@@ -161,9 +161,7 @@ def _evaluate_method(
                 t0 = time.perf_counter()
                 if method == "random":  # the floor: uniform actions
                     r = run_episodes(env, random_actor(env, seed), ev.episodes, seed, latents, None)
-                elif is_options(
-                    method
-                ):  # object-indexed options through the model, or the simulator (policy/options.py)
+                elif is_options(method):  # options through the model, or the simulator (policy/options.py)
                     if base_method(method) == "simulator":
                         rollouts = SimulatorRollouts(env)
                     else:

@@ -15,6 +15,8 @@ defaults:
       collect:
         datasets:
           single: {policy: noisy}
+          # pushes have no decoy walk: the scripted pusher's short episodes, more scenes for the head
+          events: {policy: noisy}
   collect:
     datasets:
       # D_single (D.2.3): 300 single-sprite trajectories × 50 steps, random moves, for Step 1
@@ -26,6 +28,10 @@ defaults:
                      seed: 100000, env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
       multi_random: {env: "daft/Spriteworld-{task}-Train-v0", episodes: 150, max_steps: 50, policy: random,
                      seed: 200000, env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
+      # for the reward and termination head: short episodes in many scenes, the agent walking to sprites drawn
+      # at random (the answer among them) until the first touch ends it; with the 300 scenes of D_multi alone
+      # the head learned the scenes (docs/experiments.md, 2026-12-25)
+      events: {env: "daft/Spriteworld-{task}-Train-v0", episodes: 4000, max_steps: 20, policy: decoy, seed: 400000}
       # where imagined episodes start: the training split's first states
       starts: {env: "daft/Spriteworld-{task}-Train-v0", episodes: 1000, max_steps: 2, policy: random, seed: 300000,
                env_kwargs: {terminate_on_success: false, terminate_on_failure: false}}
@@ -70,11 +76,14 @@ defaults:
     step2_1: {steps: 10000, lr: 0.002, batch_size: 64, window: 10, skip_success: true}
     baseline: {steps: 20000, lr: 0.002, batch_size: 64, window: 10, skip_success: true}
     # the learned reward and termination imagination reads (worldmodel/outcome.py), one per task
-    outcome: {steps: 4000, lr: 1.0e-3, batch_size: 256, hidden: 128}
+    # colour is relabelled at random per scene (it has no physics), so blue means what red does
+    outcome: {steps: 4000, lr: 1.0e-3, batch_size: 256, hidden: 128, data: [multi_expert, multi_random, events],
+              permute: [colour]}
   # D.2.4: PPO (lr 0.003, entropy 0.05, MLP 256-128) on episodes imagined from the training split's first
   # states; a categorical policy over the four moves. model_free: the same PPO on real env steps; random: the floor
   policy:
-    methods: [daft, daft-unfactored_template, gnn, self_attention, deep_sets, model_free, random]
+    methods: [daft@options, daft-unfactored_template@options, gnn@options, self_attention@options, deep_sets@options,
+              simulator@options, daft, daft-unfactored_template, gnn, self_attention, deep_sets, model_free, random]
     seeds: [0, 1, 2]
     iterations: 200
     envs: 256
@@ -108,6 +117,7 @@ profiles:
         multi_expert: {episodes: 3, max_steps: 8}
         multi_random: {episodes: 3, max_steps: 8}
         starts: {episodes: 4}
+        events: {episodes: 4, max_steps: 6}
     pretrain:
       steps: 3
       batch_size: 4
@@ -130,6 +140,8 @@ profiles:
       daft: {mlp: 16, gru: 16, binding_hidden: 16, latent_hidden: 16, interaction_hidden: 16}
       outcome: {steps: 3, batch_size: 16, hidden: 16}
     policy:
+      methods: [daft@options, daft-unfactored_template@options, simulator@options, daft, daft-unfactored_template,
+                model_free, random]
       seeds: [0]
       iterations: 2
       envs: 8

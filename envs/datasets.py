@@ -98,6 +98,7 @@ def behaviour_policy(
     continuous: bool = True,
     rearrange: Callable[[dict, np.random.Generator], np.ndarray] | None = None,
     drive: Callable[[], Any] | None = None,
+    decoy: Callable[[dict, np.random.Generator, dict], np.ndarray] | None = None,
 ) -> Callable[[dict], np.ndarray]:
     """Build a data-collection policy; ``rng`` is the episode's own, so an episode replays alone.
 
@@ -107,6 +108,8 @@ def behaviour_policy(
     ``rearrange`` is an env's own (``env.unwrapped.rearrange_action``: Stacking moves a random block somewhere).
     ``drive`` gives the Push & Switch expert the env's impedance drive and θ as they are at each step
     (:func:`envs.push_switch.scripted.env_drive`; None where the gripper is a velocity servo).
+    ``decoy`` is an env's own too where it has one (``env.unwrapped.decoy_action``: Spriteworld walks to
+    sprites drawn at random, the answer among them), its episode memory in a dict, then ``noisy``'s moves.
     """
 
     def random(state: dict) -> np.ndarray:
@@ -136,6 +139,14 @@ def behaviour_policy(
 
         if policy == "noisy":
             return noisy_expert
+        if policy == "decoy" and decoy is not None:
+            memo: dict = {}
+
+            def decoy_walk(state: dict) -> np.ndarray:
+                a = np.asarray(decoy(state, rng, memo), np.float32)  # drawn every step: the episode replays
+                return random(state) if rng.random() < NOISY_RANDOM else a
+
+            return decoy_walk
         if policy in ("decoy", "sweep"):
             raise LayoutError(f"the {policy} policy draws Push & Switch goals; this env's expert has no decoy mode")
         raise LayoutError(f"unknown policy {policy!r}; choose one of {POLICIES}")
@@ -273,7 +284,8 @@ def env_behaviour(base, policy: str, rng: np.random.Generator) -> Callable[[dict
     from envs.push_switch.scripted import env_drive
 
     drive = (lambda: env_drive(base)) if expert is None and rearrange is None else None
-    return behaviour_policy(policy, spec.action_size, rng, expert, spec.continuous_actions, rearrange, drive)
+    decoy = getattr(base, "decoy_action", None)
+    return behaviour_policy(policy, spec.action_size, rng, expert, spec.continuous_actions, rearrange, drive, decoy)
 
 
 def collect(

@@ -41,6 +41,7 @@ from pipelines.policy import (
 )
 from policy.config import CEMSettings
 from policy.deploy import adapt, run_episodes, run_episodes_together
+from policy.lattice import LatticeAgent, ModelLattice, ModelPushes, PushAgent, SimulatorLattice, SimulatorPushes
 from policy.mpc import MPCAgent, SimulatorPlanner
 from policy.options import ModelRollouts, OptionSettings, SimulatorRollouts, option_agent
 
@@ -161,13 +162,10 @@ def _evaluate_method(
                 t0 = time.perf_counter()
                 if method == "random":  # the floor: uniform actions
                     r = run_episodes(env, random_actor(env, seed), ev.episodes, seed, latents, None)
-                elif is_options(method):  # options through the model, or the simulator (policy/options.py)
-                    if base_method(method) == "simulator":
-                        rollouts = SimulatorRollouts(env)
-                    else:
+                elif is_options(method):  # options or the lattice search, through the model or the simulator
+                    if base_method(method) != "simulator":
                         model = model or load_method(run_dir, method, cfg)
-                        rollouts = ModelRollouts(model, theta, OptionSettings().memory)
-                    agent = option_agent(cfg.benchmark, rollouts)
+                    agent = _planner(cfg, run_dir, model, env, theta, seed)
                     r = run_episodes(env, agent.act, ev.episodes, seed, latents, None, on_reset=agent.reset)
                 elif method == "simulator":  # the ceiling: CEM through the true simulator
                     planner = SimulatorPlanner(env, pc.simulator_cem or pc.cem, seed=seed)
@@ -200,6 +198,19 @@ def horizon_splits(cfg: Config) -> list[str]:
         if e not in ev.splits:
             raise ConfigError(f"evaluate.horizon_splits: {e} is none of evaluate.splits (θ is adapted there)")
     return list(ev.horizon_splits or ev.splits[-1:])
+
+
+def _planner(cfg: Config, run_dir: Path, model, env, theta, seed: int):
+    """A ``METHOD@options`` row's agent: object-indexed options (Push & Switch, Stacking; Spriteworld's
+    pushes) or the lattice search (Spriteworld's reach tasks), through ``model`` (None: the simulator)."""
+    if cfg.benchmark == "spriteworld" and env.unwrapped.task.pushable:  # ObjectInteraction: pushes
+        return PushAgent(SimulatorPushes(env) if model is None else ModelPushes(model, theta), seed=seed)
+    if cfg.benchmark == "spriteworld":  # the reach tasks: the search, with the reward and termination head
+        if model is None:
+            return LatticeAgent(SimulatorLattice(env), seed=seed)
+        return LatticeAgent(ModelLattice(model, load_run_outcome(cfg, run_dir), theta), seed=seed)
+    rollouts = SimulatorRollouts(env) if model is None else ModelRollouts(model, theta, OptionSettings().memory)
+    return option_agent(cfg.benchmark, rollouts)
 
 
 def _plan(cfg: Config, run_dir: Path, model, cem: CEMSettings, env, env_id: str, seed: int, latents, theta):

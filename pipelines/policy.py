@@ -19,7 +19,9 @@ rows; its policy lives in ``RUN_DIR/policies/METHOD@her/``.
 
 A method with the suffix ``@options`` (``daft@options``, ``gnn@options``, ``simulator@options``) plans
 object-indexed options through that world model (or the true simulator: the ceiling) at evaluation
-time (:mod:`policy.options`: pushes on Push & Switch, pick-and-places on Stacking); it trains nothing here.
+time (:mod:`policy.options`: pushes on Push & Switch, pick-and-places on Stacking; :mod:`policy.lattice`:
+Spriteworld's breadth-first search over the agent's moves, with the reward and termination head); it
+trains nothing here.
 """
 
 from __future__ import annotations
@@ -128,9 +130,10 @@ def check_methods(cfg: Config, methods: list[str]) -> None:
         if is_options(method):
             if m in ("random", "model_free"):
                 raise ConfigError(f"method {method!r}: options are planned through a model, and {m} has none")
-            if cfg.benchmark not in ("push_switch", "stacking"):
+            if cfg.benchmark not in ("push_switch", "stacking", "spriteworld"):
                 raise ConfigError(
-                    f"method {method!r}: object-indexed options are Push & Switch's and Stacking's (policy/options.py)"
+                    f"method {method!r}: planned options are Push & Switch's and Stacking's (policy/options.py) "
+                    "and Spriteworld's lattice search (policy/lattice.py)"
                 )
             continue
         if m == "simulator" and (cfg.policy is None or cfg.policy.learner != "mpc"):

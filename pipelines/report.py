@@ -394,15 +394,16 @@ def run_tasks_report(cfg: Config, run_dir: Path) -> dict[str, Any]:
                     v = tables[task][m][split]
                     rows_csv.append([name, task, m, split, f"{v['mean']:.4f}", f"{v['std']:.4f}", v["seeds"]])
         lines.append("")
-    for suffix, _ in subruns(cfg, run_dir, cfg.tasks[0]):
-        if ABLATION + suffix in methods and "daft" + suffix in methods:
-            lines += [f"## Table A7: DAFT{suffix} without class template graphs (training split)", ""]
-            lines += [f"| task | daft{suffix} | daft{suffix} w/o class template graphs |", "|---|---|---|"]
-            for task in cfg.tasks:
-                t = tables[task]
-                cells = _cell(t["daft" + suffix]["train"]), _cell(t[ABLATION + suffix]["train"])
-                lines.append(f"| {task} | {cells[0]} | {cells[1]} |")
-            lines.append("")
+    for controller in ("@options", ""):  # the planner's rows, then the policy's
+        for suffix, _ in subruns(cfg, run_dir, cfg.tasks[0]):
+            daft, ablation = "daft" + controller + suffix, ABLATION + controller + suffix
+            if ablation in methods and daft in methods:
+                lines += [f"## Table A7: DAFT{controller}{suffix} without class template graphs (training split)", ""]
+                lines += [f"| task | {daft} | {daft} w/o class template graphs |", "|---|---|---|"]
+                for task in cfg.tasks:
+                    t = tables[task]
+                    lines.append(f"| {task} | {_cell(t[daft]['train'])} | {_cell(t[ablation]['train'])} |")
+                lines.append("")
     lines += ["## Real env steps", "", "Data: the task's datasets (every world model learns from them); learning: PPO"]
     lines += ["on the real env (model_free); evaluation: the episodes of this table, per method.", ""]
     lines += ["| task | data | " + " | ".join(f"{m} (learning + evaluation)" for m in methods) + " |"]

@@ -87,6 +87,7 @@ def test_tiny_profile_writes_every_table(tmp_path: Path):
     report = (run_dir / "report.md").read_text()
     for heading in ("Table A4", "Table A5", "Table A6", "Table A7", "Real env steps", "Reward and termination head"):
         assert heading in report, heading
+    assert "Table A7: DAFT@options" in report  # the planner's rows (policy/lattice.py) have theirs too
     with open(run_dir / "report.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     got = {(r["task"], r["method"], r["split"]) for r in rows}
@@ -384,7 +385,7 @@ def test_outcome_head_learns_success_and_failure(goal_data):
     assert data["random"]["failures"].sum() > 10  # random moves touch distractors
     paths = list(goal_data.values())
     spec = file_spec(paths[0])
-    head, metrics = train_outcome(paths, spec, steps=300, hidden=32, batch_size=128, seed=0)
+    head, metrics = train_outcome(paths, spec, steps=300, hidden=64, batch_size=128, seed=0)
     train = metrics["train"]
     assert train["success"]["positives"] > 0 and train["failure"]["positives"] > 0
     for name in ("success", "failure"):
@@ -402,7 +403,7 @@ def test_outcome_head_learns_success_and_failure(goal_data):
         e, t = e[t > 0], t[t > 0]
         if len(e):  # the state a successful step starts from has not reached the goal yet
             p_success = head(_states(d, e, t))[0]
-            assert float((p_success < 0.5).float().mean()) > 0.8, policy
+            assert float((p_success < 0.5).float().mean()) > 0.8, (policy, float((p_success < 0.5).float().mean()))
 
 
 def test_skip_success_leaves_out_goal_windows(goal_data):

@@ -6,14 +6,16 @@ comparison tasks depends on which sprite differs from the others, and both depen
 agent is. So imagination reads them off a set network that sees the agent and every object:
 
     h_i = enc([x_i, class one-hot, (agent − position_i) / step, x_i − mean_j x_j])
-    h_i ← h_i + attention(h)_i                    (one self-attention layer over present objects)
+    h_i ← h_i + Σ_j σ(q_i·k_j) v_j,  h_i ← h_i + mlp(h_i)      (``layers`` blocks over present objects)
     success logit = logsumexp_i s(h_i),  failure logit = logsumexp_i f(h_i)
 
-``step`` is the agent's RMS displacement per step, so "touching" is a few units wide in any arena;
-``x_i − mean_j x_j`` makes "the odd one" one layer away. The logsumexp is a soft "some object
-decides it", so the head takes any number of objects. Trained by binary cross-entropy on the
-datasets' per-step ``successes`` and ``failures`` (the state the step arrived in), beside the world
-model, and shared by every world model of a run, so a table compares dynamics models, not heads.
+``step`` is the agent's RMS displacement per step, so "touching" is a few units wide in any arena.
+The attention's weights are sigmoids, not a softmax, and their sum is kept: a softmax averages, so a
+sprite among 3 that shares nothing reads like one among 7 that shares with two, and the odd one (a
+count of others alike of 0) is what the comparisons ask. The logsumexp is a soft "some object decides
+it", so the head takes any number of objects. Trained by binary cross-entropy on the datasets'
+per-step ``successes`` and ``failures`` (the state the step arrived in), beside the world model, and
+shared by every world model of a run, so a table compares dynamics models, not heads.
 """
 
 from __future__ import annotations
@@ -34,23 +36,50 @@ from envs.spec import EnvSpec
 from worldmodel.base import Normalizer, SpecTensors, State, position_columns, sample_windows
 
 
+class CountingAttention(nn.Module):
+    """Attention that sums: ``Σ_j σ(q_i·k_j / √d) v_j`` over the other present objects, per head.
+
+    A sigmoid weight says "j is like i" on its own, and the sum counts how many are, which a softmax's
+    average cannot (it is the same for 1 of 3 and 2 of 6)."""
+
+    def __init__(self, hidden: int, heads: int = 4):
+        super().__init__()
+        if hidden % heads:
+            raise ValueError(f"hidden={hidden} must be divisible by heads={heads}")
+        self.heads, self.scale = heads, (hidden // heads) ** -0.5
+        self.qkv = nn.Linear(hidden, 3 * hidden)
+        self.out = nn.Linear(hidden, hidden)
+
+    def forward(self, h: Tensor, present: Tensor) -> Tensor:
+        B, M, H = h.shape
+        q, k, v = self.qkv(h).view(B, M, 3, self.heads, H // self.heads).permute(2, 0, 3, 1, 4)  # [B, h, M, d]
+        w = torch.sigmoid(q @ k.transpose(-1, -2) * self.scale)  # [B, heads, M, M]
+        others = present[:, None, None, :] & ~torch.eye(M, dtype=torch.bool, device=h.device)
+        a = (w * others) @ v  # [B, heads, M, d]
+        return self.out(a.transpose(1, 2).reshape(B, M, H))
+
+
 class OutcomeModel(nn.Module):
     """P(success) and P(failure) of arriving in a state, from the agent and all objects."""
 
-    def __init__(self, spec: EnvSpec, hidden: int = 128, heads: int = 4):
+    def __init__(self, spec: EnvSpec, hidden: int = 128, heads: int = 4, layers: int = 2):
         super().__init__()
-        self.spec, self.hidden = spec, hidden
+        self.spec, self.hidden, self.layers = spec, hidden, layers
         self.tensors = SpecTensors(spec)
         self.norm = Normalizer(spec)
         self.register_buffer("position_cols", position_columns(spec), persistent=False)
         C, D, P = spec.n_classes, spec.D, self.position_cols.shape[1]
         self.encoder = nn.Sequential(nn.Linear(2 * D + C + P, hidden), nn.SiLU(), nn.Linear(hidden, hidden), nn.SiLU())
-        self.attention = nn.MultiheadAttention(hidden, heads, batch_first=True)
-        self.norm_h = nn.LayerNorm(hidden)
+        self.attention = nn.ModuleList(CountingAttention(hidden, heads) for _ in range(layers))
+        self.mlp = nn.ModuleList(
+            nn.Sequential(nn.LayerNorm(hidden), nn.Linear(hidden, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
+            for _ in range(layers)
+        )
+        self.norm_h = nn.ModuleList(nn.LayerNorm(hidden) for _ in range(layers))
         self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.SiLU(), nn.Linear(hidden, 2))
 
-    def logits(self, state: State) -> Tensor:
-        """``[B, 2]``: the success and failure logits of arriving in ``state``."""
+    def probabilities(self, state: State) -> Tensor:
+        """``[B, 2]``: P(success) and P(failure) of arriving in ``state``."""
         cls, present = state.cls.long(), state.present.bool()
         x = self.norm.states(state.attrs, cls) * present[..., None]
         cols = self.position_cols[cls]  # [B, M, P]
@@ -61,17 +90,27 @@ class OutcomeModel(nn.Module):
         mean = x.sum(1, keepdim=True) / n
         onehot = F.one_hot(cls, self.spec.n_classes).to(x.dtype)
         h = self.encoder(torch.cat([x, onehot, rel, (x - mean) * present[..., None]], -1))
-        padding = ~present & present.any(1, keepdim=True)
-        q = self.norm_h(h)  # queries, keys and values alike: normalised once
-        a, _ = self.attention(q, q, q, key_padding_mask=padding, need_weights=False)
+        for attention, mlp, norm in zip(self.attention, self.mlp, self.norm_h, strict=True):
+            h = h + attention(norm(h), present)
+            h = h + mlp(h)
         # absent rows count for nothing, unless none is present (an encoder that saw no sprite): then all alike
-        per_object = self.head(h + a).masked_fill(padding[..., None], float("-inf"))  # [B, M, 2]
-        return per_object.logsumexp(1)
+        padding = ~present & present.any(1, keepdim=True)
+        out = self.head(h)  # [B, M, 2]: does object i decide this step (an event), and is it the answer
+        event = torch.sigmoid(out[..., 0]).masked_fill(padding, 0.0)
+        answer = out[..., 1].masked_fill(padding, float("-inf")).softmax(1)
+        # first touch: any event on a non-answer fails; success needs one on the answer and no failure
+        p_fail = 1 - torch.prod(1 - event * (1 - answer), 1)
+        p_succ = (1 - p_fail) * (1 - torch.prod(1 - event * answer, 1))
+        return torch.stack([p_succ, p_fail], -1)
+
+    def logits(self, state: State) -> Tensor:
+        """``[B, 2]``: the success and failure logits of arriving in ``state``."""
+        return torch.logit(self.probabilities(state), eps=1e-6)
 
     @torch.no_grad()
     def __call__(self, state: State) -> tuple[Tensor, Tensor]:  # type: ignore[override]
         """(P(success) [B], P(failure) [B]) of arriving in ``state``."""
-        p = self.logits(state).sigmoid()
+        p = self.probabilities(state)
         return p[:, 0], p[:, 1]
 
 
@@ -141,6 +180,27 @@ def scores(model: OutcomeModel, state: State, labels: Tensor, batch: int = 4096)
     return out
 
 
+def permute_categories(state: State, spec: EnvSpec, names: tuple[str, ...], g: torch.Generator) -> State:
+    """The scene with the values of the categorical attributes ``names`` relabelled by a random
+    permutation of all of them (one per scene, the same for every object of it): which sprite differs,
+    or which carries the target flag, does not depend on what its colour is called, and the entries no
+    training scene shows (the unseen split's blue) get weights that mean what the seen ones' do. Only
+    for attributes with no physics: a shape's values also say how far its touch reaches."""
+    attrs = state.attrs.clone()
+    B = attrs.shape[0]
+    for c, klass in enumerate(spec.classes):
+        rows = state.cls == c  # [B, M]
+        for name, sl in klass.slices().items():
+            if name not in names or not klass.attributes[klass.index(name)].categorical or sl.stop - sl.start < 2:
+                continue
+            k = sl.stop - sl.start
+            perm = torch.argsort(torch.rand(B, k, generator=g), -1)  # [B, k]: value v becomes perm[b, v]
+            onehot = attrs[..., sl]
+            moved = torch.zeros_like(onehot).scatter_(-1, perm[:, None, :].expand_as(onehot), onehot)
+            attrs[..., sl] = torch.where(rows[..., None], moved, onehot)
+    return State(attrs, state.cls, state.present, state.agent)
+
+
 def train_outcome(
     paths: list[Path],
     spec: EnvSpec,
@@ -150,6 +210,8 @@ def train_outcome(
     hidden: int = 128,
     val_fraction: float = 0.1,
     seed: int = 0,
+    layers: int = 2,
+    permute: tuple[str, ...] = (),
 ) -> tuple[OutcomeModel, dict[str, Any]]:
     """Fit the head on the training episodes of ``paths``; returns it and its held-out scores.
 
@@ -159,7 +221,7 @@ def train_outcome(
     0.35: a head that saw few wrong touches called most touches wrong)."""
     torch.manual_seed(seed)
     state, labels = transitions(paths, spec, "train", val_fraction, seed)
-    model = OutcomeModel(spec, hidden)
+    model = OutcomeModel(spec, hidden, layers=layers)
     model.norm.fit(sample_windows(paths, spec, seed, val_fraction=val_fraction), model.tensors)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     g = torch.Generator().manual_seed(seed)
@@ -173,7 +235,11 @@ def train_outcome(
         sizes = [batch_size // len(pools)] * len(pools)
         sizes[-1] += batch_size - sum(sizes)
         idx = torch.cat([p[torch.randint(len(p), (n,), generator=g)] for p, n in zip(pools, sizes)])
-        loss = F.binary_cross_entropy_with_logits(model.logits(_index(state, idx)), labels[idx])
+        batch = _index(state, idx)
+        if permute:
+            batch = permute_categories(batch, spec, permute, g)
+        p = model.probabilities(batch).clamp(1e-6, 1 - 1e-6)
+        loss = F.binary_cross_entropy(p, labels[idx])
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -187,7 +253,13 @@ def train_outcome(
 def save_outcome(model: OutcomeModel, path: Path, metrics: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    blob = {"spec": model.spec.to_json(), "hidden": model.hidden, "state": model.state_dict(), "metrics": metrics}
+    blob = {
+        "spec": model.spec.to_json(),
+        "hidden": model.hidden,
+        "layers": model.layers,
+        "state": model.state_dict(),
+        "metrics": metrics,
+    }
     torch.save(blob, tmp)
     tmp.replace(path)
     (path.parent / (path.stem + ".json")).write_text(json.dumps(metrics, indent=2))
@@ -199,7 +271,9 @@ def load_outcome(path: Path) -> OutcomeModel:
         raise CheckpointError(f"no reward and termination head at {path}; run `daft-rl model` (or `daft-rl run`) first")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=False)
-        model = OutcomeModel(EnvSpec.from_json(blob["spec"]), blob["hidden"])
+        if "layers" not in blob:
+            raise CheckpointError("written before the head's counting attention; run `daft-rl model` again")
+        model = OutcomeModel(EnvSpec.from_json(blob["spec"]), blob["hidden"], layers=blob["layers"])
         model.load_state_dict(blob["state"])
     except Exception as e:
         raise CheckpointError(f"{path} is not a readable reward and termination head: {e}") from e

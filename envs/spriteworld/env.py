@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -9,9 +10,21 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.observation import check_rendering, observation_spaces
-from envs.spriteworld.scripted import expert_action
+from envs.spriteworld.scripted import decoy_move, expert_action
 from envs.spriteworld.sim import BOUNDING, DIRECTIONS, STEP, Arena, Renderer
 from envs.spriteworld.task import COLOURS, SpriteworldTask
+
+
+@dataclass
+class EnvSnapshot:
+    """What :meth:`SpriteworldEnv.snapshot` keeps: the arena's positions and the env's own counters."""
+
+    arena: tuple[np.ndarray, np.ndarray]
+    t: int
+    states: np.ndarray
+    success: bool
+    failure: bool
+
 
 _PALETTE = np.array(list(COLOURS.values()), np.uint8)
 _AGENT_LOW, _AGENT_HIGH = STEP, 1.0 - STEP
@@ -136,10 +149,35 @@ class SpriteworldEnv(gym.Env):
     def close(self):
         self.arena = Arena()
 
+    # ------------------------------------------------------------ snapshots
+    def snapshot(self) -> EnvSnapshot:
+        """The episode's whole state, to come back to with :meth:`restore` (planning with the true
+        simulator, the ceiling of the table's planner rows)."""
+        if self._states is None:
+            raise RuntimeError("call reset() before snapshot()")
+        return EnvSnapshot(self.arena.save(), self._t, self._states.copy(), self._success, self._failure)
+
+    def restore(self, snap: EnvSnapshot) -> None:
+        self.arena.restore(snap.arena)
+        self._positions = snap.arena[0].copy()
+        self._t, self._states = snap.t, snap.states.copy()
+        self._success, self._failure = snap.success, snap.failure
+
+    def release(self, snap: EnvSnapshot) -> None:
+        """Nothing to free: a snapshot is plain arrays (the same call as the other benchmarks')."""
+
     # -------------------------------------------------------------- helpers
     def expert_action(self, state: dict[str, np.ndarray]) -> np.ndarray:
         """The scripted expert's one-hot move for a symbolic state of this env's task (data collection)."""
         return expert_action(self.task.task, state["objects"], state["present"], state["agent"])
+
+    def decoy_action(self, state: dict[str, np.ndarray], rng: np.random.Generator, memo: dict) -> np.ndarray:
+        """A one-hot move toward a sprite drawn at random (the answer as likely as any), a new one drawn
+        each time the agent reaches it: data where the agent touches the answer and the others alike,
+        in many scenes, for the reward and termination head (``memo`` holds the episode's sprite)."""
+        a = np.zeros(len(DIRECTIONS), np.float32)
+        a[decoy_move(self.task.task, state["objects"], state["present"], state["agent"], rng, memo)] = 1.0
+        return a
 
     def symbolic(self) -> dict[str, np.ndarray]:
         """The current object batch (one time step) as a dict of arrays."""

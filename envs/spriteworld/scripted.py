@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.spriteworld.lattice import GRID, MARGIN, bfs, cell, clearance, greedy, plan_reach
+from envs.spriteworld.lattice import GRID, INSCRIBED, MARGIN, bfs, cell, clearance, greedy, plan_reach
 from envs.spriteworld.sim import AGENT_BOUNDING, AGENT_HALF, BOUNDING, DIRECTIONS, SHAPE_VERTICES, SIZE, STEP
 from envs.spriteworld.task import NC, NS, POS, SHAPES, _unique
 
@@ -76,6 +76,26 @@ def expert_move(task: str, objects: np.ndarray, present: np.ndarray, agent: np.n
     return greedy(agent, position[answer]) if move is None else move
 
 
+def decoy_move(
+    task: str, objects: np.ndarray, present: np.ndarray, agent: np.ndarray, rng: np.random.Generator, memo: dict
+) -> int:
+    """The move toward ``memo["sprite"]``, drawn uniformly among the present sprites and drawn again once
+    the agent is on it (reach tasks: the answer is one draw among all); around the others where it can."""
+    if task == "object_interaction":
+        raise ValueError("the decoy walk is the reach tasks' (sprites the agent passes over); pushes have none")
+    rows = objects[np.asarray(present).astype(bool)]
+    position = rows[:, POS : POS + 2].astype(np.float64)
+    shapes = [SHAPES[s] for s in rows[:, NC : NC + NS].argmax(1)]
+    agent = np.asarray(agent, np.float64)[:2]
+    i = memo.get("sprite")
+    if i is not None and np.linalg.norm(agent - position[i]) < INSCRIBED[shapes[i]]:
+        i = None  # on it: the next one
+    if i is None or i >= len(rows):
+        i = memo["sprite"] = int(rng.integers(len(rows)))
+    move = plan_reach(agent, position, shapes, i)
+    return greedy(agent, position[i]) if move is None else move
+
+
 def expert_action(task: str, objects: np.ndarray, present: np.ndarray, agent: np.ndarray) -> np.ndarray:
     """The expert's move as the datasets store actions: a one-hot float32 vector of the four directions."""
     a = np.zeros(len(DIRECTIONS), np.float32)
@@ -83,4 +103,4 @@ def expert_action(task: str, objects: np.ndarray, present: np.ndarray, agent: np
     return a
 
 
-__all__ = ["BOUNDING", "expert_action", "expert_move", "plan_push", "plan_reach"]
+__all__ = ["BOUNDING", "decoy_move", "expert_action", "expert_move", "plan_push", "plan_reach"]

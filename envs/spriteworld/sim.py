@@ -45,9 +45,11 @@ class Arena:
         self.agent: pymunk.Body | None = None
         self.agent_shape: pymunk.Shape | None = None
         self.pushable = False
+        self.names: list[str] = []
 
     def reset(self, positions: np.ndarray, shapes: list[str], agent: np.ndarray, pushable: bool) -> None:
         """A fresh world: walls, one body per sprite, the agent. Sensors let the agent pass over sprites."""
+        self.names = list(shapes)
         space = pymunk.Space()
         space.iterations = 10
         space.collision_slop = 0.0005  # the default (0.1) is a tenth of the arena
@@ -75,7 +77,13 @@ class Arena:
         self._index = {shape: i for i, shape in enumerate(self.shapes)}
 
     def step(self, direction: int) -> None:
-        """Drive the agent one move; whatever it pushes moves with it, then everything comes to rest."""
+        """Drive the agent one move; whatever it pushes moves with it, then everything comes to rest.
+
+        Each move starts from a fresh space built from the positions, so pymunk's contact cache (the
+        warm-started impulses of the last move) carries nothing over: the positions are the whole state,
+        as the floor is meant to make them, and :meth:`restore` of a snapshot steps as the original did
+        (with the cache kept, a push re-stepped from the same positions differed by up to 1.3 mm)."""
+        self.restore(self.save())
         v = DIRECTIONS[direction] * AGENT_SPEED
         vel = (float(v[0]), float(v[1]))
         space, agent = self.space, self.agent
@@ -86,6 +94,13 @@ class Arena:
         if self.pushable:
             for b in self.bodies:
                 b.velocity = (0.0, 0.0)
+
+    def save(self) -> tuple[np.ndarray, np.ndarray]:
+        """The arena's whole state: the sprites' and the agent's positions (everything is at rest)."""
+        return self.positions(), self.agent_position()
+
+    def restore(self, saved: tuple[np.ndarray, np.ndarray]) -> None:
+        self.reset(saved[0], self.names, saved[1], self.pushable)
 
     def positions(self) -> np.ndarray:
         return np.array([tuple(b.position) for b in self.bodies], np.float64).reshape(-1, 2)

@@ -246,10 +246,27 @@ def test_decoy_policy_pushes_as_often_but_toward_goals_of_its_own(tmp_path):
     assert final_goal_distance(tmp_path / "d.h5") > 3 * final_goal_distance(tmp_path / "n.h5")
 
 
-def test_decoy_is_refused_where_the_env_has_its_own_expert(tmp_path):
-    for policy in ("decoy", "sweep"):
-        with pytest.raises(LayoutError, match=policy):
-            collect("daft/Spriteworld-Single-v0", episodes=1, out=tmp_path / "s.h5", policy=policy, progress=False)
+def test_sweep_is_refused_where_the_env_has_its_own_expert(tmp_path):
+    with pytest.raises(LayoutError, match="sweep"):
+        collect("daft/Spriteworld-Single-v0", episodes=1, out=tmp_path / "s.h5", policy="sweep", progress=False)
+    with pytest.raises(LayoutError, match="decoy"):  # pushes have no decoy walk
+        collect(
+            "daft/Spriteworld-ObjectInteraction-Train-v0",
+            episodes=1,
+            out=tmp_path / "i.h5",
+            policy="decoy",
+            progress=False,
+        )
+
+
+def test_spriteworlds_decoy_walk_touches_the_answer_and_the_others(tmp_path):
+    """The reward head's data: the walk goes to sprites drawn at random, so episodes end on the answer
+    (success) and on the others (failure) alike, where the expert's data holds few wrong touches."""
+    out = tmp_path / "d.h5"
+    collect("daft/Spriteworld-ObjectComparison-Train-v0", episodes=30, out=out, policy="decoy", progress=False)
+    with h5py.File(out) as f:
+        success, failure = f["successes"][:].any(1), f["failures"][:].any(1)
+    assert success.sum() >= 3 and failure.sum() >= 10, (success.sum(), failure.sum())
 
 
 def _lever_steps(path) -> dict[str, int]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.errors import LayoutError
 from envs.spriteworld.lattice import GRID, INSCRIBED, MARGIN, bfs, cell, clearance, greedy, plan_reach
 from envs.spriteworld.sim import AGENT_BOUNDING, AGENT_HALF, BOUNDING, DIRECTIONS, SHAPE_VERTICES, SIZE, STEP
 from envs.spriteworld.task import NC, NS, POS, SHAPES, _unique
@@ -82,7 +83,7 @@ def decoy_move(
     """The move toward ``memo["sprite"]``, drawn uniformly among the present sprites and drawn again once
     the agent is on it (reach tasks: the answer is one draw among all); around the others where it can."""
     if task == "object_interaction":
-        raise ValueError("the decoy walk is the reach tasks' (sprites the agent passes over); pushes have none")
+        raise LayoutError("the decoy walk is the reach tasks' (sprites the agent passes over); pushes have none")
     rows = objects[np.asarray(present).astype(bool)]
     position = rows[:, POS : POS + 2].astype(np.float64)
     shapes = [SHAPES[s] for s in rows[:, NC : NC + NS].argmax(1)]

@@ -161,13 +161,9 @@ def _take_context(ctx: Context, rows: Tensor, B: int) -> Context:
     )
 
 
-def search(
-    source: LatticeSource, obs: Observation, s: LatticeSettings, misses: set[tuple[int, int]] | None = None
-) -> tuple[list[int], list[np.ndarray]]:
+def search(source: LatticeSource, obs: Observation, s: LatticeSettings) -> tuple[list[int], list[np.ndarray]]:
     """The moves of the shortest path to a predicted success, and the agent's predicted positions
-    along it; empty when no success is found within ``s.depth`` levels. Cells in ``misses`` (where the
-    real episode went on though the source said success) are searched through, not ended at."""
-    misses = misses or set()
+    along it; empty when no success is found within ``s.depth`` levels."""
     nodes = source.root(obs)
     start = obs.agent[0, :2].numpy().astype(np.float64)
     seen = {_cell(start, s.step)}
@@ -177,7 +173,7 @@ def search(
     count = 1
     for _ in range(s.depth):
         children, ps, pf, agents = source.expand(nodes, count)
-        wins = [ia for ia in np.argwhere(ps > s.threshold) if _cell(agents[ia[0], ia[1]], s.step) not in misses]
+        wins = np.argwhere(ps > s.threshold)
         if len(wins):
             i, a = max(wins, key=lambda ia: ps[ia[0], ia[1]] - pf[ia[0], ia[1]])
             return paths[i] + [int(a)], where[i] + [agents[i, a]]
@@ -208,9 +204,7 @@ def _cell(p: np.ndarray, step: float) -> tuple[int, int]:
 
 class LatticeAgent:
     """Acts in a reach task by the moves of :func:`search`, searched again when the real agent leaves
-    the plan's path or the path ran out: a path that arrived where the source said success while the
-    episode goes on leaves that cell a miss, searched through from then on (the head's touch is a few
-    mm off for a shape it never saw). With no success in sight, seeded random moves that the source
+    the plan's path or the path ran out. With no success in sight, seeded random moves that the source
     does not call a failure (``retry`` of them before the next search)."""
 
     def __init__(self, source: LatticeSource, settings: LatticeSettings | None = None, seed: int = 0):
@@ -221,20 +215,17 @@ class LatticeAgent:
         self.expected: np.ndarray | None = None
         self.searches = 0
         self.idle = 0  # random moves left before the next search
-        self.misses: set[tuple[int, int]] = set()  # cells where a predicted success did not end the episode
 
     def reset(self) -> None:
-        self.plan, self.where, self.expected, self.idle, self.misses = [], [], None, 0, set()
+        self.plan, self.where, self.expected, self.idle = [], [], None, 0
         self.source.reset()
 
     @torch.no_grad()
     def act(self, obs: Observation) -> Tensor:
         agent = obs.agent[0, :2].numpy().astype(np.float64)
         off = self.expected is not None and np.linalg.norm(agent - self.expected) > self.s.departure * self.s.step
-        if not self.plan and self.expected is not None and not off:  # arrived, and the episode goes on
-            self.misses.add(_cell(agent, self.s.step))
         if (not self.plan or off) and self.idle <= 0:
-            self.plan, self.where = search(self.source, obs, self.s, self.misses)
+            self.plan, self.where = search(self.source, obs, self.s)
             self.searches += 1
             self.idle = 0 if self.plan else self.s.retry
         self.idle -= 1

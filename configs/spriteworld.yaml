@@ -76,9 +76,7 @@ defaults:
     step2_1: {steps: 10000, lr: 0.002, batch_size: 64, window: 10, skip_success: true}
     baseline: {steps: 20000, lr: 0.002, batch_size: 64, window: 10, skip_success: true}
     # the learned reward and termination imagination reads (worldmodel/outcome.py), one per task
-    # colour is relabelled at random per scene (it has no physics), so blue means what red does
-    outcome: {steps: 4000, lr: 1.0e-3, batch_size: 256, hidden: 128, data: [multi_expert, multi_random, events],
-              permute: [colour]}
+    outcome: {steps: 4000, lr: 1.0e-3, batch_size: 256, hidden: 128, data: [multi_expert, multi_random, events]}
   # D.2.4: PPO (lr 0.003, entropy 0.05, MLP 256-128) on episodes imagined from the training split's first
   # states; a categorical policy over the four moves. model_free: the same PPO on real env steps; random: the floor
   policy:

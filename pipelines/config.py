@@ -132,9 +132,6 @@ class OutcomeConfig:
     hidden: int = 128
     data: list[str] = field(default_factory=list)
     """datasets it learns from (keys of collect.datasets; empty: model.multi)"""
-    permute: list[str] = field(default_factory=list)
-    """categorical attributes whose values each training scene relabels at random (worldmodel/outcome.py:
-    permute_categories), so an unseen value (a colour) means what the seen ones do"""
 
 
 #: DAFT's training steps, in order (C.1.1)

@@ -386,7 +386,7 @@ def run_outcome(cfg: Config, run_dir: Path, progress: bool = True) -> dict[str, 
         spec = _check_datasets(cfg, run_dir, names)
         paths = [dataset_path(run_dir, n) for n in names]
         model, metrics = train_outcome(
-            paths, spec, oc.steps, oc.lr, oc.batch_size, oc.hidden, mc.val_fraction, cfg.seed, permute=tuple(oc.permute)
+            paths, spec, oc.steps, oc.lr, oc.batch_size, oc.hidden, mc.val_fraction, cfg.seed
         )
         metrics["data"] = names
         save_outcome(model, path, metrics)

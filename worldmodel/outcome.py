@@ -180,27 +180,6 @@ def scores(model: OutcomeModel, state: State, labels: Tensor, batch: int = 4096)
     return out
 
 
-def permute_categories(state: State, spec: EnvSpec, names: tuple[str, ...], g: torch.Generator) -> State:
-    """The scene with the values of the categorical attributes ``names`` relabelled by a random
-    permutation of all of them (one per scene, the same for every object of it): which sprite differs,
-    or which carries the target flag, does not depend on what its colour is called, and the entries no
-    training scene shows (the unseen split's blue) get weights that mean what the seen ones' do. Only
-    for attributes with no physics: a shape's values also say how far its touch reaches."""
-    attrs = state.attrs.clone()
-    B = attrs.shape[0]
-    for c, klass in enumerate(spec.classes):
-        rows = state.cls == c  # [B, M]
-        for name, sl in klass.slices().items():
-            if name not in names or not klass.attributes[klass.index(name)].categorical or sl.stop - sl.start < 2:
-                continue
-            k = sl.stop - sl.start
-            perm = torch.argsort(torch.rand(B, k, generator=g), -1)  # [B, k]: value v becomes perm[b, v]
-            onehot = attrs[..., sl]
-            moved = torch.zeros_like(onehot).scatter_(-1, perm[:, None, :].expand_as(onehot), onehot)
-            attrs[..., sl] = torch.where(rows[..., None], moved, onehot)
-    return State(attrs, state.cls, state.present, state.agent)
-
-
 def train_outcome(
     paths: list[Path],
     spec: EnvSpec,
@@ -211,7 +190,6 @@ def train_outcome(
     val_fraction: float = 0.1,
     seed: int = 0,
     layers: int = 2,
-    permute: tuple[str, ...] = (),
 ) -> tuple[OutcomeModel, dict[str, Any]]:
     """Fit the head on the training episodes of ``paths``; returns it and its held-out scores.
 
@@ -235,10 +213,7 @@ def train_outcome(
         sizes = [batch_size // len(pools)] * len(pools)
         sizes[-1] += batch_size - sum(sizes)
         idx = torch.cat([p[torch.randint(len(p), (n,), generator=g)] for p, n in zip(pools, sizes)])
-        batch = _index(state, idx)
-        if permute:
-            batch = permute_categories(batch, spec, permute, g)
-        p = model.probabilities(batch).clamp(1e-6, 1 - 1e-6)
+        p = model.probabilities(_index(state, idx)).clamp(1e-6, 1 - 1e-6)
         loss = F.binary_cross_entropy(p, labels[idx])
         opt.zero_grad()
         loss.backward()

@@ -444,7 +444,7 @@ def test_for_task_fills_env_ids_and_keeps_only_used_datasets():
     sub = for_task(cfg, "ObjectGoal")
     assert sub.tasks == []
     assert not [s for s in _strings(to_dict(sub)) if "{task}" in s]
-    assert set(sub.collect.datasets) == {"single", "multi_expert", "multi_random", "starts"}
+    assert set(sub.collect.datasets) == {"single", "multi_expert", "multi_random", "starts", "events"}
     assert "frames" not in sub.collect.datasets and "test_frames" not in sub.collect.datasets
     assert sub.collect.datasets["single"].env == "daft/Spriteworld-ObjectGoal-Single-v0"
     assert sub.policy.real_envs == [GOAL_TRAIN]

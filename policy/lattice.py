@@ -20,7 +20,6 @@ stay where they are (ObjectInteraction's pushes are not searched this way).
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
@@ -33,6 +32,7 @@ from envs.spriteworld.scripted import EXTENT
 from envs.spriteworld.sim import AGENT_BOUNDING, AGENT_HALF, DIRECTIONS, STEP
 from envs.spriteworld.task import NC, NS, POS, SHAPES
 from policy.networks import Observation
+from policy.options import ModelRollouts
 from worldmodel.base import Context, State, WorldModel
 
 MOVES = 4  # up, down, left, right: the env's action indices
@@ -104,20 +104,13 @@ class SimulatorLattice:
         return children, ps, pf, agents
 
 
-class ModelLattice:
+class ModelLattice(ModelRollouts):
     """A world model and the head as the model: a node is a predicted state and the model's context
-    (its recurrent state, θ̂), first warmed up on the last real steps as MPC's is."""
+    (its recurrent state, θ̂), first warmed up on the last real steps (the options' memory)."""
 
     def __init__(self, model: WorldModel, outcome, latents: Tensor | None, memory: int = 9):
-        self.model, self.outcome, self.latents = model.eval(), outcome, latents
-        self.memory: deque[tuple[State, Tensor]] = deque(maxlen=memory)
-
-    def reset(self) -> None:
-        self.memory.clear()
-
-    def observe(self, obs: Observation, action: Tensor) -> None:
-        if self.memory.maxlen:
-            self.memory.append((State(obs.attrs, obs.cls, obs.present, obs.agent), action[None]))
+        super().__init__(model, latents, memory)
+        self.outcome = outcome
 
     @torch.no_grad()
     def root(self, obs: Observation) -> tuple[State, Context]:

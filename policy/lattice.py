@@ -20,6 +20,7 @@ stay where they are (ObjectInteraction's pushes are not searched this way).
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
@@ -27,7 +28,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from envs.spriteworld.lattice import GRID, MARGIN, N, cell, clearance
+from envs.spriteworld.lattice import _MOVES, GRID, MARGIN, N, cell, clearance
 from envs.spriteworld.scripted import EXTENT
 from envs.spriteworld.sim import AGENT_BOUNDING, AGENT_HALF, DIRECTIONS, STEP
 from envs.spriteworld.task import NC, NS, POS, SHAPES
@@ -396,21 +397,18 @@ def _push_start(
 
 def _path(start: int, free: np.ndarray, goal: np.ndarray) -> tuple[int, list[int]] | None:
     """The goal cell a shortest lattice path from ``start`` reaches, and its moves."""
-    from collections import deque as _deque
-
     back = {start: (-1, -1)}
-    queue = _deque([start])
+    queue = deque([start])
     while queue:
         c = queue.popleft()
         if goal[c]:
-            moves = []
+            end, moves = c, []
             while back[c][0] >= 0:
-                c_prev, m = back[c]
+                c, m = back[c]
                 moves.append(m)
-                c = c_prev
-            return (_walk_end(start, moves[::-1]), moves[::-1])
+            return end, moves[::-1]
         ix, iy = divmod(c, N)
-        for m, (dx, dy) in enumerate(_LATTICE_MOVES):
+        for m, (dx, dy) in enumerate(_MOVES):
             jx, jy = ix + dx, iy + dy
             n = jx * N + jy
             if 0 <= jx < N and 0 <= jy < N and n not in back and (free[n] or goal[n]):
@@ -419,13 +417,5 @@ def _path(start: int, free: np.ndarray, goal: np.ndarray) -> tuple[int, list[int
     return None
 
 
-def _walk_end(start: int, moves: list[int]) -> int:
-    ix, iy = divmod(start, N)
-    for m in moves:
-        ix, iy = ix + _LATTICE_MOVES[m][0], iy + _LATTICE_MOVES[m][1]
-    return ix * N + iy
-
-
-_LATTICE_MOVES = [(0, 1), (0, -1), (-1, 0), (1, 0)]
 #: a push may start up to this many moves back from touching (a sprite may hold the nearer cells)
 BACK = 3
